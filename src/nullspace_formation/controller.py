@@ -1,0 +1,213 @@
+"""The null-space controller (paper eqs. 21-24): the analytical baseline, and the free robots' avoidance.
+
+For the N formation robots (DESIGN §4)::
+
+    U_c    = J_r^-1 ( J_f^+ (dq_fc + dq_obc) + (I - J_f^+ J_f) dX_pc )            (21)
+    dq_fc  = dq_fd + K_f tanh(q~_f)                                                 (22)
+    dq_obc = J_f J_phi^+ ( dphi_d + K_phi tanh(phi_d - phi) - dphi/dt ),  phi_d = dphi_d = 0   (23)
+    dX_pc  = J_p^+ ( dq_pd + K_p tanh(q~_p) )                                      (24)
+
+computed as ``dX = z + J_f^+ (dq_fc + J_f (J_phi^+ s - z))`` with ``z = dX_pc`` and
+``s = K_phi tanh(-phi) - dphi/dt``: one damped solve for ``J_f^+``, one for ``J_p^+``, no explicit null-space
+projector. The shape reference is constant, so ``dq_fd = 0``. ``USE_DPHIDT = 0`` drops the ``dphi/dt``
+term (the paper's Fig. 12 ablation).
+
+Robots that are not in the formation (the paper's Experiment 2) move at a nominal velocity along a nominal
+heading and run the same avoidance alone (N = 1, no shape projection)::
+
+    dX_i = v_nom,i (cos psi_nom,i, sin psi_nom,i) + grad phi_i^T (K_phi tanh(-phi_i) - dphi_i/dt) / (|grad phi_i|^2 + lambda^2)
+
+``phi_i`` is the potential of every obstacle and every other robot at robot i. **[choice]** The other
+robots' velocities in ``dphi_i/dt`` are those they applied in the last step (what a sensor would see); the
+formation sees the free robots' velocities of this step (they are computed first).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from . import config as C
+from .geometry import (
+    damped_pinv_apply_1,
+    posture_1,
+    posture_jacobian_1,
+    shape_1,
+    shape_jacobian_1,
+    wrap_angle,
+)
+from .kinematics import jr_apply, jr_inverse_apply
+from .potential import robot_potential_1
+
+
+@njit(cache=True)
+def control_1(
+    p,
+    psi,
+    vel,
+    n,
+    cfg,
+    qfd,
+    qpd,
+    dqpd,
+    obs_pos,
+    obs_vel,
+    obs_par,
+    obs_on,
+    free_vnom,
+    free_psinom,
+    ws_src_pos,
+    ws_src_vel,
+    ws_src_par,
+    ws_src_on,
+    ws_jf,
+    ws_jp,
+    ws_a,
+    ws_vec,
+    u_out,
+    qf_err,
+    qp_err,
+    phi_out,
+    dphi_out,
+):
+    """Baseline commands of one environment.
+
+    Args (shapes; R = N + M robots, the N formation robots first; O obstacle slots; m = 2N - 3):
+        p (R, 2), psi (R,), vel (R, 2) the inputs applied in the last step, n = N, cfg (CFG_SIZE,),
+        qfd (m,) the shape reference, qpd (3,) and dqpd (3,) the posture reference and its derivative,
+        obs_pos / obs_vel (O, 2), obs_par (O, 4) rows ``[r_v, l_o, p_o, r_o]``, obs_on (O,) bool,
+        free_vnom (M,), free_psinom (M,) the free robots' nominal speed and heading.
+        ws_*: scratch, ``(O + R, 2)``, ``(O + R, 2)``, ``(O + R, 4)``, ``(O + R,)``, ``(m, 2N)``, ``(3, 2N)``,
+        ``(m, m)``, ``(6, 2N)``.
+
+    Outputs (written): u_out (R, 2) the commands ``(u, omega)``, qf_err (m,) ``q~_f``, qp_err (3,) ``q~_p``,
+    phi_out (R,) each robot's potential, dphi_out (R,) its ``dphi/dt``.
+    """
+    a = cfg[C.A]
+    k_phi = cfg[C.K_PHI]
+    eps = cfg[C.EPS]
+    lam_j = cfg[C.LAM_J]
+    lam_phi2 = cfg[C.LAM_PHI] * cfg[C.LAM_PHI]
+    use_dt = cfg[C.USE_DPHIDT] > 0.5
+    r_all = p.shape[0]
+    n_obs = obs_pos.shape[0]
+    m = 2 * n - 3
+    nx = 2 * n
+
+    # ---- sources: obstacles, then every robot (world velocity from the last applied inputs)
+    for o in range(n_obs):
+        ws_src_pos[o, 0] = obs_pos[o, 0]
+        ws_src_pos[o, 1] = obs_pos[o, 1]
+        ws_src_vel[o, 0] = obs_vel[o, 0]
+        ws_src_vel[o, 1] = obs_vel[o, 1]
+        for k in range(4):
+            ws_src_par[o, k] = obs_par[o, k]
+        ws_src_on[o] = obs_on[o]
+    for i in range(r_all):
+        s = n_obs + i
+        ws_src_pos[s, 0] = p[i, 0]
+        ws_src_pos[s, 1] = p[i, 1]
+        vx, vy = jr_apply(psi[i], vel[i, 0], vel[i, 1], a)
+        ws_src_vel[s, 0] = vx
+        ws_src_vel[s, 1] = vy
+        ws_src_par[s, 0] = cfg[C.ROBOT_RV]
+        ws_src_par[s, 1] = cfg[C.ROBOT_L]
+        ws_src_par[s, 2] = cfg[C.ROBOT_P]
+        ws_src_par[s, 3] = cfg[C.ROBOT_RO]
+        ws_src_on[s] = True
+
+    # ---- free robots: nominal motion plus single-robot avoidance (N = 1, no projection)
+    for i in range(n, r_all):
+        j = i - n
+        phi, gx, gy, dphi = robot_potential_1(
+            p[i, 0], p[i, 1], ws_src_pos, ws_src_vel, ws_src_par, ws_src_on, eps, n_obs + i
+        )
+        phi_out[i] = phi
+        dphi_out[i] = dphi
+        vx = free_vnom[j] * math.cos(free_psinom[j])
+        vy = free_vnom[j] * math.sin(free_psinom[j])
+        if phi > 0.0:
+            sgain = k_phi * math.tanh(-phi) - (dphi if use_dt else 0.0)
+            den = gx * gx + gy * gy + lam_phi2
+            vx += gx * sgain / den
+            vy += gy * sgain / den
+        u, w = jr_inverse_apply(psi[i], vx, vy, a)
+        u_out[i, 0] = u
+        u_out[i, 1] = w
+    # the formation sees the free robots' velocities of this step, and not itself
+    for i in range(r_all):
+        s = n_obs + i
+        if i < n:
+            ws_src_on[s] = False
+        else:
+            vx, vy = jr_apply(psi[i], u_out[i, 0], u_out[i, 1], a)
+            ws_src_vel[s, 0] = vx
+            ws_src_vel[s, 1] = vy
+
+    # ---- formation variables, errors and Jacobians (eqs. 5, 6, 9, 14)
+    qf = ws_vec[0]
+    shape_1(p, n, qf)
+    for r in range(m):
+        e = qfd[r] - qf[r]
+        qf_err[r] = wrap_angle(e) if r >= n - 1 else e
+    qp = ws_vec[1]
+    posture_1(p, n, qp)
+    qp_err[0] = qpd[0] - qp[0]
+    qp_err[1] = qpd[1] - qp[1]
+    qp_err[2] = wrap_angle(qpd[2] - qp[2])
+    shape_jacobian_1(p, n, ws_jf)
+    posture_jacobian_1(p, n, ws_jp)
+
+    # ---- potential of the formation: phi = sum_i phi_i, J_phi (eq. 17), dphi/dt (eq. 16)
+    g = ws_vec[2]
+    phi_tot = 0.0
+    dphi_tot = 0.0
+    for i in range(n):
+        phi, gx, gy, dphi = robot_potential_1(
+            p[i, 0], p[i, 1], ws_src_pos, ws_src_vel, ws_src_par, ws_src_on, eps, -1
+        )
+        phi_out[i] = phi
+        dphi_out[i] = dphi
+        g[2 * i] = gx
+        g[2 * i + 1] = gy
+        phi_tot += phi
+        dphi_tot += dphi
+    # xob = J_phi^+ s (eq. 19 / 23); exactly zero when phi = 0
+    xob = ws_vec[3]
+    if phi_tot > 0.0:
+        sgain = k_phi * math.tanh(-phi_tot) - (dphi_tot if use_dt else 0.0)
+        gg = 0.0
+        for k in range(nx):
+            gg += g[k] * g[k]
+        f = sgain / (gg + lam_phi2)
+        for k in range(nx):
+            xob[k] = g[k] * f
+    else:
+        for k in range(nx):
+            xob[k] = 0.0
+
+    # ---- z = dX_pc = J_p^+ (dq_pd + K_p tanh q~_p)   (eq. 24)
+    rhs = ws_vec[4]
+    k_p = cfg[C.K_P]
+    for r in range(3):
+        rhs[r] = dqpd[r] + k_p * math.tanh(qp_err[r])
+    z = ws_vec[5]
+    damped_pinv_apply_1(ws_jp, rhs[:3], lam_j, ws_a[:3, :3], qp[:3], z)
+    # (qp is no longer needed and serves as the 3-vector scratch of the solve)
+
+    # ---- dX = z + J_f^+ (dq_fc + J_f (xob - z))   (eqs. 21-23)
+    k_f = cfg[C.K_F]
+    for k in range(nx):
+        xob[k] -= z[k]
+    for r in range(m):
+        acc = k_f * math.tanh(qf_err[r])  # dq_fd = 0: constant shape reference
+        for k in range(nx):
+            acc += ws_jf[r, k] * xob[k]
+        rhs[r] = acc
+    dx = ws_vec[2]  # g is no longer needed
+    damped_pinv_apply_1(ws_jf, rhs[:m], lam_j, ws_a, qf[:m], dx)
+    for i in range(n):
+        u, w = jr_inverse_apply(psi[i], z[2 * i] + dx[2 * i], z[2 * i + 1] + dx[2 * i + 1], a)
+        u_out[i, 0] = u
+        u_out[i, 1] = w

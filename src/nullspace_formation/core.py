@@ -1,0 +1,540 @@
+"""The one batched core: state, evaluation (controller + sensing), step (integration), rollout.
+
+Every front end (gymnasium Env and VectorEnv, SB3 adapter, PettingZoo env, scorer, reproduction) calls these
+functions and nothing else for physics. Arrays carry a leading batch axis ``B``; a single environment is
+``B = 1``. Per environment the work is done by compiled kernels (numba); the batch loop is a ``prange``
+over chunks of environments, so every environment is computed by the same code whatever ``B`` is and a
+batch is bit-for-bit the same as its environments stepped alone.
+
+Shapes: ``R = N + M`` robots (the N formation robots first, then M free robots), ``O`` obstacle slots
+(padding slots are ``OBS_OFF``), ``m = 2N - 3`` shape variables.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+from numba import get_num_threads, njit, prange
+
+from . import config as C
+from .controller import control_1
+from .geometry import wrap_angles
+from .kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step
+from .scenario import TRAJ_FIELDS, Obstacle, Scenario
+from .trajectory import OBS_KINDS, OBS_OFF, OBS_PARAMS, TRAJ_KINDS, TRAJ_PARAMS, obstacle_1, reference_1
+
+#: Batches at least this large run on all threads; smaller ones on the calling thread.
+PARALLEL_MIN_BATCH = 16
+
+
+@dataclass
+class Batch:
+    """Per-environment constants of B scenarios (see :func:`batch_from_scenarios`).
+
+    Attributes (shapes):
+        n: number of formation robots N (the same for the whole batch).
+        cfg: (B, CFG_SIZE) configuration rows (:mod:`nullspace_formation.config`).
+        qfd: (B, 2N-3) shape reference ``q_fd``.
+        theta_d: (B,) posture angle reference (rad).
+        traj_kind: (B,) int trajectory code; traj_par: (B, 8); wps: (B, W, 2) waypoints; nwp: (B,) int.
+        obs_kind: (B, O) int obstacle motion code (0 = padding); obs_par: (B, O, 9).
+        free_vnom, free_psinom: (B, M) free robots' nominal speed (m/s) and heading (rad).
+        horizon: (B,) int episode length in steps.
+    """
+
+    n: int
+    cfg: np.ndarray
+    qfd: np.ndarray
+    theta_d: np.ndarray
+    traj_kind: np.ndarray
+    traj_par: np.ndarray
+    wps: np.ndarray
+    nwp: np.ndarray
+    obs_kind: np.ndarray
+    obs_par: np.ndarray
+    free_vnom: np.ndarray
+    free_psinom: np.ndarray
+    horizon: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return self.cfg.shape[0]
+
+    @property
+    def n_free(self) -> int:
+        return self.free_vnom.shape[1]
+
+    @property
+    def n_robots(self) -> int:
+        return self.n + self.n_free
+
+    @property
+    def n_obstacles(self) -> int:
+        return self.obs_kind.shape[1]
+
+    def take(self, idx) -> Batch:
+        """The sub-batch of environments ``idx`` (an index array or slice)."""
+        return replace(self, **{f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name != "n"})
+
+    def assign(self, idx, other: Batch) -> None:
+        """Overwrite environments ``idx`` in place with ``other`` (same N, M and obstacle slots)."""
+        if other.n != self.n or other.n_free != self.n_free or other.n_obstacles != self.n_obstacles:
+            raise ValueError("assign needs the same N, free robots and obstacle slots")
+        if other.wps.shape[1] != self.wps.shape[1]:
+            raise ValueError("assign needs the same number of waypoint slots")
+        for f in fields(self):
+            if f.name != "n":
+                getattr(self, f.name)[idx] = getattr(other, f.name)
+
+
+@dataclass
+class State:
+    """Dynamic state of B environments.
+
+    Attributes: k (B,) int step counter (time ``t = k dt``); pos (B, R, 2) control points (m);
+    psi (B, R) headings (rad, wrapped to (-pi, pi]); vel (B, R, 2) the velocities ``(u, omega)`` the robots
+    moved with in the last step (the commands under perfect tracking, the dynamic model's state otherwise).
+    """
+
+    k: np.ndarray
+    pos: np.ndarray
+    psi: np.ndarray
+    vel: np.ndarray
+
+    def copy(self) -> State:
+        return State(self.k.copy(), self.pos.copy(), self.psi.copy(), self.vel.copy())
+
+    def take(self, idx) -> State:
+        return State(self.k[idx], self.pos[idx], self.psi[idx], self.vel[idx])
+
+    def assign(self, idx, other: State) -> None:
+        """Overwrite environments ``idx`` in place with ``other``."""
+        self.k[idx] = other.k
+        self.pos[idx] = other.pos
+        self.psi[idx] = other.psi
+        self.vel[idx] = other.vel
+
+
+@dataclass
+class Evaluation:
+    """What the controller computes and the sensors see at a state (B environments).
+
+    Attributes: u_base (B, R, 2) the analytical controller's commands (formation: eq. 21; free robots:
+    their avoidance); qf_err (B, 2N-3) ``q~_f``; qp_err (B, 3) ``q~_p``; phi (B, R) each robot's potential;
+    dphidt (B, R) its ``dphi/dt``; ref (B, 6) ``[x_d, y_d, theta_d, dx_d, dy_d, dtheta_d]``;
+    obs_pos, obs_vel (B, O, 2); clearance (B,) the smallest distance minus its collision threshold over
+    every robot-obstacle and robot-robot pair (m; +inf with no pair); collision (B,) bool ``clearance < 0``.
+    """
+
+    u_base: np.ndarray
+    qf_err: np.ndarray
+    qp_err: np.ndarray
+    phi: np.ndarray
+    dphidt: np.ndarray
+    ref: np.ndarray
+    obs_pos: np.ndarray
+    obs_vel: np.ndarray
+    clearance: np.ndarray
+    collision: np.ndarray
+
+    @staticmethod
+    def empty(batch: Batch) -> Evaluation:
+        b, r, o, m = batch.size, batch.n_robots, batch.n_obstacles, 2 * batch.n - 3
+        return Evaluation(
+            np.empty((b, r, 2)),
+            np.empty((b, m)),
+            np.empty((b, 3)),
+            np.empty((b, r)),
+            np.empty((b, r)),
+            np.empty((b, 6)),
+            np.empty((b, o, 2)),
+            np.empty((b, o, 2)),
+            np.empty(b),
+            np.empty(b, dtype=np.bool_),
+        )
+
+    def take(self, idx) -> Evaluation:
+        return Evaluation(*(getattr(self, f.name)[idx] for f in fields(self)))
+
+
+# --------------------------------------------------------------------------------------------------------
+# compiled kernels
+# --------------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _eval_range(
+    lo, hi, k, pos, psi, vel, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par,
+    free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll,
+):  # fmt: skip
+    r_all = pos.shape[1]
+    n_obs = obs_kind.shape[1]
+    m = 2 * n - 3
+    nx = 2 * n
+    ns = n_obs + r_all
+    src_pos = np.empty((ns, 2))
+    src_vel = np.empty((ns, 2))
+    src_par = np.empty((ns, 4))
+    src_on = np.empty(ns, dtype=np.bool_)
+    jf = np.empty((m, nx))
+    jp = np.empty((3, nx))
+    wa = np.empty((m, m))
+    wv = np.empty((6, nx))
+    obs_on = np.empty(n_obs, dtype=np.bool_)
+    obs_p4 = np.empty((n_obs, 4))
+    qpd = np.empty(3)
+    dqpd = np.empty(3)
+    for b in range(lo, hi):
+        t = k[b] * cfg[b, C.DT]
+        # references and obstacles: closed form in t
+        x, y, dx, dy = reference_1(traj_kind[b], traj_par[b], wps[b], nwp[b], t)
+        qpd[0] = x
+        qpd[1] = y
+        qpd[2] = theta_d[b]
+        dqpd[0] = dx
+        dqpd[1] = dy
+        dqpd[2] = 0.0
+        for j in range(3):
+            o_ref[b, j] = qpd[j]
+            o_ref[b, 3 + j] = dqpd[j]
+        for o in range(n_obs):
+            kind = obs_kind[b, o]
+            obs_on[o] = kind != OBS_OFF
+            ox, oy, ovx, ovy = obstacle_1(kind, obs_par[b, o], t)
+            o_opos[b, o, 0] = ox
+            o_opos[b, o, 1] = oy
+            o_ovel[b, o, 0] = ovx
+            o_ovel[b, o, 1] = ovy
+            for j in range(4):
+                obs_p4[o, j] = obs_par[b, o, 5 + j]
+        control_1(
+            pos[b], psi[b], vel[b], n, cfg[b], qfd[b], qpd, dqpd, o_opos[b], o_ovel[b], obs_p4, obs_on,
+            free_vnom[b], free_psinom[b], src_pos, src_vel, src_par, src_on, jf, jp, wa, wv,
+            o_u[b], o_qf[b], o_qp[b], o_phi[b], o_dphi[b],
+        )  # fmt: skip
+        # clearance over robot-obstacle and robot-robot pairs
+        clear = math.inf
+        c_obs = cfg[b, C.COLL_OBS]
+        c_rob = cfg[b, C.COLL_ROB]
+        for i in range(r_all):
+            for o in range(n_obs):
+                if obs_on[o]:
+                    d = math.hypot(pos[b, i, 0] - o_opos[b, o, 0], pos[b, i, 1] - o_opos[b, o, 1]) - c_obs
+                    clear = min(clear, d)
+            for j in range(i + 1, r_all):
+                d = math.hypot(pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1]) - c_rob
+                clear = min(clear, d)
+        o_clear[b] = clear
+        o_coll[b] = clear < 0.0
+
+
+@njit(cache=True)
+def _advance_range(lo, hi, k, pos, psi, vel, u_cmd, cfg, o_k, o_pos, o_psi, o_vel):
+    r_all = pos.shape[1]
+    th = np.empty(6)
+    for b in range(lo, hi):
+        a = cfg[b, C.A]
+        dt = cfg[b, C.DT]
+        limits = cfg[b, C.LIMITS_ON] > 0.5
+        dyn = cfg[b, C.DYN_ON] > 0.5
+        nsub = max(1, int(cfg[b, C.DYN_SUBSTEPS]))
+        for j in range(6):
+            th[j] = cfg[b, C.TH1 + j]
+        for i in range(r_all):
+            u = u_cmd[b, i, 0]
+            w = u_cmd[b, i, 1]
+            if limits:
+                u, w = clip_inputs(u, w, cfg[b, C.U_MAX], cfg[b, C.W_MAX])
+            x = pos[b, i, 0]
+            y = pos[b, i, 1]
+            p = psi[b, i]
+            if dyn:
+                # the robot receives U_ref = (u, w); its velocities follow the first-order model
+                vu = vel[b, i, 0]
+                vw = vel[b, i, 1]
+                h = dt / nsub
+                for _ in range(nsub):
+                    x, y, p = zoh_step(x, y, p, vu, vw, a, h)
+                    vu, vw = dynamics_step(vu, vw, u, w, th, h)
+                o_vel[b, i, 0] = vu
+                o_vel[b, i, 1] = vw
+            else:
+                x, y, p = zoh_step(x, y, p, u, w, a, dt)
+                o_vel[b, i, 0] = u
+                o_vel[b, i, 1] = w
+            o_pos[b, i, 0] = x
+            o_pos[b, i, 1] = y
+            o_psi[b, i] = p
+        o_k[b] = k[b] + 1
+
+
+@njit(cache=True, parallel=True)
+def _eval_par(k, pos, psi, vel, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par,
+              free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll):  # fmt: skip
+    bsz = pos.shape[0]
+    nchunk = min(bsz, 8 * get_num_threads())
+    for c in prange(nchunk):
+        _eval_range(
+            c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, n, cfg, qfd, theta_d, traj_kind,
+            traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi,
+            o_ref, o_opos, o_ovel, o_clear, o_coll,
+        )  # fmt: skip
+
+
+@njit(cache=True, parallel=True)
+def _advance_par(k, pos, psi, vel, u_cmd, cfg, o_k, o_pos, o_psi, o_vel):
+    bsz = pos.shape[0]
+    nchunk = min(bsz, 8 * get_num_threads())
+    for c in prange(nchunk):
+        _advance_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, u_cmd, cfg, o_k, o_pos,
+                       o_psi, o_vel)  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------------------
+# python API
+# --------------------------------------------------------------------------------------------------------
+def _batch_args(batch: Batch) -> tuple:
+    return (
+        batch.n, batch.cfg, batch.qfd, batch.theta_d, batch.traj_kind, batch.traj_par, batch.wps, batch.nwp,
+        batch.obs_kind, batch.obs_par, batch.free_vnom, batch.free_psinom,
+    )  # fmt: skip
+
+
+def evaluate(state: State, batch: Batch, out: Evaluation | None = None) -> Evaluation:
+    """Run the analytical controller and the sensors at ``state``: references, obstacles, potentials,
+    errors, baseline commands, clearance. Pure: ``state`` and ``batch`` are not modified."""
+    ev = Evaluation.empty(batch) if out is None else out
+    args = (state.k, state.pos, state.psi, state.vel, *_batch_args(batch), ev.u_base, ev.qf_err, ev.qp_err,
+            ev.phi, ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel, ev.clearance, ev.collision)  # fmt: skip
+    if batch.size >= PARALLEL_MIN_BATCH:
+        _eval_par(*args)
+    else:
+        _eval_range(0, batch.size, *args)
+    return ev
+
+
+def advance(state: State, inputs: np.ndarray, batch: Batch, out: State | None = None) -> State:
+    """Integrate every robot over one control period under ``inputs`` (B, R, 2) ``(u, omega)``.
+
+    Exact zero-order hold, after the actuator limits (when on) and through the dynamic model (when on).
+    Returns a new state (or fills ``out``, which may not alias ``state``).
+    """
+    inputs = np.ascontiguousarray(inputs, dtype=np.float64)
+    if inputs.shape != state.vel.shape:
+        raise ValueError(f"inputs must have shape {state.vel.shape} (B, R, 2), got {inputs.shape}")
+    nxt = State(np.empty_like(state.k), np.empty_like(state.pos), np.empty_like(state.psi),
+                np.empty_like(state.vel)) if out is None else out  # fmt: skip
+    args = (state.k, state.pos, state.psi, state.vel, inputs, batch.cfg, nxt.k, nxt.pos, nxt.psi, nxt.vel)
+    if batch.size >= PARALLEL_MIN_BATCH:
+        _advance_par(*args)
+    else:
+        _advance_range(0, batch.size, *args)
+    return nxt
+
+
+def full_inputs(ev: Evaluation, formation_inputs: np.ndarray | None, n: int) -> np.ndarray:
+    """Commands of every robot: ``formation_inputs`` (B, N, 2) for the formation (the baseline if None),
+    the free robots' own avoidance for the others."""
+    u = ev.u_base.copy()
+    if formation_inputs is not None:
+        u[:, :n] = formation_inputs
+    return u
+
+
+@dataclass
+class Log:
+    """Time series of a batched rollout; T + 1 samples at ``t = 0, dt, ..., T dt`` (inputs: T).
+
+    Attributes: t (T+1, B); pos (T+1, B, R, 2); psi (T+1, B, R); qf_err (T+1, B, m); qp_err (T+1, B, 3);
+    phi (T+1, B, R); dphidt (T+1, B, R); ref (T+1, B, 6); obs_pos (T+1, B, O, 2); obs_on (B, O);
+    clearance (T+1, B); collision (T+1, B); inputs (T, B, R, 2) the commands applied.
+    """
+
+    t: np.ndarray
+    pos: np.ndarray
+    psi: np.ndarray
+    qf_err: np.ndarray
+    qp_err: np.ndarray
+    phi: np.ndarray
+    dphidt: np.ndarray
+    ref: np.ndarray
+    obs_pos: np.ndarray
+    obs_on: np.ndarray
+    clearance: np.ndarray
+    collision: np.ndarray
+    inputs: np.ndarray
+
+
+Policy = Callable[[State, Evaluation], "np.ndarray | None"]
+
+
+def rollout(
+    batch: Batch,
+    state: State,
+    steps: int | None = None,
+    policy: Policy | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> Log:
+    """Run B scenarios for ``steps`` control periods (default: the batch's largest horizon).
+
+    ``policy(state, ev)`` returns the formation's commands (B, N, 2) or None for the analytical baseline;
+    the free robots always run their own avoidance. ``progress(k)`` is called after each step.
+    """
+    steps = int(batch.horizon.max()) if steps is None else int(steps)
+    bsz, r, o, n = batch.size, batch.n_robots, batch.n_obstacles, batch.n
+    m = 2 * n - 3
+    lg = Log(
+        t=np.empty((steps + 1, bsz)), pos=np.empty((steps + 1, bsz, r, 2)), psi=np.empty((steps + 1, bsz, r)),
+        qf_err=np.empty((steps + 1, bsz, m)), qp_err=np.empty((steps + 1, bsz, 3)),
+        phi=np.empty((steps + 1, bsz, r)), dphidt=np.empty((steps + 1, bsz, r)), ref=np.empty((steps + 1, bsz, 6)),
+        obs_pos=np.empty((steps + 1, bsz, o, 2)), obs_on=batch.obs_kind != OBS_OFF,
+        clearance=np.empty((steps + 1, bsz)), collision=np.empty((steps + 1, bsz), dtype=bool),
+        inputs=np.empty((steps, bsz, r, 2)),
+    )  # fmt: skip
+    ev = Evaluation.empty(batch)
+    for k in range(steps + 1):
+        evaluate(state, batch, out=ev)
+        lg.t[k] = state.k * batch.cfg[:, C.DT]
+        lg.pos[k] = state.pos
+        lg.psi[k] = state.psi
+        lg.qf_err[k] = ev.qf_err
+        lg.qp_err[k] = ev.qp_err
+        lg.phi[k] = ev.phi
+        lg.dphidt[k] = ev.dphidt
+        lg.ref[k] = ev.ref
+        lg.obs_pos[k] = ev.obs_pos
+        lg.clearance[k] = ev.clearance
+        lg.collision[k] = ev.collision
+        if k == steps:
+            break
+        u = full_inputs(ev, None if policy is None else policy(state, ev), n)
+        lg.inputs[k] = u
+        state = advance(state, u, batch)
+        if progress is not None:
+            progress(k + 1)
+    return lg
+
+
+def world_velocity(state: State, batch: Batch) -> np.ndarray:
+    """Control-point velocities ``J_r(psi) U`` (B, R, 2) of the last step's motion."""
+    return _world_velocity(state.psi, state.vel, batch.cfg)
+
+
+@njit(cache=True)
+def _world_velocity(psi, vel, cfg):
+    out = np.empty(vel.shape)
+    for b in range(vel.shape[0]):
+        for i in range(vel.shape[1]):
+            vx, vy = jr_apply(psi[b, i], vel[b, i, 0], vel[b, i, 1], cfg[b, C.A])
+            out[b, i, 0] = vx
+            out[b, i, 1] = vy
+    return out
+
+
+# --------------------------------------------------------------------------------------------------------
+# conversion to the batched core
+# --------------------------------------------------------------------------------------------------------
+def _cfg_row(s: Scenario) -> np.ndarray:
+    row = np.zeros(C.CFG_SIZE)
+    row[C.A] = s.robot.a
+    row[C.DT] = s.dt
+    row[C.K_F] = s.controller.k_f
+    row[C.K_P] = s.controller.k_p
+    row[C.K_PHI] = s.controller.k_phi
+    row[C.EPS] = s.potential.eps
+    row[C.LAM_J] = s.controller.lambda_j
+    row[C.LAM_PHI] = s.controller.lambda_phi
+    row[C.USE_DPHIDT] = 1.0 if s.controller.use_dphidt else 0.0
+    row[C.ROBOT_RV] = s.potential.r_v
+    row[C.ROBOT_L] = s.potential.l_o
+    row[C.ROBOT_P] = s.potential.p_o
+    row[C.ROBOT_RO] = s.potential.r_o
+    row[C.LIMITS_ON] = 1.0 if s.robot.limits else 0.0
+    row[C.U_MAX] = s.robot.u_max
+    row[C.W_MAX] = s.robot.w_max
+    row[C.DYN_ON] = 1.0 if s.robot.dynamics else 0.0
+    row[C.DYN_SUBSTEPS] = s.robot.substeps
+    row[C.TH1 : C.TH1 + 6] = s.robot.theta
+    row[C.COLL_OBS] = s.collision.obstacle_distance
+    row[C.COLL_ROB] = s.collision.robot_distance
+    return row
+
+
+def _obstacle_row(o: Obstacle) -> tuple[int, np.ndarray]:
+    row = np.zeros(OBS_PARAMS)
+    row[0:2] = o.position
+    if o.motion == "linear":
+        row[2:4] = o.velocity
+    elif o.motion == "patrol":
+        row[2:4] = o.patrol_to
+        row[4] = o.speed
+    row[5:9] = (o.r_v, o.l_o, o.p_o, o.r_o)
+    return OBS_KINDS[o.motion], row
+
+
+def batch_from_scenarios(
+    scenarios: list[Scenario], n_obstacles: int | None = None, n_waypoints: int | None = None
+) -> tuple[Batch, State]:
+    """Stack B scenarios into a core :class:`Batch` and their start :class:`State`.
+
+    All scenarios need the same N and the same number of free robots; obstacle lists are padded to
+    ``n_obstacles`` slots (default: the largest list).
+    """
+    if not scenarios:
+        raise ValueError("to_batch needs at least one scenario")
+    n = scenarios[0].n
+    mfree = len(scenarios[0].free_robots)
+    for s in scenarios:
+        if s.n != n or len(s.free_robots) != mfree:
+            raise ValueError(
+                f"{s.source}: a batch needs one N and one number of free robots; got N={s.n}, "
+                f"M={len(s.free_robots)} beside N={n}, M={mfree}"
+            )
+    o_max = max(len(s.obstacles) for s in scenarios) if n_obstacles is None else n_obstacles
+    bsz = len(scenarios)
+    r = n + mfree
+    wmax = max(2, max(len(s.trajectory.points) for s in scenarios))
+    if n_waypoints is not None:
+        if n_waypoints < wmax:
+            raise ValueError(f"{wmax} waypoints do not fit {n_waypoints} slots")
+        wmax = n_waypoints
+    cfg = np.stack([_cfg_row(s) for s in scenarios])
+    qfd = np.array([s.formation.rho + tuple(math.radians(b) for b in s.formation.beta_deg) for s in scenarios])
+    theta_d = np.array([math.radians(s.formation.theta_deg) for s in scenarios])
+    traj_kind = np.array([TRAJ_KINDS[s.trajectory.kind] for s in scenarios], dtype=np.int64)
+    traj_par = np.zeros((bsz, TRAJ_PARAMS))
+    wps = np.zeros((bsz, wmax, 2))
+    nwp = np.zeros(bsz, dtype=np.int64)
+    obs_kind = np.zeros((bsz, o_max), dtype=np.int64)
+    obs_par = np.zeros((bsz, o_max, OBS_PARAMS))
+    free_vnom = np.zeros((bsz, mfree))
+    free_psinom = np.zeros((bsz, mfree))
+    pos = np.zeros((bsz, r, 2))
+    psi = np.zeros((bsz, r))
+    for b, s in enumerate(scenarios):
+        tr = s.trajectory
+        traj_par[b, : len(TRAJ_FIELDS[tr.kind])] = [tr.value(k) for k in TRAJ_FIELDS[tr.kind]]
+        if tr.points:
+            wps[b, : len(tr.points)] = tr.points
+            nwp[b] = len(tr.points)
+        if len(s.obstacles) > o_max:
+            raise ValueError(f"{s.source}: {len(s.obstacles)} obstacles do not fit {o_max} slots")
+        for o, ob in enumerate(s.obstacles):
+            obs_kind[b, o], obs_par[b, o] = _obstacle_row(ob)
+        pos[b, :n] = s.formation.positions
+        psi[b, :n] = np.radians(s.formation.headings_deg)
+        for j, fr in enumerate(s.free_robots):
+            pos[b, n + j] = fr.position
+            psi[b, n + j] = math.radians(fr.heading_deg)
+            free_vnom[b, j] = fr.speed
+            hd = fr.heading_deg if fr.nominal_heading_deg is None else fr.nominal_heading_deg
+            free_psinom[b, j] = math.radians(hd)
+    psi = wrap_angles(psi)
+    batch = Batch(
+        n=n, cfg=cfg, qfd=qfd, theta_d=theta_d, traj_kind=traj_kind, traj_par=traj_par, wps=wps, nwp=nwp,
+        obs_kind=obs_kind, obs_par=obs_par, free_vnom=free_vnom, free_psinom=free_psinom,
+        horizon=np.array([s.horizon_steps for s in scenarios], dtype=np.int64),
+    )  # fmt: skip
+    state = State(np.zeros(bsz, dtype=np.int64), pos, psi, np.zeros((bsz, r, 2)))
+    return batch, state

@@ -1,0 +1,302 @@
+"""Formation variables and their closed-form Jacobians (paper eqs. 5-6, 9, 14; DESIGN §2).
+
+Robot 1 of the paper is index 0 here. With ``v_k = p_k - p_1``:
+
+* shape ``q_f = [rho_2 .. rho_N, beta_3 .. beta_N]`` (``m = 2N - 3`` values), ``rho_k = |v_k|``,
+  ``beta_k = wrap(angle(v_2) - angle(v_k))`` (signed, counter-clockwise positive). For N = 3 this is the
+  paper's ``q_f = [d_1, d_2, beta]`` reordered as ``[d_2, d_1, beta]`` (``d_2 = |R1R2| = rho_2``).
+  **[fix]** eq. 5 prints ``-`` inside the square roots; it is ``+``. **[fix]** the paper's ``acos`` is
+  unsigned; the signed angle tells a triangle from its mirror image and keeps ``J_f`` regular when the
+  robots are collinear.
+* posture ``q_p = [x_c, y_c, theta]``: the centroid and ``theta = atan2(dx, dy)`` with
+  ``(dx, dy) = p_1 - c`` (eq. 6 in ``atan2`` form).
+
+Every function comes in two forms: a per-environment kernel (``*_1``, compiled with numba, used inside the
+batched core) and a batched wrapper over a leading axis ``B`` for users and tests. There is one
+implementation: the batched wrappers loop the kernels.
+
+Singular configurations (two robots at one point, robot 1 at the centroid) never give NaN or inf: the
+angle gradients use ``|v|^2 + DELTA^2`` in their denominators and the pseudo-inverses are damped least
+squares ``J^T (J J^T + lambda^2 I)^-1``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+#: Guard added to squared lengths in angle gradients (m^2); only prevents 0/0.
+DELTA2 = 1e-18
+TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True, inline="always")
+def wrap_angle(x: float) -> float:
+    """Wrap an angle to ``(-pi, pi]``."""
+    w = (x + math.pi) % TWO_PI - math.pi  # in [-pi, pi)
+    if w <= -math.pi:
+        w += TWO_PI
+    return w
+
+
+@njit(cache=True)
+def wrap_angles(x: np.ndarray) -> np.ndarray:
+    """Element-wise :func:`wrap_angle` on an array of any shape."""
+    out = np.empty_like(x)
+    flat_in = x.ravel()
+    flat_out = out.ravel()
+    for i in range(flat_in.size):
+        flat_out[i] = wrap_angle(flat_in[i])
+    return out
+
+
+# --------------------------------------------------------------------------------------------------------
+# per-environment kernels: p is (R, 2) with the N formation robots first
+# --------------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def shape_1(p: np.ndarray, n: int, qf: np.ndarray) -> None:
+    """Shape variables ``q_f`` (eq. 5, generalised) of one formation into ``qf`` (2n-3,)."""
+    x1 = p[0, 0]
+    y1 = p[0, 1]
+    a2 = math.atan2(p[1, 1] - y1, p[1, 0] - x1)
+    for k in range(1, n):
+        vx = p[k, 0] - x1
+        vy = p[k, 1] - y1
+        qf[k - 1] = math.sqrt(vx * vx + vy * vy)
+    for k in range(2, n):
+        ak = math.atan2(p[k, 1] - y1, p[k, 0] - x1)
+        qf[n - 1 + k - 2] = wrap_angle(a2 - ak)
+
+
+@njit(cache=True)
+def shape_jacobian_1(p: np.ndarray, n: int, jf: np.ndarray) -> None:
+    """Closed-form ``J_f = d q_f / d X`` (eq. 9) into ``jf`` (2n-3, 2n); ``X = [x_1, y_1, ..., y_n]``."""
+    jf[:, :] = 0.0
+    x1 = p[0, 0]
+    y1 = p[0, 1]
+    # d angle(v_2) / d v_2
+    v2x = p[1, 0] - x1
+    v2y = p[1, 1] - y1
+    s2 = v2x * v2x + v2y * v2y + DELTA2
+    g2x = -v2y / s2
+    g2y = v2x / s2
+    for k in range(1, n):
+        vx = p[k, 0] - x1
+        vy = p[k, 1] - y1
+        r2 = vx * vx + vy * vy
+        # rho_k row: unit vector (zero when the two robots coincide)
+        r = math.sqrt(r2)
+        if r > 0.0:
+            ex = vx / r
+            ey = vy / r
+        else:
+            ex = 0.0
+            ey = 0.0
+        row = k - 1
+        jf[row, 0] = -ex
+        jf[row, 1] = -ey
+        jf[row, 2 * k] = ex
+        jf[row, 2 * k + 1] = ey
+        if k >= 2:
+            # beta_k = angle(v_2) - angle(v_k)
+            sk = r2 + DELTA2
+            gkx = -vy / sk
+            gky = vx / sk
+            row = n - 1 + k - 2
+            jf[row, 0] = -g2x + gkx
+            jf[row, 1] = -g2y + gky
+            jf[row, 2] = g2x
+            jf[row, 3] = g2y
+            jf[row, 2 * k] = -gkx
+            jf[row, 2 * k + 1] = -gky
+
+
+@njit(cache=True)
+def posture_1(p: np.ndarray, n: int, qp: np.ndarray) -> None:
+    """Posture variables ``q_p = [x_c, y_c, theta]`` (eq. 6) into ``qp`` (3,)."""
+    cx = 0.0
+    cy = 0.0
+    for k in range(n):
+        cx += p[k, 0]
+        cy += p[k, 1]
+    cx /= n
+    cy /= n
+    qp[0] = cx
+    qp[1] = cy
+    qp[2] = math.atan2(p[0, 0] - cx, p[0, 1] - cy)
+
+
+@njit(cache=True)
+def posture_jacobian_1(p: np.ndarray, n: int, jp: np.ndarray) -> None:
+    """Closed-form ``J_p = d q_p / d X`` (eq. 14) into ``jp`` (3, 2n)."""
+    cx = 0.0
+    cy = 0.0
+    for k in range(n):
+        cx += p[k, 0]
+        cy += p[k, 1]
+    cx /= n
+    cy /= n
+    dx = p[0, 0] - cx
+    dy = p[0, 1] - cy
+    s = dx * dx + dy * dy + DELTA2
+    # d theta / d(dx, dy) = (dy, -dx) / (dx^2 + dy^2)
+    tx = dy / s
+    ty = -dx / s
+    inv_n = 1.0 / n
+    for k in range(n):
+        jp[0, 2 * k] = inv_n
+        jp[0, 2 * k + 1] = 0.0
+        jp[1, 2 * k] = 0.0
+        jp[1, 2 * k + 1] = inv_n
+        # d(dx, dy)/d p_1 = (1 - 1/n) I, d(dx, dy)/d p_k = -(1/n) I
+        c = (1.0 - inv_n) if k == 0 else -inv_n
+        jp[2, 2 * k] = c * tx
+        jp[2, 2 * k + 1] = c * ty
+
+
+@njit(cache=True)
+def damped_pinv_apply_1(
+    j: np.ndarray, y: np.ndarray, lam: float, a: np.ndarray, z: np.ndarray, out: np.ndarray
+) -> None:
+    """``out = J^T (J J^T + lam^2 I)^-1 y`` for one ``J`` (m, n); ``a`` (m, m) and ``z`` (m,) are scratch.
+
+    The m x m system is symmetric positive definite (positive semi-definite plus ``lam^2 I``) and is solved
+    by a Cholesky factorisation in place (m <= 9 here, so a hand-written factorisation beats a LAPACK call).
+    A zero row of ``J`` gives a zero column of ``J^+``, never an inf.
+    """
+    m, ncol = j.shape
+    lam2 = lam * lam
+    for r in range(m):
+        for c in range(r + 1):
+            acc = 0.0
+            for k in range(ncol):
+                acc += j[r, k] * j[c, k]
+            a[r, c] = acc
+        a[r, r] += lam2
+    # Cholesky A = L L^T into the lower triangle of a
+    for r in range(m):
+        for c in range(r + 1):
+            acc = a[r, c]
+            for k in range(c):
+                acc -= a[r, k] * a[c, k]
+            if r == c:
+                if acc < 1e-300:
+                    acc = 1e-300
+                a[r, r] = math.sqrt(acc)
+            else:
+                a[r, c] = acc / a[c, c]
+    # forward then backward substitution: A z = y
+    for r in range(m):
+        acc = y[r]
+        for k in range(r):
+            acc -= a[r, k] * z[k]
+        z[r] = acc / a[r, r]
+    for r in range(m - 1, -1, -1):
+        acc = z[r]
+        for k in range(r + 1, m):
+            acc -= a[k, r] * z[k]
+        z[r] = acc / a[r, r]
+    for k in range(ncol):
+        acc = 0.0
+        for r in range(m):
+            acc += j[r, k] * z[r]
+        out[k] = acc
+
+
+# --------------------------------------------------------------------------------------------------------
+# batched wrappers: (B, N, 2) in, (B, ...) out
+# --------------------------------------------------------------------------------------------------------
+@njit(cache=True, parallel=True)
+def _shape_batch(pos: np.ndarray, qf: np.ndarray) -> None:
+    n = pos.shape[1]
+    for b in prange(pos.shape[0]):
+        shape_1(pos[b], n, qf[b])
+
+
+@njit(cache=True, parallel=True)
+def _shape_jac_batch(pos: np.ndarray, jf: np.ndarray) -> None:
+    n = pos.shape[1]
+    for b in prange(pos.shape[0]):
+        shape_jacobian_1(pos[b], n, jf[b])
+
+
+@njit(cache=True, parallel=True)
+def _posture_batch(pos: np.ndarray, qp: np.ndarray) -> None:
+    n = pos.shape[1]
+    for b in prange(pos.shape[0]):
+        posture_1(pos[b], n, qp[b])
+
+
+@njit(cache=True, parallel=True)
+def _posture_jac_batch(pos: np.ndarray, jp: np.ndarray) -> None:
+    n = pos.shape[1]
+    for b in prange(pos.shape[0]):
+        posture_jacobian_1(pos[b], n, jp[b])
+
+
+@njit(cache=True, parallel=True)
+def _pinv_batch(j: np.ndarray, lam: float, out: np.ndarray) -> None:
+    bsz, m, ncol = j.shape
+    for b in prange(bsz):
+        a = np.empty((m, m))
+        e = np.zeros(m)
+        z = np.empty(m)
+        col = np.empty(ncol)
+        for r in range(m):
+            e[:] = 0.0
+            e[r] = 1.0
+            damped_pinv_apply_1(j[b], e, lam, a, z, col)
+            out[b, :, r] = col
+
+
+def _check_positions(pos: np.ndarray) -> np.ndarray:
+    pos = np.ascontiguousarray(pos, dtype=np.float64)
+    if pos.ndim != 3 or pos.shape[2] != 2 or pos.shape[1] < 3:
+        raise ValueError(f"positions must have shape (B, N, 2) with N >= 3, got {pos.shape}")
+    return pos
+
+
+def shape_variables(pos: np.ndarray) -> np.ndarray:
+    """Shape ``q_f`` of B formations. ``pos`` (B, N, 2) -> (B, 2N-3)."""
+    pos = _check_positions(pos)
+    out = np.empty((pos.shape[0], 2 * pos.shape[1] - 3))
+    _shape_batch(pos, out)
+    return out
+
+
+def shape_jacobian(pos: np.ndarray) -> np.ndarray:
+    """``J_f`` of B formations. ``pos`` (B, N, 2) -> (B, 2N-3, 2N)."""
+    pos = _check_positions(pos)
+    n = pos.shape[1]
+    out = np.empty((pos.shape[0], 2 * n - 3, 2 * n))
+    _shape_jac_batch(pos, out)
+    return out
+
+
+def posture_variables(pos: np.ndarray) -> np.ndarray:
+    """Posture ``q_p = [x_c, y_c, theta]`` of B formations. ``pos`` (B, N, 2) -> (B, 3)."""
+    pos = _check_positions(pos)
+    out = np.empty((pos.shape[0], 3))
+    _posture_batch(pos, out)
+    return out
+
+
+def posture_jacobian(pos: np.ndarray) -> np.ndarray:
+    """``J_p`` of B formations. ``pos`` (B, N, 2) -> (B, 3, 2N)."""
+    pos = _check_positions(pos)
+    n = pos.shape[1]
+    out = np.empty((pos.shape[0], 3, 2 * n))
+    _posture_jac_batch(pos, out)
+    return out
+
+
+def damped_pinv(j: np.ndarray, lam: float = 1e-6) -> np.ndarray:
+    """Damped right pseudo-inverse ``J^T (J J^T + lam^2 I)^-1``. ``j`` (B, m, n) -> (B, n, m)."""
+    j = np.ascontiguousarray(j, dtype=np.float64)
+    if j.ndim != 3:
+        raise ValueError(f"J must have shape (B, m, n) got {j.shape}")
+    out = np.empty((j.shape[0], j.shape[2], j.shape[1]))
+    _pinv_batch(j, float(lam), out)
+    return out

@@ -1,0 +1,457 @@
+"""Scenarios as data: dataclasses, TOML loading with validation, and their conversion to a core batch.
+
+A scenario file (``envs/*.toml``) has top-level ``name``, ``description``, ``horizon_s``, ``dt`` and the
+tables below; every field has a default except the formation's start. Unknown fields and bad values raise
+:class:`ScenarioError` naming the file and the field (``envs/x.toml: trajectory.amplitud: unknown field``).
+
+.. code-block:: toml
+
+    name = "paper_exp1"
+    horizon_s = 50.0
+    dt = 0.1
+    [formation]            # N >= 3 robots; robot 1 (index 0) is the apex
+    positions = [[-1.5, 1.0], [-1.0, 1.0], [-1.0, -1.5]]
+    headings_deg = [-30.0, -30.0, 0.0]
+    rho = [1.2, 1.2]       # rho_2 .. rho_N (m)
+    beta_deg = [60.0]      # beta_3 .. beta_N (deg, signed)
+    theta_deg = 0.0        # posture angle reference
+    [trajectory]           # kind = sinusoid | line | circle | lemniscate | waypoints (see trajectory.py)
+    kind = "sinusoid"
+    x0 = -1.0
+    speed = 0.3
+    [[obstacles]]          # motion = static | linear (velocity) | patrol (patrol_to, speed)
+    position = [2.5, 2.0]
+    [[free_robots]]        # robots outside the formation (paper's Experiment 2)
+    position = [10.0, 2.0]
+    heading_deg = -145.0
+    speed = 0.6
+    [controller]  # k_f, k_p, k_phi, use_dphidt, lambda_j, lambda_phi
+    [robot]       # a, limits, u_max, w_max, dynamics, substeps, theta
+    [potential]   # eps, r_v, l_o, p_o, r_o of a robot seen as an obstacle
+    [collision]   # obstacle_distance, robot_distance
+    [[variants]]  # name, obstacle_speed_scale, use_dphidt: derived runs (the paper's Fig. 12)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from .trajectory import OBS_KINDS, TRAJ_KINDS
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class ScenarioError(ValueError):
+    """A scenario file or value is invalid; the message names the file and the field."""
+
+
+def envs_dir() -> Path:
+    """The directory of scenario files: ``$NSF_ENVS_DIR`` or the repository's ``envs/``."""
+    env = os.environ.get("NSF_ENVS_DIR")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[2] / "envs"
+
+
+# --------------------------------------------------------------------------------------------------------
+# dataclasses
+# --------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Formation:
+    positions: tuple[tuple[float, float], ...]
+    headings_deg: tuple[float, ...] = ()
+    rho: tuple[float, ...] = ()
+    beta_deg: tuple[float, ...] = ()
+    theta_deg: float = 0.0
+
+
+TRAJ_FIELDS: dict[str, dict[str, float]] = {
+    "sinusoid": {"x0": -1.0, "y0": 0.0, "speed": 0.3, "amplitude": 1.0, "omega": math.pi / 4, "phase": 0.0},
+    "line": {"x0": 0.0, "y0": 0.0, "vx": 0.3, "vy": 0.0},
+    "circle": {"cx": 0.0, "cy": 0.0, "radius": 3.0, "omega": 0.1, "phase": 0.0},
+    "lemniscate": {"cx": 0.0, "cy": 0.0, "amplitude": 4.0, "omega": 0.07, "phase": 0.0},
+    "waypoints": {"speed": 0.3, "loop": 0.0},
+}
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    kind: str = "sinusoid"
+    params: tuple[tuple[str, float], ...] = ()
+    points: tuple[tuple[float, float], ...] = ()
+
+    def value(self, name: str) -> float:
+        return dict(self.params).get(name, TRAJ_FIELDS[self.kind][name])
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    position: tuple[float, float]
+    motion: str = "static"
+    velocity: tuple[float, float] = (0.0, 0.0)
+    patrol_to: tuple[float, float] | None = None
+    speed: float = 0.0
+    r_v: float = 1.0
+    l_o: float = 0.35
+    p_o: float = 0.35
+    r_o: float = 0.1
+
+
+@dataclass(frozen=True)
+class FreeRobot:
+    position: tuple[float, float]
+    heading_deg: float = 0.0
+    speed: float = 0.0
+    nominal_heading_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class Controller:
+    k_f: float = 0.5
+    k_p: float = 0.5
+    k_phi: float = 4.0
+    use_dphidt: bool = True
+    lambda_j: float = 1e-6
+    lambda_phi: float = 0.05
+
+
+@dataclass(frozen=True)
+class Robot:
+    a: float = 0.2
+    limits: bool = False
+    u_max: float = 0.75
+    w_max: float = 1.75
+    dynamics: bool = False
+    substeps: int = 10
+    theta: tuple[float, ...] = (0.2604, 0.2509, -0.000499, 0.9965, 0.00263, 1.0768)
+
+
+@dataclass(frozen=True)
+class Potential:
+    eps: float = 0.1
+    r_v: float = 1.0
+    l_o: float = 0.35
+    p_o: float = 0.35
+    r_o: float = 0.1
+
+
+@dataclass(frozen=True)
+class Collision:
+    obstacle_distance: float = 0.35
+    robot_distance: float = 0.4
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    obstacle_speed_scale: float = 1.0
+    use_dphidt: bool = True
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One scenario: the formation, its references, the obstacles and free robots, and the options."""
+
+    formation: Formation
+    name: str = "scenario"
+    description: str = ""
+    horizon_s: float = 50.0
+    dt: float = 0.1
+    trajectory: Trajectory = field(default_factory=Trajectory)
+    obstacles: tuple[Obstacle, ...] = ()
+    free_robots: tuple[FreeRobot, ...] = ()
+    controller: Controller = field(default_factory=Controller)
+    robot: Robot = field(default_factory=Robot)
+    potential: Potential = field(default_factory=Potential)
+    collision: Collision = field(default_factory=Collision)
+    variants: tuple[Variant, ...] = ()
+    source: str = "<memory>"
+
+    @property
+    def n(self) -> int:
+        return len(self.formation.positions)
+
+    @property
+    def horizon_steps(self) -> int:
+        return int(round(self.horizon_s / self.dt))
+
+    def variant(self, name: str) -> Scenario:
+        """The scenario with variant ``name`` applied (moving obstacles' speeds scaled, dphi/dt switch)."""
+        for v in self.variants:
+            if v.name == name:
+                obs = tuple(
+                    replace(o, speed=o.speed * v.obstacle_speed_scale,
+                            velocity=(o.velocity[0] * v.obstacle_speed_scale, o.velocity[1] * v.obstacle_speed_scale))
+                    for o in self.obstacles
+                )  # fmt: skip
+                return replace(
+                    self, name=f"{self.name}_{v.name}", obstacles=obs, variants=(),
+                    controller=replace(self.controller, use_dphidt=v.use_dphidt),
+                )  # fmt: skip
+        raise KeyError(f"{self.source}: no variant {name!r} (have {[v.name for v in self.variants]})")
+
+
+# --------------------------------------------------------------------------------------------------------
+# validation
+# --------------------------------------------------------------------------------------------------------
+class _Ctx:
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, where: str, msg: str) -> ScenarioError:
+        return ScenarioError(f"{self.source}: {where}: {msg}")
+
+    def number(self, v: Any, where: str, *, positive: bool = False, nonneg: bool = False) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.fail(where, f"expected a number, got {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.fail(where, f"must be finite, got {v}")
+        if positive and v <= 0:
+            raise self.fail(where, f"must be > 0, got {v}")
+        if nonneg and v < 0:
+            raise self.fail(where, f"must be >= 0, got {v}")
+        return v
+
+    def boolean(self, v: Any, where: str) -> bool:
+        if not isinstance(v, bool):
+            raise self.fail(where, f"expected true or false, got {v!r}")
+        return v
+
+    def string(self, v: Any, where: str, choices: tuple[str, ...] | None = None) -> str:
+        if not isinstance(v, str):
+            raise self.fail(where, f"expected a string, got {v!r}")
+        if choices is not None and v not in choices:
+            raise self.fail(where, f"must be one of {list(choices)}, got {v!r}")
+        return v
+
+    def point(self, v: Any, where: str) -> tuple[float, float]:
+        if not isinstance(v, (list, tuple)) or len(v) != 2:
+            raise self.fail(where, f"expected [x, y], got {v!r}")
+        return (self.number(v[0], f"{where}[0]"), self.number(v[1], f"{where}[1]"))
+
+    def numbers(self, v: Any, where: str, length: int | None = None, **kw) -> tuple[float, ...]:
+        if not isinstance(v, (list, tuple)):
+            raise self.fail(where, f"expected a list of numbers, got {v!r}")
+        if length is not None and len(v) != length:
+            raise self.fail(where, f"expected {length} values, got {len(v)}")
+        return tuple(self.number(x, f"{where}[{i}]", **kw) for i, x in enumerate(v))
+
+    def table(self, v: Any, where: str, allowed: set[str]) -> dict:
+        if not isinstance(v, dict):
+            raise self.fail(where, f"expected a table, got {v!r}")
+        for key in v:
+            if key not in allowed:
+                raise self.fail(f"{where}.{key}" if where else key,
+                                f"unknown field (expected one of {sorted(allowed)})")  # fmt: skip
+        return v
+
+    def simple(self, cls, v: Any, where: str, skip: tuple[str, ...] = ()):
+        """Build a dataclass of numbers / bools / number tuples from table ``v``."""
+        names = {f.name for f in fields(cls)} - set(skip)
+        tab = self.table(v, where, names)
+        kw = {}
+        for f in fields(cls):
+            if f.name not in tab or f.name in skip:
+                continue
+            val = tab[f.name]
+            w = f"{where}.{f.name}"
+            default = f.default
+            if isinstance(default, bool):
+                kw[f.name] = self.boolean(val, w)
+            elif isinstance(default, int):
+                n = self.number(val, w, positive=True)
+                if n != int(n):
+                    raise self.fail(w, f"expected an integer, got {val!r}")
+                kw[f.name] = int(n)
+            elif isinstance(default, tuple):
+                kw[f.name] = self.numbers(val, w, length=len(default))
+            elif isinstance(default, str):
+                kw[f.name] = self.string(val, w)
+            else:
+                kw[f.name] = self.number(val, w)
+        return cls(**kw)
+
+
+_POSITIVE = {
+    "controller": ("k_f", "k_p", "k_phi", "lambda_j", "lambda_phi"),
+    "robot": ("a", "u_max", "w_max"),
+    "potential": ("r_v", "l_o", "p_o"),
+    "collision": ("obstacle_distance", "robot_distance"),
+}
+
+
+def _check_positive(ctx: _Ctx, obj, section: str) -> None:
+    for name in _POSITIVE.get(section, ()):
+        if getattr(obj, name) <= 0:
+            raise ctx.fail(f"{section}.{name}", f"must be > 0, got {getattr(obj, name)}")
+
+
+def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
+    """Validate a parsed TOML document and build the :class:`Scenario`."""
+    ctx = _Ctx(source)
+    top = {"name", "description", "horizon_s", "dt", "formation", "trajectory", "obstacles", "free_robots",
+           "controller", "robot", "potential", "collision", "variants"}  # fmt: skip
+    ctx.table(data, "", top)
+    if "formation" not in data:
+        raise ctx.fail("formation", "missing table (the robots' start positions)")
+    # ---- formation
+    ft = ctx.table(data["formation"], "formation", {f.name for f in fields(Formation)})
+    if "positions" not in ft:
+        raise ctx.fail("formation.positions", "missing")
+    raw = ft["positions"]
+    if not isinstance(raw, list) or len(raw) < 3:
+        raise ctx.fail("formation.positions", f"expected a list of N >= 3 [x, y] pairs, got {raw!r}")
+    positions = tuple(ctx.point(p, f"formation.positions[{i}]") for i, p in enumerate(raw))
+    n = len(positions)
+    headings = ctx.numbers(ft.get("headings_deg", [0.0] * n), "formation.headings_deg", length=n)
+    rho_def, beta_def = default_shape(n)
+    rho = ctx.numbers(ft.get("rho", list(rho_def)), "formation.rho", length=n - 1, positive=True)
+    beta = ctx.numbers(ft.get("beta_deg", list(beta_def)), "formation.beta_deg", length=n - 2)
+    for i, bv in enumerate(beta):
+        if not -180.0 < bv <= 180.0:
+            raise ctx.fail(f"formation.beta_deg[{i}]", f"must be in (-180, 180], got {bv}")
+    theta = ctx.number(ft.get("theta_deg", 0.0), "formation.theta_deg")
+    formation = Formation(positions, headings, rho, beta, theta)
+    # ---- trajectory
+    tt = data.get("trajectory", {})
+    if not isinstance(tt, dict):
+        raise ctx.fail("trajectory", f"expected a table, got {tt!r}")
+    kind = ctx.string(tt.get("kind", "sinusoid"), "trajectory.kind", tuple(TRAJ_KINDS))
+    allowed = set(TRAJ_FIELDS[kind]) | {"kind"} | ({"points"} if kind == "waypoints" else set())
+    ctx.table(tt, "trajectory", allowed)
+    params = []
+    for key in TRAJ_FIELDS[kind]:
+        if key in tt:
+            if key == "loop":
+                params.append((key, 1.0 if ctx.boolean(tt[key], "trajectory.loop") else 0.0))
+            else:
+                params.append((key, ctx.number(tt[key], f"trajectory.{key}")))
+    points: tuple = ()
+    if kind == "waypoints":
+        pts = tt.get("points")
+        if not isinstance(pts, list) or len(pts) < 2:
+            raise ctx.fail("trajectory.points", f"expected a list of >= 2 [x, y] points, got {pts!r}")
+        points = tuple(ctx.point(p, f"trajectory.points[{i}]") for i, p in enumerate(pts))
+    trajectory = Trajectory(kind, tuple(params), points)
+    # ---- obstacles
+    obstacles = []
+    ol = data.get("obstacles", [])
+    if not isinstance(ol, list):
+        raise ctx.fail("obstacles", "expected an array of tables ([[obstacles]])")
+    for i, ot in enumerate(ol):
+        w = f"obstacles[{i}]"
+        ctx.table(ot, w, {f.name for f in fields(Obstacle)})
+        if "position" not in ot:
+            raise ctx.fail(f"{w}.position", "missing")
+        motion = ctx.string(ot.get("motion", "patrol" if "patrol_to" in ot else
+                                   "linear" if "velocity" in ot else "static"), f"{w}.motion", tuple(OBS_KINDS))  # fmt: skip
+        kw: dict[str, Any] = {"position": ctx.point(ot["position"], f"{w}.position"), "motion": motion}
+        if "velocity" in ot:
+            kw["velocity"] = ctx.point(ot["velocity"], f"{w}.velocity")
+        if "patrol_to" in ot:
+            kw["patrol_to"] = ctx.point(ot["patrol_to"], f"{w}.patrol_to")
+        if motion == "patrol" and "patrol_to" not in kw:
+            raise ctx.fail(f"{w}.patrol_to", "missing (motion = 'patrol' needs the far end)")
+        if "speed" in ot:
+            kw["speed"] = ctx.number(ot["speed"], f"{w}.speed", nonneg=True)
+        for key in ("r_v", "l_o", "p_o"):
+            if key in ot:
+                kw[key] = ctx.number(ot[key], f"{w}.{key}", positive=True)
+        if "r_o" in ot:
+            kw["r_o"] = ctx.number(ot["r_o"], f"{w}.r_o", nonneg=True)
+        obstacles.append(Obstacle(**kw))
+    # ---- free robots
+    free = []
+    fl = data.get("free_robots", [])
+    if not isinstance(fl, list):
+        raise ctx.fail("free_robots", "expected an array of tables ([[free_robots]])")
+    for i, rt in enumerate(fl):
+        w = f"free_robots[{i}]"
+        ctx.table(rt, w, {f.name for f in fields(FreeRobot)})
+        if "position" not in rt:
+            raise ctx.fail(f"{w}.position", "missing")
+        kw = {"position": ctx.point(rt["position"], f"{w}.position")}
+        for key in ("heading_deg", "nominal_heading_deg"):
+            if key in rt:
+                kw[key] = ctx.number(rt[key], f"{w}.{key}")
+        if "speed" in rt:
+            kw["speed"] = ctx.number(rt["speed"], f"{w}.speed", nonneg=True)
+        free.append(FreeRobot(**kw))
+    # ---- option tables
+    sections = {}
+    for name, cls in (("controller", Controller), ("robot", Robot), ("potential", Potential),
+                      ("collision", Collision)):  # fmt: skip
+        obj = ctx.simple(cls, data.get(name, {}), name)
+        _check_positive(ctx, obj, name)
+        sections[name] = obj
+    if sections["robot"].theta[0] <= 0 or sections["robot"].theta[1] <= 0 or sections["robot"].theta[3] <= 0 \
+            or sections["robot"].theta[5] <= 0:  # fmt: skip
+        raise ctx.fail("robot.theta", "th1, th2, th4 and th6 must be > 0")
+    # ---- variants
+    variants = []
+    vl = data.get("variants", [])
+    if not isinstance(vl, list):
+        raise ctx.fail("variants", "expected an array of tables ([[variants]])")
+    for i, vt in enumerate(vl):
+        w = f"variants[{i}]"
+        ctx.table(vt, w, {f.name for f in fields(Variant)})
+        if "name" not in vt:
+            raise ctx.fail(f"{w}.name", "missing")
+        kw = {"name": ctx.string(vt["name"], f"{w}.name")}
+        if "obstacle_speed_scale" in vt:
+            kw["obstacle_speed_scale"] = ctx.number(vt["obstacle_speed_scale"], f"{w}.obstacle_speed_scale",
+                                                    nonneg=True)  # fmt: skip
+        if "use_dphidt" in vt:
+            kw["use_dphidt"] = ctx.boolean(vt["use_dphidt"], f"{w}.use_dphidt")
+        variants.append(Variant(**kw))
+    horizon = ctx.number(data.get("horizon_s", 50.0), "horizon_s", positive=True)
+    dt = ctx.number(data.get("dt", 0.1), "dt", positive=True)
+    return Scenario(
+        formation=formation,
+        name=ctx.string(data.get("name", Path(source).stem), "name"),
+        description=ctx.string(data.get("description", ""), "description"),
+        horizon_s=horizon, dt=dt, trajectory=trajectory, obstacles=tuple(obstacles), free_robots=tuple(free),
+        variants=tuple(variants), source=source, **sections,
+    )  # fmt: skip
+
+
+def default_shape(n: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Default shape reference ``(rho_2..rho_N, beta_3..beta_N in deg)`` for N robots [choice].
+
+    Every ``rho_k = 1.2 m``; robots 2..N lie on a fan around robot 1 of total opening ``60 + 20 (N - 3)``
+    deg in equal steps. N = 3 is the paper's triangle (``beta_3 = 60 deg``); N = 6 has neighbours 0.62 m
+    apart, clear of the 0.4 m robot-robot collision distance.
+    """
+    if n < 3:
+        raise ValueError(f"a formation needs N >= 3 robots, got {n}")
+    opening = 60.0 + 20.0 * (n - 3)
+    betas = tuple(opening * (k - 2) / (n - 2) for k in range(3, n + 1))
+    return (1.2,) * (n - 1), betas
+
+
+def load(name_or_path: str | os.PathLike) -> Scenario:
+    """Load a scenario by name (``envs/NAME.toml``) or path; errors name the file and the field."""
+    p = Path(name_or_path)
+    if not p.suffix:
+        cand = envs_dir() / f"{p}.toml"
+        if cand.exists():
+            p = cand
+    if not p.exists():
+        raise ScenarioError(f"{name_or_path}: no such scenario file (looked in {envs_dir()})")
+    try:
+        with open(p, "rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p}: invalid TOML: {exc}") from exc
+    return scenario_from_dict(data, source=str(p))
+
+
