@@ -11,7 +11,14 @@ __version__ = "0.1.0"
 from .core import Batch, Evaluation, Log, State, advance, batch_from_scenarios, evaluate, rollout
 from .scenario import Scenario, ScenarioError, load
 
+try:  # the gymnasium front end is a core dependency; registering must never break a physics-only import
+    from .registration import ENV_ID, register_envs
+
+    register_envs()
+except ImportError:  # pragma: no cover
+    ENV_ID = "NullSpaceFormation-v0"
+
 __all__ = [
-    "Batch", "Evaluation", "Log", "Scenario", "ScenarioError", "State",
+    "ENV_ID", "Batch", "Evaluation", "Log", "Scenario", "ScenarioError", "State",
     "advance", "batch_from_scenarios", "evaluate", "load", "rollout",
 ]  # fmt: skip

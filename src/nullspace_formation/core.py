@@ -159,6 +159,11 @@ class Evaluation:
     def take(self, idx) -> Evaluation:
         return Evaluation(*(getattr(self, f.name)[idx] for f in fields(self)))
 
+    def assign(self, idx, other: Evaluation) -> None:
+        """Overwrite environments ``idx`` in place with ``other``."""
+        for f in fields(self):
+            getattr(self, f.name)[idx] = getattr(other, f.name)
+
 
 # --------------------------------------------------------------------------------------------------------
 # compiled kernels
@@ -271,9 +276,9 @@ def _advance_range(lo, hi, k, pos, psi, vel, u_cmd, cfg, o_k, o_pos, o_psi, o_ve
 
 @njit(cache=True, parallel=True)
 def _eval_par(k, pos, psi, vel, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par,
-              free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll):  # fmt: skip
+              free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll,
+              nchunk):  # fmt: skip
     bsz = pos.shape[0]
-    nchunk = min(bsz, 8 * get_num_threads())
     for c in prange(nchunk):
         _eval_range(
             c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, n, cfg, qfd, theta_d, traj_kind,
@@ -283,9 +288,8 @@ def _eval_par(k, pos, psi, vel, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, 
 
 
 @njit(cache=True, parallel=True)
-def _advance_par(k, pos, psi, vel, u_cmd, cfg, o_k, o_pos, o_psi, o_vel):
+def _advance_par(k, pos, psi, vel, u_cmd, cfg, o_k, o_pos, o_psi, o_vel, nchunk):
     bsz = pos.shape[0]
-    nchunk = min(bsz, 8 * get_num_threads())
     for c in prange(nchunk):
         _advance_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, u_cmd, cfg, o_k, o_pos,
                        o_psi, o_vel)  # fmt: skip
@@ -294,6 +298,11 @@ def _advance_par(k, pos, psi, vel, u_cmd, cfg, o_k, o_pos, o_psi, o_vel):
 # --------------------------------------------------------------------------------------------------------
 # python API
 # --------------------------------------------------------------------------------------------------------
+def n_chunks(bsz: int) -> int:
+    """Chunks of environments a parallel kernel splits a batch into (a few per thread, for balance)."""
+    return max(1, min(bsz, 8 * get_num_threads()))
+
+
 def _batch_args(batch: Batch) -> tuple:
     return (
         batch.n, batch.cfg, batch.qfd, batch.theta_d, batch.traj_kind, batch.traj_par, batch.wps, batch.nwp,
@@ -308,7 +317,7 @@ def evaluate(state: State, batch: Batch, out: Evaluation | None = None) -> Evalu
     args = (state.k, state.pos, state.psi, state.vel, *_batch_args(batch), ev.u_base, ev.qf_err, ev.qp_err,
             ev.phi, ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel, ev.clearance, ev.collision)  # fmt: skip
     if batch.size >= PARALLEL_MIN_BATCH:
-        _eval_par(*args)
+        _eval_par(*args, n_chunks(batch.size))
     else:
         _eval_range(0, batch.size, *args)
     return ev
@@ -327,7 +336,7 @@ def advance(state: State, inputs: np.ndarray, batch: Batch, out: State | None = 
                 np.empty_like(state.vel)) if out is None else out  # fmt: skip
     args = (state.k, state.pos, state.psi, state.vel, inputs, batch.cfg, nxt.k, nxt.pos, nxt.psi, nxt.vel)
     if batch.size >= PARALLEL_MIN_BATCH:
-        _advance_par(*args)
+        _advance_par(*args, n_chunks(batch.size))
     else:
         _advance_range(0, batch.size, *args)
     return nxt

@@ -300,3 +300,56 @@ def damped_pinv(j: np.ndarray, lam: float = 1e-6) -> np.ndarray:
     out = np.empty((j.shape[0], j.shape[2], j.shape[1]))
     _pinv_batch(j, float(lam), out)
     return out
+
+
+# --------------------------------------------------------------------------------------------------------
+# the inverse map: where the robots stand for a given shape and posture (start poses, the rendered ghost)
+# --------------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def formation_slots_1(qfd: np.ndarray, n: int, cx: float, cy: float, theta: float, out: np.ndarray) -> None:
+    """Positions ``out`` (n, 2) whose shape is ``qfd`` and whose posture is ``(cx, cy, theta)``.
+
+    Robot 1 at the origin, ``v_2`` along +x, ``v_k`` at ``-beta_k`` from it; then the formation is turned
+    counter-clockwise by ``theta_0 - theta`` (``theta = atan2(dx, dy)`` decreases as the formation turns
+    counter-clockwise) and moved so that its centroid is ``(cx, cy)``.
+    """
+    out[0, 0] = 0.0
+    out[0, 1] = 0.0
+    out[1, 0] = qfd[0]
+    out[1, 1] = 0.0
+    for k in range(2, n):
+        ang = -qfd[n - 1 + k - 2]
+        out[k, 0] = qfd[k - 1] * math.cos(ang)
+        out[k, 1] = qfd[k - 1] * math.sin(ang)
+    mx = 0.0
+    my = 0.0
+    for k in range(n):
+        mx += out[k, 0]
+        my += out[k, 1]
+    mx /= n
+    my /= n
+    th0 = math.atan2(-mx, -my)
+    rot = th0 - theta
+    c = math.cos(rot)
+    s = math.sin(rot)
+    for k in range(n):
+        x = out[k, 0] - mx
+        y = out[k, 1] - my
+        out[k, 0] = cx + c * x - s * y
+        out[k, 1] = cy + s * x + c * y
+
+
+@njit(cache=True)
+def _slots_batch(qfd, n, post, out):
+    for b in range(qfd.shape[0]):
+        formation_slots_1(qfd[b], n, post[b, 0], post[b, 1], post[b, 2], out[b])
+
+
+def formation_slots(qfd: np.ndarray, posture: np.ndarray) -> np.ndarray:
+    """Robot positions for shapes ``qfd`` (B, 2N-3) and postures ``[x_c, y_c, theta]`` (B, 3) -> (B, N, 2)."""
+    qfd = np.ascontiguousarray(qfd, dtype=np.float64)
+    posture = np.ascontiguousarray(posture, dtype=np.float64)
+    n = (qfd.shape[1] + 3) // 2
+    out = np.empty((qfd.shape[0], n, 2))
+    _slots_batch(qfd, n, posture, out)
+    return out

@@ -1,0 +1,197 @@
+"""``NullSpaceFormation-v0``: the gymnasium environment (a thin front end over the batched core)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+
+from .task import FormationTask
+
+
+class NullSpaceFormationEnv(gym.Env):
+    r"""
+    ## Description
+
+    A formation of N unicycle robots (N = 3 by default, 3-6 supported) keeps its shape and follows a
+    reference trajectory among static and moving obstacles. The analytical baseline is the null-space
+    controller of Leica et al. (primary task: shape and obstacle avoidance through a fictitious potential
+    and its time derivative; secondary task, in the null space of the shape Jacobian: posture and trajectory
+    tracking). In the default ``residual`` action mode a zero action *is* that controller, bit for bit, and
+    a policy learns a correction on top of it. Equations and conventions: ``DESIGN.md`` and the project's
+    ``docs/reproduction.md``.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2N,), float32)``: ``(a_u, a_omega)`` per robot, robot 1 first.
+
+    - ``action_mode="residual"`` (default): ``U_i = U_c,i + a_i * residual_scale * (u_max, omega_max)``.
+    - ``action_mode="direct"``: ``U_i = a_i * (u_max, omega_max)``.
+
+    ``u_max = 0.75 m/s``, ``omega_max = 1.75 rad/s`` unless the scenario's ``[robot]`` table says otherwise.
+    A finite action outside the box is clipped to it; an action of the wrong shape raises ``ValueError``
+    naming the expected shape; a NaN or inf raises ``ValueError`` naming its index. The actuator limits
+    (when the scenario turns them on) clip ``U`` after this. Robots outside the formation (the paper's
+    Experiment 2) are not controlled by the action; they run their own avoidance.
+
+    ## Observation Space
+
+    ``Box(-100, 100, (D,), float32)`` with ``D = (2N - 3) + 5 + 9N + 5K`` (55 for N = 3, K = 4); every entry
+    is scaled to O(1) and clipped to +-100, so it is always finite. ``m = 2N - 3``.
+
+    | index                | observation                                                   | unit       | scale   |
+    |----------------------|---------------------------------------------------------------|------------|---------|
+    | 0 .. N-2             | shape errors ``rho~_2 .. rho~_N`` (``q_fd - q_f``)            | m          | 1       |
+    | N-1 .. m-1           | shape errors ``beta~_3 .. beta~_N``                           | rad        | pi      |
+    | m, m+1               | posture errors ``x~_c, y~_c``                                 | m          | 2       |
+    | m+2                  | posture error ``theta~``                                      | rad        | pi      |
+    | m+3, m+4             | reference velocity ``dx_d, dy_d``                             | m/s        | 0.5     |
+    | m+5+9i + 0, 1        | robot i's position relative to the formation centroid        | m          | 2       |
+    | m+5+9i + 2, 3        | ``cos psi_i``, ``sin psi_i``                                  | -          | 1       |
+    | m+5+9i + 4, 5        | robot i's velocity ``(u, omega)`` over the last step          | m/s, rad/s | u_max, omega_max |
+    | m+5+9i + 6, 7        | baseline command ``(u_c, omega_c)`` of robot i                | m/s, rad/s | u_max, omega_max |
+    | m+5+9i + 8           | robot i's potential ``phi_i``                                 | -          | 1       |
+    | m+5+9N+5j + 0        | 1 if obstacle slot j is filled, else 0                        | -          | 1       |
+    | m+5+9N+5j + 1, 2     | obstacle j's position relative to the formation centroid      | m          | 2       |
+    | m+5+9N+5j + 3, 4     | obstacle j's velocity                                         | m/s        | 1       |
+
+    The K slots (``n_nearest_obstacles``, default 4) hold the obstacles and free robots nearest the
+    centroid, nearest first, zero-padded.
+
+    ## Rewards
+
+    Per step, with the errors at the new state and the commands ``U`` applied:
+
+    ``r = -(w_shape * |q~_f|^2 + w_posture * (x~_c^2 + y~_c^2 + theta~^2)
+    + w_effort * mean_i((u_i/u_max)^2 + (omega_i/omega_max)^2) + w_collision * [collision])``
+
+    with defaults ``w_shape = 1``, ``w_posture = 1``, ``w_effort = 0.01``, ``w_collision = 10`` (distances
+    in m, angles in rad). ``info["reward_terms"]`` holds the four weighted terms (their sum is the reward).
+
+    ## Starting State
+
+    With the default family (``envs/random.toml``): a reference trajectory (sinusoid, line, circle,
+    lemniscate or waypoints) with random size, frequency and speed (0.2-0.4 m/s), the robots scattered up to
+    0.3 m around the desired formation at the reference start, headings within +-60 deg of the reference
+    direction, and 0-4 obstacles near the path, half of them moving at 0.1-0.6 m/s. A fixed scenario (for
+    example ``scenario="paper_exp1"``) starts every episode identically.
+
+    ## Episode End
+
+    - Termination: a collision (a robot's control point closer than 0.35 m to an obstacle centre, or two
+      robots closer than 0.4 m), when ``terminate_on_collision`` (default True).
+    - Truncation: the scenario's horizon (500 steps of 0.1 s for the default family); the registered
+      ``max_episode_steps`` is the default family's horizon.
+
+    ## Info
+
+    At reset and at every step: ``time`` (s), ``positions`` (N, 2), ``headings`` (N,),
+    ``obstacle_positions`` (O, 2), ``obstacle_velocities`` (O, 2), ``obstacle_active`` (O,) (O obstacle slots;
+    empty slots are False), ``baseline_action`` (2N,) the analytical controller's command
+    ``(u_1, omega_1, ...)`` in m/s and rad/s, ``shape_error`` (2N-3,), ``posture_error`` (3,), ``phi`` (N,)
+    each robot's potential, ``clearance`` (m, smallest distance minus its collision threshold),
+    ``collision`` (bool), ``reward_terms`` (dict), and ``free_robot_positions`` (M, 2) when the scenario
+    has free robots.
+
+    ## Arguments
+
+    ```python
+    import gymnasium as gym, nullspace_formation
+    env = gym.make("NullSpaceFormation-v0", scenario=None, action_mode="residual", residual_scale=0.3,
+                   n_robots=None, w_shape=1.0, w_posture=1.0, w_effort=0.01, w_collision=10.0,
+                   terminate_on_collision=True, n_nearest_obstacles=4, render_mode=None)
+    ```
+
+    - ``scenario``: a name under ``envs/`` (``"random"``, ``"paper_exp1"``, ...), a path to a TOML file, or
+      a :class:`~nullspace_formation.scenario.Scenario` / :class:`~nullspace_formation.family.Family`.
+    - ``n_robots``: N for a family (3-6); a fixed scenario has its own N.
+    - ``render_mode``: ``"rgb_array"`` (uint8 H x W x 3) or ``"human"`` (a matplotlib window).
+
+    ## Version History
+
+    - v0: initial version (core: DESIGN §1-§6; interface: DESIGN §7).
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(self, scenario: Any = None, render_mode: str | None = None, **kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.task = FormationTask(1, scenario, **kwargs)
+        self.render_mode = render_mode
+        self.observation_space = self.task.single_observation_space()
+        self.action_space = self.task.single_action_space()
+        self.metadata = dict(self.metadata, render_fps=round(1.0 / self.task.dt))
+        self._renderer = None
+        self._viewer = None
+        self._closed = False
+        self._needs_reset = True
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if self._closed:
+            raise RuntimeError("NullSpaceFormationEnv: reset() called on a closed environment")
+        super().reset(seed=seed)
+        self.task.reset_envs(np.zeros(1, dtype=np.int64), [self.np_random])
+        self._needs_reset = False
+        if self.render_mode == "human":
+            self.render()
+        return self.task.obs[0].copy(), self._info()
+
+    def step(self, action: Any):
+        if self._closed:
+            raise RuntimeError("NullSpaceFormationEnv: step() called on a closed environment")
+        if self._needs_reset:
+            raise RuntimeError("NullSpaceFormationEnv: call reset() before step()")
+        a = np.asarray(action)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        t = self.task
+        t.step(a[None])
+        terminated = bool(t.terminated[0])
+        truncated = bool(t.truncated[0])
+        self._needs_reset = terminated or truncated
+        if self.render_mode == "human":
+            self.render()
+        return t.obs[0].copy(), float(t.reward[0]), terminated, truncated, self._info()
+
+    def _info(self) -> dict[str, Any]:
+        return self.task.infos(0)
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'.")
+            return None
+        from .render import FrameRenderer, HumanViewer
+
+        if self._renderer is None:
+            self._renderer = FrameRenderer()
+        frame = self._renderer.frame(self.task, 0)
+        if self.render_mode == "human":
+            if self._viewer is None:
+                self._viewer = HumanViewer(self.metadata["render_fps"])
+            self._viewer.show(frame)
+            return None
+        return frame
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+        self._renderer = None
+        self._closed = True
+
+
+def seeded_generators(seed: int | list[int | None] | None, num_envs: int) -> list[np.random.Generator]:
+    """Generators of ``num_envs`` sub-environments as gymnasium seeds them: ``seed + i`` for an int,
+    one seed each for a list, fresh entropy for None."""
+    if seed is None:
+        seeds: list[int | None] = [None] * num_envs
+    elif isinstance(seed, (int, np.integer)):
+        seeds = [int(seed) + i for i in range(num_envs)]
+    else:
+        seeds = list(seed)
+        if len(seeds) != num_envs:
+            raise ValueError(f"seed list must have {num_envs} entries, got {len(seeds)}")
+    return [seeding.np_random(s)[0] for s in seeds]

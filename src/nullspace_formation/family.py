@@ -1,0 +1,399 @@
+"""Randomised scenario families (``kind = "family"`` TOML files such as ``envs/random.toml``).
+
+A family draws, for every episode, a reference trajectory from the core's kinds with randomised size,
+frequency and speed, start poses scattered around the desired formation at the reference start, and a
+number of static and moving obstacles placed near the reference path. Every draw of one environment comes
+from a fixed-length vector of uniforms of that environment's own generator (:data:`N_UNIFORMS` per episode),
+and the mapping from uniforms to the scenario is a compiled per-environment kernel, so a vector env's
+sub-environment seeded ``s`` samples exactly what a single env seeded ``s`` samples.
+
+.. code-block:: toml
+
+    kind = "family"
+    name = "random"
+    horizon_s = 50.0
+    dt = 0.1
+    n_robots = 3
+    [start]       # scatter_m, heading_spread_deg
+    [reference]   # kinds, speed, amplitude, wavelength, radius, lemniscate_size, segment, turn_deg, theta_deg
+    [obstacles]   # count, moving_probability, speed, lateral_offset_m, encounter_time_s, min_start_distance_m
+    [controller] [robot] [potential] [collision]   # as in scenario files
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from .core import Batch, State, batch_from_scenarios
+from .geometry import formation_slots_1, wrap_angle
+from .scenario import (
+    Collision,
+    Controller,
+    Formation,
+    Potential,
+    Robot,
+    Scenario,
+    ScenarioError,
+    _check_positive,
+    _Ctx,
+    default_shape,
+    envs_dir,
+    scenario_from_dict,
+    tomllib,
+)
+from .trajectory import OBS_LINEAR, OBS_OFF, OBS_STATIC, TRAJ_KINDS, reference_1
+
+#: Uniform draws per episode and environment (fixed, whatever is drawn).
+N_UNIFORMS = 96
+#: Waypoints of a ``waypoints`` reference drawn by a family.
+FAMILY_WAYPOINTS = 5
+MAX_ROBOTS = 8
+MAX_FAMILY_OBSTACLES = 8
+
+
+@dataclass(frozen=True)
+class StartRanges:
+    scatter_m: float = 0.3
+    heading_spread_deg: float = 60.0
+
+
+@dataclass(frozen=True)
+class ReferenceRanges:
+    kinds: tuple[str, ...] = ("sinusoid", "line", "circle", "lemniscate", "waypoints")
+    speed: tuple[float, float] = (0.2, 0.4)
+    amplitude: tuple[float, float] = (0.5, 1.5)
+    wavelength: tuple[float, float] = (6.0, 16.0)
+    radius: tuple[float, float] = (4.0, 8.0)
+    lemniscate_size: tuple[float, float] = (4.0, 8.0)
+    segment: tuple[float, float] = (3.0, 6.0)
+    turn_deg: tuple[float, float] = (-60.0, 60.0)
+    theta_deg: tuple[float, float] = (-30.0, 30.0)
+
+
+@dataclass(frozen=True)
+class ObstacleRanges:
+    count: tuple[float, float] = (0, 4)
+    moving_probability: float = 0.5
+    speed: tuple[float, float] = (0.1, 0.6)
+    lateral_offset_m: tuple[float, float] = (-1.0, 1.0)
+    encounter_time_s: tuple[float, float] = (12.0, 45.0)
+    min_start_distance_m: float = 2.5
+
+
+@dataclass(frozen=True)
+class Family:
+    """A randomised family of scenarios; see the module docstring for the file format."""
+
+    name: str = "random"
+    description: str = ""
+    horizon_s: float = 50.0
+    dt: float = 0.1
+    n_robots: int = 3
+    start: StartRanges = field(default_factory=StartRanges)
+    reference: ReferenceRanges = field(default_factory=ReferenceRanges)
+    obstacles: ObstacleRanges = field(default_factory=ObstacleRanges)
+    controller: Controller = field(default_factory=Controller)
+    robot: Robot = field(default_factory=Robot)
+    potential: Potential = field(default_factory=Potential)
+    collision: Collision = field(default_factory=Collision)
+    source: str = "<memory>"
+
+    @property
+    def n_obstacle_slots(self) -> int:
+        return int(self.obstacles.count[1])
+
+    @property
+    def horizon_steps(self) -> int:
+        return int(round(self.horizon_s / self.dt))
+
+    def with_robots(self, n: int) -> Family:
+        from dataclasses import replace
+
+        if not 3 <= n <= MAX_ROBOTS:
+            raise ValueError(f"n_robots must be in [3, {MAX_ROBOTS}], got {n}")
+        return replace(self, n_robots=n)
+
+    def base_scenario(self) -> Scenario:
+        """A scenario with this family's options (the per-episode draws are filled in by :func:`sample`)."""
+        n = self.n_robots
+        rho, beta = default_shape(n)
+        slots = np.zeros((n, 2))
+        return Scenario(
+            formation=Formation(tuple(map(tuple, slots)), (0.0,) * n, rho, beta, 0.0),
+            name=self.name, description=self.description, horizon_s=self.horizon_s, dt=self.dt,
+            controller=self.controller, robot=self.robot, potential=self.potential, collision=self.collision,
+            source=self.source,
+        )  # fmt: skip
+
+    def params(self) -> np.ndarray:
+        """The ranges as the flat float array the sampling kernel reads."""
+        r, o, s = self.reference, self.obstacles, self.start
+        kinds = np.zeros(5)
+        for k in r.kinds:
+            kinds[TRAJ_KINDS[k]] = 1.0
+        return np.array(
+            [*kinds, *r.speed, *r.amplitude, *r.wavelength, *r.radius, *r.lemniscate_size, *r.segment,
+             *np.radians(r.turn_deg), *np.radians(r.theta_deg), *o.count, o.moving_probability, *o.speed,
+             *o.lateral_offset_m, *o.encounter_time_s, o.min_start_distance_m, s.scatter_m,
+             math.radians(s.heading_spread_deg)], dtype=np.float64,
+        )  # fmt: skip
+
+    def empty_batch(self, num_envs: int) -> tuple[Batch, State]:
+        """A batch of ``num_envs`` environments with this family's options and unfilled episodes."""
+        base = self.base_scenario()
+        return batch_from_scenarios([base] * num_envs, n_obstacles=self.n_obstacle_slots,
+                                    n_waypoints=FAMILY_WAYPOINTS)  # fmt: skip
+
+
+# indices into Family.params()
+_P_KINDS, _P_SPEED, _P_AMP, _P_WAVE, _P_RAD, _P_LEM, _P_SEG, _P_TURN, _P_THETA = 0, 5, 7, 9, 11, 13, 15, 17, 19
+_P_COUNT, _P_MOVP, _P_OSPEED, _P_LAT, _P_TENC, _P_MINSTART, _P_SCATTER, _P_HSPREAD = 21, 23, 24, 26, 28, 30, 31, 32
+
+
+@njit(cache=True, inline="always")
+def _lerp(rng2, u):
+    return rng2[0] + (rng2[1] - rng2[0]) * u
+
+
+@njit(cache=True)
+def _sample_kernel(idx, u, fp, n, horizon_s, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par,
+                   k, pos, psi, vel):  # fmt: skip
+    """Fill environments ``idx`` of the batch arrays from their uniforms ``u`` (len(idx), N_UNIFORMS)."""
+    slots = np.empty((n, 2))
+    n_obs = obs_kind.shape[1]
+    for row in range(idx.shape[0]):
+        b = idx[row]
+        uu = u[row]
+        # ---- reference kind among the allowed ones
+        n_allowed = 0
+        for j in range(5):
+            if fp[_P_KINDS + j] > 0.5:
+                n_allowed += 1
+        pick = min(int(uu[0] * n_allowed), n_allowed - 1)
+        kind = 0
+        for j in range(5):
+            if fp[_P_KINDS + j] > 0.5:
+                if pick == 0:
+                    kind = j
+                    break
+                pick -= 1
+        speed = _lerp(fp[_P_SPEED : _P_SPEED + 2], uu[1])
+        phase = 2.0 * math.pi * uu[2]
+        traj_kind[b] = kind
+        traj_par[b, :] = 0.0
+        nwp[b] = 0
+        wps[b, :, :] = 0.0
+        if kind == 0:  # sinusoid along +x, reference start at the origin's x
+            amp = _lerp(fp[_P_AMP : _P_AMP + 2], uu[3])
+            om = 2.0 * math.pi / _lerp(fp[_P_WAVE : _P_WAVE + 2], uu[4])
+            traj_par[b, 0] = 0.0
+            traj_par[b, 1] = 0.0
+            traj_par[b, 2] = speed
+            traj_par[b, 3] = amp
+            traj_par[b, 4] = om
+            traj_par[b, 5] = phase
+        elif kind == 1:  # line in a random direction
+            traj_par[b, 2] = speed * math.cos(phase)
+            traj_par[b, 3] = speed * math.sin(phase)
+        elif kind == 2:  # circle through the origin, either sense
+            rad = _lerp(fp[_P_RAD : _P_RAD + 2], uu[3])
+            om = speed / rad * (1.0 if uu[4] < 0.5 else -1.0)
+            traj_par[b, 0] = -rad * math.cos(phase)
+            traj_par[b, 1] = -rad * math.sin(phase)
+            traj_par[b, 2] = rad
+            traj_par[b, 3] = om
+            traj_par[b, 4] = phase
+        elif kind == 3:  # Gerono lemniscate through the origin, peak speed = speed
+            amp = _lerp(fp[_P_LEM : _P_LEM + 2], uu[3])
+            om = speed / (amp * math.sqrt(2.0))
+            traj_par[b, 0] = -amp * math.sin(phase)
+            traj_par[b, 1] = -0.5 * amp * math.sin(2.0 * phase)
+            traj_par[b, 2] = amp
+            traj_par[b, 3] = om
+            traj_par[b, 4] = phase
+        else:  # waypoints: a random walk from the origin
+            traj_par[b, 0] = speed
+            traj_par[b, 1] = 0.0
+            nw = wps.shape[1]
+            h = phase
+            wps[b, 0, 0] = 0.0
+            wps[b, 0, 1] = 0.0
+            for j in range(1, nw):
+                if j > 1:
+                    h += _lerp(fp[_P_TURN : _P_TURN + 2], uu[3 + j])
+                seg = _lerp(fp[_P_SEG : _P_SEG + 2], uu[3 + nw + j])
+                wps[b, j, 0] = wps[b, j - 1, 0] + seg * math.cos(h)
+                wps[b, j, 1] = wps[b, j - 1, 1] + seg * math.sin(h)
+            nwp[b] = nw
+        th = _lerp(fp[_P_THETA : _P_THETA + 2], uu[15])
+        theta_d[b] = th
+        # ---- start: the desired formation at the reference start, scattered
+        x0, y0, dx0, dy0 = reference_1(traj_kind[b], traj_par[b], wps[b], nwp[b], 0.0)
+        formation_slots_1(qfd[b], n, x0, y0, th, slots)
+        dmin = math.inf
+        for i in range(n):
+            for j in range(i + 1, n):
+                dmin = min(dmin, math.hypot(slots[i, 0] - slots[j, 0], slots[i, 1] - slots[j, 1]))
+        scatter = min(fp[_P_SCATTER], max(0.0, 0.5 * (dmin - 0.45)))
+        head = math.atan2(dy0, dx0) if dx0 * dx0 + dy0 * dy0 > 0.0 else 0.0
+        for i in range(n):
+            r = scatter * math.sqrt(uu[16 + 3 * i])
+            a = 2.0 * math.pi * uu[17 + 3 * i]
+            pos[b, i, 0] = slots[i, 0] + r * math.cos(a)
+            pos[b, i, 1] = slots[i, 1] + r * math.sin(a)
+            psi[b, i] = wrap_angle(head + fp[_P_HSPREAD] * (2.0 * uu[18 + 3 * i] - 1.0))
+            vel[b, i, 0] = 0.0
+            vel[b, i, 1] = 0.0
+        k[b] = 0
+        # ---- obstacles near the path
+        lo = fp[_P_COUNT]
+        hi = fp[_P_COUNT + 1]
+        count = int(lo + math.floor((hi - lo + 1.0) * uu[40]))
+        count = min(count, int(hi), n_obs)
+        for o in range(n_obs):
+            base = 41 + 6 * o
+            obs_kind[b, o] = OBS_OFF
+            obs_par[b, o, :] = 0.0
+            obs_par[b, o, 5] = 1.0
+            obs_par[b, o, 6] = 0.35
+            obs_par[b, o, 7] = 0.35
+            obs_par[b, o, 8] = 0.1
+            if o >= count:
+                continue
+            tau = min(_lerp(fp[_P_TENC : _P_TENC + 2], uu[base]), horizon_s)
+            rx, ry, rdx, rdy = reference_1(traj_kind[b], traj_par[b], wps[b], nwp[b], tau)
+            nv = math.hypot(rdx, rdy)
+            if nv > 0.0:
+                nx_ = -rdy / nv
+                ny_ = rdx / nv
+            else:
+                nx_ = 0.0
+                ny_ = 1.0
+            lat = _lerp(fp[_P_LAT : _P_LAT + 2], uu[base + 1])
+            mx = rx + lat * nx_
+            my = ry + lat * ny_
+            if uu[base + 2] < fp[_P_MOVP]:
+                sp = _lerp(fp[_P_OSPEED : _P_OSPEED + 2], uu[base + 3])
+                ang = 2.0 * math.pi * uu[base + 4]
+                vx = sp * math.cos(ang)
+                vy = sp * math.sin(ang)
+                sx = mx - vx * tau
+                sy = my - vy * tau
+                kind_o = OBS_LINEAR
+            else:
+                vx = 0.0
+                vy = 0.0
+                sx = mx
+                sy = my
+                kind_o = OBS_STATIC
+            if math.hypot(sx - x0, sy - y0) < fp[_P_MINSTART]:
+                continue  # would start on the formation: this slot stays empty
+            obs_kind[b, o] = kind_o
+            obs_par[b, o, 0] = sx
+            obs_par[b, o, 1] = sy
+            obs_par[b, o, 2] = vx
+            obs_par[b, o, 3] = vy
+
+
+def sample(family: Family, batch: Batch, state: State, idx: np.ndarray, uniforms: np.ndarray) -> None:
+    """Draw new episodes for environments ``idx`` of ``batch``/``state`` in place from ``uniforms``
+    (len(idx), N_UNIFORMS) in [0, 1)."""
+    idx = np.ascontiguousarray(idx, dtype=np.int64)
+    uniforms = np.ascontiguousarray(uniforms, dtype=np.float64)
+    if uniforms.shape != (idx.shape[0], N_UNIFORMS):
+        raise ValueError(f"uniforms must have shape ({idx.shape[0]}, {N_UNIFORMS}), got {uniforms.shape}")
+    _sample_kernel(
+        idx, uniforms, family.params(), batch.n, float(family.horizon_s), batch.qfd, batch.theta_d, batch.traj_kind,
+        batch.traj_par, batch.wps, batch.nwp, batch.obs_kind, batch.obs_par, state.k, state.pos, state.psi,
+        state.vel,
+    )  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------------------
+# TOML
+# --------------------------------------------------------------------------------------------------------
+def family_from_dict(data: dict, source: str = "<memory>") -> Family:
+    """Validate a parsed family TOML document."""
+    ctx = _Ctx(source)
+    top = {"kind", "name", "description", "horizon_s", "dt", "n_robots", "start", "reference", "obstacles",
+           "controller", "robot", "potential", "collision"}  # fmt: skip
+    ctx.table(data, "", top)
+    if data.get("kind") != "family":
+        raise ctx.fail("kind", f"expected 'family', got {data.get('kind')!r}")
+    n = ctx.number(data.get("n_robots", 3), "n_robots")
+    if n != int(n) or not 3 <= n <= MAX_ROBOTS:
+        raise ctx.fail("n_robots", f"must be an integer in [3, {MAX_ROBOTS}], got {data.get('n_robots')!r}")
+
+    def ranges(cls, name):
+        tab = ctx.table(data.get(name, {}), name, {f.name for f in fields(cls)})
+        kw = {}
+        for f in fields(cls):
+            if f.name not in tab:
+                continue
+            w = f"{name}.{f.name}"
+            if f.name == "kinds":
+                v = tab[f.name]
+                if not isinstance(v, list) or not v:
+                    raise ctx.fail(w, f"expected a non-empty list of {sorted(TRAJ_KINDS)}, got {v!r}")
+                kw[f.name] = tuple(ctx.string(x, f"{w}[{i}]", tuple(TRAJ_KINDS)) for i, x in enumerate(v))
+            elif isinstance(f.default, tuple):
+                lo, hi = ctx.numbers(tab[f.name], w, length=2)
+                if lo > hi:
+                    raise ctx.fail(w, f"expected [low, high] with low <= high, got {[lo, hi]}")
+                kw[f.name] = (lo, hi)
+            else:
+                kw[f.name] = ctx.number(tab[f.name], w, nonneg=True)
+        return cls(**kw)
+
+    start = ranges(StartRanges, "start")
+    reference = ranges(ReferenceRanges, "reference")
+    obstacles = ranges(ObstacleRanges, "obstacles")
+    c0, c1 = obstacles.count
+    if c0 < 0 or c0 != int(c0) or c1 != int(c1) or c1 > MAX_FAMILY_OBSTACLES:
+        raise ctx.fail("obstacles.count", f"expected integers 0 <= low <= high <= {MAX_FAMILY_OBSTACLES}")
+    if not 0.0 <= obstacles.moving_probability <= 1.0:
+        raise ctx.fail("obstacles.moving_probability", "must be in [0, 1]")
+    if reference.speed[0] <= 0 or reference.radius[0] <= 0 or reference.wavelength[0] <= 0 \
+            or reference.lemniscate_size[0] <= 0:  # fmt: skip
+        raise ctx.fail("reference", "speed, radius, wavelength and lemniscate_size must be > 0")
+    sections = {}
+    for name, cls in (("controller", Controller), ("robot", Robot), ("potential", Potential),
+                      ("collision", Collision)):  # fmt: skip
+        obj = ctx.simple(cls, data.get(name, {}), name)
+        _check_positive(ctx, obj, name)
+        sections[name] = obj
+    return Family(
+        name=ctx.string(data.get("name", Path(source).stem), "name"),
+        description=ctx.string(data.get("description", ""), "description"),
+        horizon_s=ctx.number(data.get("horizon_s", 50.0), "horizon_s", positive=True),
+        dt=ctx.number(data.get("dt", 0.1), "dt", positive=True), n_robots=int(n), start=start,
+        reference=reference, obstacles=obstacles, source=source, **sections,
+    )  # fmt: skip
+
+
+def load_any(name_or_path) -> Scenario | Family:
+    """Load a scenario or a family by name (under ``envs/``) or path; families have ``kind = "family"``."""
+    if isinstance(name_or_path, (Scenario, Family)):
+        return name_or_path
+    p = Path(name_or_path)
+    if not p.suffix:
+        cand = envs_dir() / f"{p}.toml"
+        if cand.exists():
+            p = cand
+    if not p.exists():
+        raise ScenarioError(f"{name_or_path}: no such scenario file (looked in {envs_dir()})")
+    try:
+        with open(p, "rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p}: invalid TOML: {exc}") from exc
+    if data.get("kind") == "family":
+        return family_from_dict(data, source=str(p))
+    if "kind" in data:
+        raise ScenarioError(f"{p}: kind: expected 'family' or no kind (a scenario), got {data['kind']!r}")
+    return scenario_from_dict(data, source=str(p))

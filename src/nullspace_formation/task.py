@@ -1,0 +1,244 @@
+"""The RL task over B environments: episodes, actions, observations, rewards and episode ends.
+
+:class:`FormationTask` is the one implementation behind every front end: the gymnasium Env (B = 1), the
+native VectorEnv, the SB3 VecEnv adapter and the PettingZoo env. It owns a core :class:`~.core.Batch`, the
+:class:`~.core.State` and the :class:`~.core.Evaluation` at that state, and calls only core, family and
+observation functions; it never writes physics. Each environment draws its episodes from its own
+``numpy.random.Generator``, so environment ``i`` of a task behaves exactly as a task of one environment given
+the same generator.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from . import config as C
+from .core import Evaluation, State, advance, batch_from_scenarios, evaluate
+from .family import N_UNIFORMS, Family, load_any, sample
+from .observation import OBS_CLIP, REWARD_TERMS, obs_size, observe, reward
+from .scenario import Scenario
+
+ACTION_MODES = ("residual", "direct")
+
+
+class FormationTask:
+    """B environments of the formation task, stepped together by the batched core.
+
+    Args:
+        num_envs: B.
+        scenario: a name under ``envs/`` (scenario or family), a path, a :class:`Scenario` or a
+            :class:`Family`; default ``"random"`` (``envs/random.toml``).
+        action_mode: ``"residual"``: ``U = U_c + a * residual_scale * U_max`` (``a = 0`` is the analytical
+            controller, bit for bit); ``"direct"``: ``U = a * U_max``. ``U_max = (u_max, omega_max)`` of the
+            scenario's robot table. Actions are clipped to ``[-1, 1]``; the actuator limits, when on, clip
+            ``U`` in the core.
+        residual_scale: fraction of ``U_max`` that a residual of 1 adds.
+        n_robots: N for a family (3-6 in the registered env); for a fixed scenario it must match.
+        w_shape, w_posture, w_effort, w_collision: reward weights (see :mod:`.observation`).
+        terminate_on_collision: end the episode (terminated) at the first collision.
+        n_nearest_obstacles: K obstacle slots in the observation.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        scenario: str | Scenario | Family | None = None,
+        *,
+        action_mode: str = "residual",
+        residual_scale: float = 0.3,
+        n_robots: int | None = None,
+        w_shape: float = 1.0,
+        w_posture: float = 1.0,
+        w_effort: float = 0.01,
+        w_collision: float = 10.0,
+        terminate_on_collision: bool = True,
+        n_nearest_obstacles: int = 4,
+    ) -> None:
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        if not np.isfinite(residual_scale) or residual_scale < 0:
+            raise ValueError(f"residual_scale must be finite and >= 0, got {residual_scale}")
+        if int(n_nearest_obstacles) < 0:
+            raise ValueError(f"n_nearest_obstacles must be >= 0, got {n_nearest_obstacles}")
+        weights = np.array([w_shape, w_posture, w_effort, w_collision], dtype=np.float64)
+        if not np.all(np.isfinite(weights)):
+            raise ValueError(f"reward weights must be finite, got {weights.tolist()}")
+        self.num_envs = int(num_envs)
+        src = load_any("random" if scenario is None else scenario)
+        if isinstance(src, Family):
+            if n_robots is not None:
+                src = src.with_robots(int(n_robots))
+            self.family: Family | None = src
+            self.scenario: Scenario | None = None
+            self.batch, self.state = src.empty_batch(self.num_envs)
+            self._template = None
+        else:
+            if n_robots is not None and int(n_robots) != src.n:
+                raise ValueError(f"{src.source}: n_robots={n_robots} but the scenario has {src.n} robots")
+            self.family = None
+            self.scenario = src
+            self.batch, self.state = batch_from_scenarios([src] * self.num_envs)
+            self._template = self.state.take(slice(0, 1)).copy()
+        self.source = src
+        self.n = self.batch.n
+        self.action_mode = action_mode
+        self.u_max = self.batch.cfg[:, [C.U_MAX, C.W_MAX]].copy()  # (B, 2)
+        self.residual_scale = float(residual_scale)
+        self.weights = weights
+        self.terminate_on_collision = bool(terminate_on_collision)
+        self.k_obs = int(n_nearest_obstacles)
+        self.horizon = self.batch.horizon.copy()
+        self.dt = float(self.batch.cfg[0, C.DT])
+        self._next = self.state.copy()
+        self.ev = Evaluation.empty(self.batch)
+        self.elapsed = np.zeros(self.num_envs, dtype=np.int64)
+        self.obs = np.zeros((self.num_envs, obs_size(self.n, self.k_obs)), dtype=np.float32)
+        self.inputs = np.zeros((self.num_envs, self.batch.n_robots, 2))
+        self.reward = np.zeros(self.num_envs)
+        self.terms = np.zeros((self.num_envs, len(REWARD_TERMS)))
+        self.terminated = np.zeros(self.num_envs, dtype=bool)
+        self.truncated = np.zeros(self.num_envs, dtype=bool)
+
+    # ---------------------------------------------------------------------------------------------------
+    @property
+    def residual_scale(self) -> float:
+        return self._residual_scale
+
+    @residual_scale.setter
+    def residual_scale(self, value: float) -> None:
+        value = float(value)
+        if not np.isfinite(value) or value < 0:
+            raise ValueError(f"residual_scale must be finite and >= 0, got {value}")
+        self._residual_scale = value
+        self._scale = self.u_max * (value if self.action_mode == "residual" else 1.0)
+
+    @property
+    def observation_size(self) -> int:
+        return self.obs.shape[1]
+
+    @property
+    def action_size(self) -> int:
+        return 2 * self.n
+
+    def single_observation_space(self) -> spaces.Box:
+        return spaces.Box(-OBS_CLIP, OBS_CLIP, shape=(self.observation_size,), dtype=np.float32)
+
+    def single_action_space(self) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, shape=(self.action_size,), dtype=np.float32)
+
+    # ---------------------------------------------------------------------------------------------------
+    def reset_envs(self, idx: np.ndarray, rngs: list[np.random.Generator]) -> None:
+        """Start new episodes in environments ``idx``, each drawn from its generator in ``rngs``."""
+        idx = np.asarray(idx, dtype=np.int64)
+        if idx.size == 0:
+            return
+        if self.family is not None:
+            u = np.empty((idx.size, N_UNIFORMS))
+            for row, rng in enumerate(rngs):
+                u[row] = rng.random(N_UNIFORMS)
+            sample(self.family, self.batch, self.state, idx, u)
+        else:
+            for i in idx:
+                self.state.assign(slice(i, i + 1), self._template)
+        sub_state = self.state.take(idx)
+        sub_batch = self.batch.take(idx)
+        sub_ev = evaluate(sub_state, sub_batch)
+        self.ev.assign(idx, sub_ev)
+        self.obs[idx] = observe(sub_state, sub_ev, sub_batch, self.k_obs)
+        self.elapsed[idx] = 0
+        self.inputs[idx] = 0.0
+        self.reward[idx] = 0.0
+        self.terms[idx] = 0.0
+        self.terminated[idx] = False
+        self.truncated[idx] = False
+
+    def check_actions(self, actions: Any) -> np.ndarray:
+        """Validate ``actions`` (B, 2N): ValueError naming the expected shape, or the index of a NaN / inf;
+        finite values outside ``[-1, 1]`` are clipped."""
+        a = np.asarray(actions)
+        want = (self.num_envs, self.action_size)
+        if a.shape != want:
+            if a.size == self.num_envs * self.action_size and a.ndim == 1 and self.num_envs == 1:
+                a = a.reshape(want)
+            else:
+                raise ValueError(f"action must have shape {want if self.num_envs > 1 else (self.action_size,)}, "
+                                 f"got {a.shape}")  # fmt: skip
+        if a.dtype.kind not in "biuf":
+            raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
+        a = a.astype(np.float64)
+        if not np.isfinite(a).all():
+            first = tuple(int(v) for v in np.argwhere(~np.isfinite(a))[0])
+            where = first[1] if self.num_envs == 1 else first
+            raise ValueError(f"action has a non-finite value ({a[first]}) at index {where}")
+        np.clip(a, -1.0, 1.0, out=a)
+        return a
+
+    def commands(self, a: np.ndarray) -> np.ndarray:
+        """Every robot's command (B, R, 2) for validated actions ``a`` (B, 2N)."""
+        u = self.ev.u_base.copy()
+        a3 = a.reshape(self.num_envs, self.n, 2) * self._scale[:, None, :]
+        if self.action_mode == "residual":
+            u[:, : self.n] += a3
+        else:
+            u[:, : self.n] = a3
+        return u
+
+    def step(self, actions: Any) -> None:
+        """Step every environment (validated ``actions`` (B, 2N)); results in ``obs``, ``reward``,
+        ``terminated``, ``truncated``, ``terms``, ``ev``."""
+        a = self.check_actions(actions)
+        u = self.commands(a)
+        advance(self.state, u, self.batch, out=self._next)
+        self.state, self._next = self._next, self.state
+        evaluate(self.state, self.batch, out=self.ev)
+        observe(self.state, self.ev, self.batch, self.k_obs, out=self.obs)
+        self.reward, self.terms = reward(u, self.ev, self.batch, self.weights)
+        self.inputs = u
+        self.elapsed += 1
+        self.terminated = self.ev.collision & self.terminate_on_collision
+        self.truncated = (self.elapsed >= self.horizon) & ~self.terminated
+
+    # ---------------------------------------------------------------------------------------------------
+    def infos(self, i: int | None = None) -> dict[str, Any]:
+        """The true state and diagnostics (copies): batched over B, or of environment ``i`` alone."""
+        n = self.n
+        st, ev = self.state, self.ev
+        s = slice(None) if i is None else int(i)
+        ub = ev.u_base[s, :n]
+        out = {
+            "time": st.k[s] * self.dt,
+            "positions": st.pos[s, :n].copy(),
+            "headings": st.psi[s, :n].copy(),
+            "obstacle_positions": ev.obs_pos[s].copy(),
+            "obstacle_velocities": ev.obs_vel[s].copy(),
+            "obstacle_active": self.batch.obs_kind[s] != 0,
+            "baseline_action": ub.reshape(ub.shape[:-2] + (2 * n,)).copy(),
+            "shape_error": ev.qf_err[s].copy(),
+            "posture_error": ev.qp_err[s].copy(),
+            "phi": ev.phi[s, :n].copy(),
+            "clearance": ev.clearance[s].copy(),
+            "collision": ev.collision[s].copy(),
+            "reward_terms": {name: self.terms[s, j].copy() for j, name in enumerate(REWARD_TERMS)},
+        }
+        if self.batch.n_free:
+            out["free_robot_positions"] = st.pos[s, n:].copy()
+        return out
+
+
+def info_at(infos: dict[str, Any], i: int) -> dict[str, Any]:
+    """The info of environment ``i`` from batched :meth:`FormationTask.infos`."""
+    return {k: (info_at(v, i) if isinstance(v, dict) else v[i]) for k, v in infos.items()}
+
+
+def with_masks(infos: dict[str, Any], num_envs: int) -> dict[str, Any]:
+    """Gymnasium's vector ``info`` layout: every key beside a ``_key`` boolean mask (all True here)."""
+    out: dict[str, Any] = {}
+    for k, v in infos.items():
+        out[k] = with_masks(v, num_envs) if isinstance(v, dict) else v
+        out[f"_{k}"] = np.ones(num_envs, dtype=bool)
+    return out
