@@ -42,6 +42,21 @@ from .potential import robot_potential_1
 
 
 @njit(cache=True)
+def formation_errors_1(p, n, qfd, qpd, qf, qp, qf_err, qp_err):
+    """``q~_f = q_fd - q_f`` (m,) and ``q~_p = q_pd - q_p`` (3,), angles wrapped; ``qf`` (>= m,) and
+    ``qp`` (>= 3,) receive ``q_f`` and ``q_p``."""
+    m = 2 * n - 3
+    shape_1(p, n, qf)
+    for r in range(m):
+        e = qfd[r] - qf[r]
+        qf_err[r] = wrap_angle(e) if r >= n - 1 else e
+    posture_1(p, n, qp)
+    qp_err[0] = qpd[0] - qp[0]
+    qp_err[1] = qpd[1] - qp[1]
+    qp_err[2] = wrap_angle(qpd[2] - qp[2])
+
+
+@njit(cache=True)
 def control_1(
     p,
     psi,
@@ -147,15 +162,8 @@ def control_1(
 
     # ---- formation variables, errors and Jacobians (eqs. 5, 6, 9, 14)
     qf = ws_vec[0]
-    shape_1(p, n, qf)
-    for r in range(m):
-        e = qfd[r] - qf[r]
-        qf_err[r] = wrap_angle(e) if r >= n - 1 else e
     qp = ws_vec[1]
-    posture_1(p, n, qp)
-    qp_err[0] = qpd[0] - qp[0]
-    qp_err[1] = qpd[1] - qp[1]
-    qp_err[2] = wrap_angle(qpd[2] - qp[2])
+    formation_errors_1(p, n, qfd, qpd, qf, qp, qf_err, qp_err)
     shape_jacobian_1(p, n, ws_jf)
     posture_jacobian_1(p, n, ws_jp)
 

@@ -20,9 +20,10 @@ import numpy as np
 from numba import get_num_threads, njit, prange
 
 from . import config as C
-from .controller import control_1
-from .geometry import wrap_angles
+from .controller import control_1, formation_errors_1
+from .geometry import wrap_angle, wrap_angles
 from .kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step
+from .sensing import gauss
 from .scenario import TRAJ_FIELDS, Obstacle, Scenario
 from .trajectory import OBS_KINDS, OBS_OFF, OBS_PARAMS, TRAJ_KINDS, TRAJ_PARAMS, obstacle_1, reference_1
 
@@ -96,26 +97,46 @@ class State:
 
     Attributes: k (B,) int step counter (time ``t = k dt``); pos (B, R, 2) control points (m);
     psi (B, R) headings (rad, wrapped to (-pi, pi]); vel (B, R, 2) the velocities ``(u, omega)`` the robots
-    moved with in the last step (the commands under perfect tracking, the dynamic model's state otherwise).
+    moved with in the last step (the commands under perfect tracking, the dynamic model's state otherwise);
+    hist_pos (B, D, R, 2) and hist_psi (B, D, R) the poses of the last D steps, newest first (for the
+    measurement delay; D = 0 without it); noise_seed (B,) int the seed of each environment's sensor noise.
     """
 
     k: np.ndarray
     pos: np.ndarray
     psi: np.ndarray
     vel: np.ndarray
+    hist_pos: np.ndarray = None  # type: ignore[assignment]
+    hist_psi: np.ndarray = None  # type: ignore[assignment]
+    noise_seed: np.ndarray = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        b, r = self.psi.shape
+        if self.hist_pos is None:
+            self.hist_pos = np.zeros((b, 0, r, 2))
+        if self.hist_psi is None:
+            self.hist_psi = np.zeros((b, self.hist_pos.shape[1], r))
+        if self.noise_seed is None:
+            self.noise_seed = np.zeros(b, dtype=np.int64)
 
     def copy(self) -> State:
-        return State(self.k.copy(), self.pos.copy(), self.psi.copy(), self.vel.copy())
+        return State(*(getattr(self, f.name).copy() for f in fields(self)))
 
     def take(self, idx) -> State:
-        return State(self.k[idx], self.pos[idx], self.psi[idx], self.vel[idx])
+        return State(*(getattr(self, f.name)[idx] for f in fields(self)))
 
     def assign(self, idx, other: State) -> None:
         """Overwrite environments ``idx`` in place with ``other``."""
-        self.k[idx] = other.k
-        self.pos[idx] = other.pos
-        self.psi[idx] = other.psi
-        self.vel[idx] = other.vel
+        for f in fields(self):
+            getattr(self, f.name)[idx] = getattr(other, f.name)
+
+    def empty_like(self) -> State:
+        return State(*(np.empty_like(getattr(self, f.name)) for f in fields(self)))
+
+    def restart_history(self, idx=slice(None)) -> None:
+        """Fill the pose history of environments ``idx`` with their current pose (at rest before t = 0)."""
+        self.hist_pos[idx] = self.pos[idx][:, None]
+        self.hist_psi[idx] = self.psi[idx][:, None]
 
 
 @dataclass
@@ -127,6 +148,9 @@ class Evaluation:
     dphidt (B, R) its ``dphi/dt``; ref (B, 6) ``[x_d, y_d, theta_d, dx_d, dy_d, dtheta_d]``;
     obs_pos, obs_vel (B, O, 2); clearance (B,) the smallest distance minus its collision threshold over
     every robot-obstacle and robot-robot pair (m; +inf with no pair); collision (B,) bool ``clearance < 0``.
+    These are the true values. What the controller (and a policy) sensed: s_pos (B, R, 2), s_psi (B, R),
+    s_qf_err (B, 2N-3), s_qp_err (B, 3), s_obs_pos, s_obs_vel (B, O, 2); equal to the true values when the
+    sensing options are off.
     """
 
     u_base: np.ndarray
@@ -139,6 +163,12 @@ class Evaluation:
     obs_vel: np.ndarray
     clearance: np.ndarray
     collision: np.ndarray
+    s_pos: np.ndarray
+    s_psi: np.ndarray
+    s_qf_err: np.ndarray
+    s_qp_err: np.ndarray
+    s_obs_pos: np.ndarray
+    s_obs_vel: np.ndarray
 
     @staticmethod
     def empty(batch: Batch) -> Evaluation:
@@ -154,6 +184,12 @@ class Evaluation:
             np.empty((b, o, 2)),
             np.empty(b),
             np.empty(b, dtype=np.bool_),
+            np.empty((b, r, 2)),
+            np.empty((b, r)),
+            np.empty((b, m)),
+            np.empty((b, 3)),
+            np.empty((b, o, 2)),
+            np.empty((b, o, 2)),
         )
 
     def take(self, idx) -> Evaluation:
@@ -170,8 +206,9 @@ class Evaluation:
 # --------------------------------------------------------------------------------------------------------
 @njit(cache=True)
 def _eval_range(
-    lo, hi, k, pos, psi, vel, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par,
-    free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll,
+    lo, hi, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
+    nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel,
+    o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel,
 ):  # fmt: skip
     r_all = pos.shape[1]
     n_obs = obs_kind.shape[1]
@@ -191,7 +228,8 @@ def _eval_range(
     qpd = np.empty(3)
     dqpd = np.empty(3)
     for b in range(lo, hi):
-        t = k[b] * cfg[b, C.DT]
+        dt = cfg[b, C.DT]
+        t = k[b] * dt
         # references and obstacles: closed form in t
         x, y, dx, dy = reference_1(traj_kind[b], traj_par[b], wps[b], nwp[b], t)
         qpd[0] = x
@@ -213,12 +251,26 @@ def _eval_range(
             o_ovel[b, o, 1] = ovy
             for j in range(4):
                 obs_p4[o, j] = obs_par[b, o, 5 + j]
+        # what the controller senses: the true state, or a delayed, noisy measurement of it
+        if cfg[b, C.SENSING_ON] > 0.5:
+            _sense_1(b, k[b], pos, psi, hist_pos, hist_psi, noise_seed[b], cfg[b], obs_kind[b], obs_par[b],
+                     o_spos[b], o_spsi[b], o_sopos[b], o_sovel[b])  # fmt: skip
+        else:
+            o_spos[b] = pos[b]
+            o_spsi[b] = psi[b]
+            o_sopos[b] = o_opos[b]
+            o_sovel[b] = o_ovel[b]
         control_1(
-            pos[b], psi[b], vel[b], n, cfg[b], qfd[b], qpd, dqpd, o_opos[b], o_ovel[b], obs_p4, obs_on,
+            o_spos[b], o_spsi[b], vel[b], n, cfg[b], qfd[b], qpd, dqpd, o_sopos[b], o_sovel[b], obs_p4, obs_on,
             free_vnom[b], free_psinom[b], src_pos, src_vel, src_par, src_on, jf, jp, wa, wv,
-            o_u[b], o_qf[b], o_qp[b], o_phi[b], o_dphi[b],
+            o_u[b], o_sqf[b], o_sqp[b], o_phi[b], o_dphi[b],
         )  # fmt: skip
-        # clearance over robot-obstacle and robot-robot pairs
+        if cfg[b, C.SENSING_ON] > 0.5:
+            formation_errors_1(pos[b], n, qfd[b], qpd, wv[0], wv[1], o_qf[b], o_qp[b])  # the true errors
+        else:
+            o_qf[b] = o_sqf[b]
+            o_qp[b] = o_sqp[b]
+        # clearance over robot-obstacle and robot-robot pairs (true positions)
         clear = math.inf
         c_obs = cfg[b, C.COLL_OBS]
         c_rob = cfg[b, C.COLL_ROB]
@@ -235,8 +287,51 @@ def _eval_range(
 
 
 @njit(cache=True)
-def _advance_range(lo, hi, k, pos, psi, vel, u_cmd, cfg, o_k, o_pos, o_psi, o_vel):
+def _sense_1(b, kb, pos, psi, hist_pos, hist_psi, seed, cfg, obs_kind, obs_par, s_pos, s_psi, s_opos, s_ovel):
+    """Delayed (``DELAY`` steps) and noisy measurement of environment ``b`` (see :mod:`.sensing`)."""
     r_all = pos.shape[1]
+    d = min(int(cfg[C.DELAY]), hist_pos.shape[1])
+    sp = cfg[C.NOISE_POS]
+    sa = cfg[C.NOISE_PSI]
+    so = cfg[C.NOISE_OBS]
+    dt = cfg[C.DT]
+    for i in range(r_all):
+        if d == 0:
+            x, y, h = pos[b, i, 0], pos[b, i, 1], psi[b, i]
+        else:
+            x, y, h = hist_pos[b, d - 1, i, 0], hist_pos[b, d - 1, i, 1], hist_psi[b, d - 1, i]
+        if sp > 0.0:
+            x += sp * gauss(seed, kb, 3 * i)
+            y += sp * gauss(seed, kb, 3 * i + 1)
+        if sa > 0.0:
+            h = wrap_angle(h + sa * gauss(seed, kb, 3 * i + 2))
+        s_pos[i, 0] = x
+        s_pos[i, 1] = y
+        s_psi[i] = h
+    t_now = max(kb - d, 0) * dt
+    t_prev = max(kb - d - 1, 0) * dt
+    for o in range(obs_kind.shape[0]):
+        ox, oy, vx, vy = obstacle_1(obs_kind[o], obs_par[o], t_now)
+        if so > 0.0:
+            j = 3 * r_all + 2 * o
+            ox += so * gauss(seed, kb, j)
+            oy += so * gauss(seed, kb, j + 1)
+            px, py, _, _ = obstacle_1(obs_kind[o], obs_par[o], t_prev)
+            px += so * gauss(seed, kb - 1, j)
+            py += so * gauss(seed, kb - 1, j + 1)
+            vx = (ox - px) / dt
+            vy = (oy - py) / dt
+        s_opos[o, 0] = ox
+        s_opos[o, 1] = oy
+        s_ovel[o, 0] = vx
+        s_ovel[o, 1] = vy
+
+
+@njit(cache=True)
+def _advance_range(lo, hi, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k, o_pos, o_psi, o_vel, o_hpos,
+                   o_hpsi):  # fmt: skip
+    r_all = pos.shape[1]
+    depth = hist_pos.shape[1]
     th = np.empty(6)
     for b in range(lo, hi):
         a = cfg[b, C.A]
@@ -246,6 +341,13 @@ def _advance_range(lo, hi, k, pos, psi, vel, u_cmd, cfg, o_k, o_pos, o_psi, o_ve
         nsub = max(1, int(cfg[b, C.DYN_SUBSTEPS]))
         for j in range(6):
             th[j] = cfg[b, C.TH1 + j]
+        # pose history for the measurement delay: newest first
+        for j in range(depth - 1, 0, -1):
+            o_hpos[b, j] = hist_pos[b, j - 1]
+            o_hpsi[b, j] = hist_psi[b, j - 1]
+        if depth > 0:
+            o_hpos[b, 0] = pos[b]
+            o_hpsi[b, 0] = psi[b]
         for i in range(r_all):
             u = u_cmd[b, i, 0]
             w = u_cmd[b, i, 1]
@@ -275,24 +377,28 @@ def _advance_range(lo, hi, k, pos, psi, vel, u_cmd, cfg, o_k, o_pos, o_psi, o_ve
 
 
 @njit(cache=True, parallel=True)
-def _eval_par(k, pos, psi, vel, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par,
-              free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll,
-              nchunk):  # fmt: skip
+def _eval_par(
+    k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
+    obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
+    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, nchunk,
+):  # fmt: skip
     bsz = pos.shape[0]
     for c in prange(nchunk):
         _eval_range(
-            c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, n, cfg, qfd, theta_d, traj_kind,
-            traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi,
-            o_ref, o_opos, o_ovel, o_clear, o_coll,
+            c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg,
+            qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf,
+            o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos,
+            o_sovel,
         )  # fmt: skip
 
 
 @njit(cache=True, parallel=True)
-def _advance_par(k, pos, psi, vel, u_cmd, cfg, o_k, o_pos, o_psi, o_vel, nchunk):
+def _advance_par(k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi,
+                 nchunk):  # fmt: skip
     bsz = pos.shape[0]
     for c in prange(nchunk):
-        _advance_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, u_cmd, cfg, o_k, o_pos,
-                       o_psi, o_vel)  # fmt: skip
+        _advance_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, hist_pos, hist_psi, u_cmd,
+                       cfg, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -314,8 +420,10 @@ def evaluate(state: State, batch: Batch, out: Evaluation | None = None) -> Evalu
     """Run the analytical controller and the sensors at ``state``: references, obstacles, potentials,
     errors, baseline commands, clearance. Pure: ``state`` and ``batch`` are not modified."""
     ev = Evaluation.empty(batch) if out is None else out
-    args = (state.k, state.pos, state.psi, state.vel, *_batch_args(batch), ev.u_base, ev.qf_err, ev.qp_err,
-            ev.phi, ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel, ev.clearance, ev.collision)  # fmt: skip
+    args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, state.noise_seed,
+            *_batch_args(batch), ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.dphidt, ev.ref, ev.obs_pos,
+            ev.obs_vel, ev.clearance, ev.collision, ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos,
+            ev.s_obs_vel)  # fmt: skip
     if batch.size >= PARALLEL_MIN_BATCH:
         _eval_par(*args, n_chunks(batch.size))
     else:
@@ -332,9 +440,10 @@ def advance(state: State, inputs: np.ndarray, batch: Batch, out: State | None = 
     inputs = np.ascontiguousarray(inputs, dtype=np.float64)
     if inputs.shape != state.vel.shape:
         raise ValueError(f"inputs must have shape {state.vel.shape} (B, R, 2), got {inputs.shape}")
-    nxt = State(np.empty_like(state.k), np.empty_like(state.pos), np.empty_like(state.psi),
-                np.empty_like(state.vel)) if out is None else out  # fmt: skip
-    args = (state.k, state.pos, state.psi, state.vel, inputs, batch.cfg, nxt.k, nxt.pos, nxt.psi, nxt.vel)
+    nxt = state.empty_like() if out is None else out
+    nxt.noise_seed[:] = state.noise_seed
+    args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, inputs, batch.cfg, nxt.k,
+            nxt.pos, nxt.psi, nxt.vel, nxt.hist_pos, nxt.hist_psi)  # fmt: skip
     if batch.size >= PARALLEL_MIN_BATCH:
         _advance_par(*args, n_chunks(batch.size))
     else:
@@ -467,6 +576,11 @@ def _cfg_row(s: Scenario) -> np.ndarray:
     row[C.TH1 : C.TH1 + 6] = s.robot.theta
     row[C.COLL_OBS] = s.collision.obstacle_distance
     row[C.COLL_ROB] = s.collision.robot_distance
+    row[C.SENSING_ON] = 1.0 if s.sensing.on else 0.0
+    row[C.NOISE_POS] = s.sensing.position_std
+    row[C.NOISE_PSI] = s.sensing.heading_std
+    row[C.NOISE_OBS] = s.sensing.obstacle_position_std
+    row[C.DELAY] = s.sensing.delay_steps
     return row
 
 
@@ -545,5 +659,8 @@ def batch_from_scenarios(
         obs_kind=obs_kind, obs_par=obs_par, free_vnom=free_vnom, free_psinom=free_psinom,
         horizon=np.array([s.horizon_steps for s in scenarios], dtype=np.int64),
     )  # fmt: skip
-    state = State(np.zeros(bsz, dtype=np.int64), pos, psi, np.zeros((bsz, r, 2)))
+    depth = max(s.sensing.delay_steps for s in scenarios)
+    state = State(np.zeros(bsz, dtype=np.int64), pos, psi, np.zeros((bsz, r, 2)), np.zeros((bsz, depth, r, 2)),
+                  np.zeros((bsz, depth, r)), np.array([s.sensing.seed for s in scenarios], dtype=np.int64))  # fmt: skip
+    state.restart_history()
     return batch, state

@@ -17,7 +17,7 @@ sub-environment seeded ``s`` samples exactly what a single env seeded ``s`` samp
     [start]       # scatter_m, heading_spread_deg
     [reference]   # kinds, speed, amplitude, wavelength, radius, lemniscate_size, segment, turn_deg, theta_deg
     [obstacles]   # count, moving_probability, speed, lateral_offset_m, encounter_time_s, min_start_distance_m
-    [controller] [robot] [potential] [collision]   # as in scenario files
+    [controller] [robot] [potential] [collision] [sensing]   # as in scenario files
 """
 
 from __future__ import annotations
@@ -34,11 +34,13 @@ from .geometry import formation_slots_1, wrap_angle
 from .scenario import (
     Collision,
     Controller,
+    OPTION_SECTIONS,
     Formation,
     Potential,
     Robot,
     Scenario,
     ScenarioError,
+    Sensing,
     _check_positive,
     _Ctx,
     default_shape,
@@ -101,6 +103,7 @@ class Family:
     robot: Robot = field(default_factory=Robot)
     potential: Potential = field(default_factory=Potential)
     collision: Collision = field(default_factory=Collision)
+    sensing: Sensing = field(default_factory=Sensing)
     source: str = "<memory>"
 
     @property
@@ -127,7 +130,7 @@ class Family:
             formation=Formation(tuple(map(tuple, slots)), (0.0,) * n, rho, beta, 0.0),
             name=self.name, description=self.description, horizon_s=self.horizon_s, dt=self.dt,
             controller=self.controller, robot=self.robot, potential=self.potential, collision=self.collision,
-            source=self.source,
+            sensing=self.sensing, source=self.source,
         )  # fmt: skip
 
     def params(self) -> np.ndarray:
@@ -321,7 +324,7 @@ def family_from_dict(data: dict, source: str = "<memory>") -> Family:
     """Validate a parsed family TOML document."""
     ctx = _Ctx(source)
     top = {"kind", "name", "description", "horizon_s", "dt", "n_robots", "start", "reference", "obstacles",
-           "controller", "robot", "potential", "collision"}  # fmt: skip
+           "controller", "robot", "potential", "collision", "sensing"}  # fmt: skip
     ctx.table(data, "", top)
     if data.get("kind") != "family":
         raise ctx.fail("kind", f"expected 'family', got {data.get('kind')!r}")
@@ -362,8 +365,7 @@ def family_from_dict(data: dict, source: str = "<memory>") -> Family:
             or reference.lemniscate_size[0] <= 0:  # fmt: skip
         raise ctx.fail("reference", "speed, radius, wavelength and lemniscate_size must be > 0")
     sections = {}
-    for name, cls in (("controller", Controller), ("robot", Robot), ("potential", Potential),
-                      ("collision", Collision)):  # fmt: skip
+    for name, cls in OPTION_SECTIONS:
         obj = ctx.simple(cls, data.get(name, {}), name)
         _check_positive(ctx, obj, name)
         sections[name] = obj

@@ -161,12 +161,16 @@ def _observe_par(n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err
 
 
 def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None, parallel_min: int = 16) -> np.ndarray:
-    """Observations (B, obs_size(N, kslots)) float32 of every environment (see the module docstring)."""
+    """Observations (B, obs_size(N, kslots)) float32 of every environment (see the module docstring).
+
+    Positions, headings, errors and obstacles are the sensed ones (``ev.s_*``); the velocities are the
+    robots' own (odometry)."""
     bsz = batch.size
     if out is None:
         out = np.empty((bsz, obs_size(batch.n, kslots)), dtype=np.float32)
-    args = (batch.n, kslots, state.pos, state.psi, state.vel, batch.cfg, batch.obs_kind, ev.u_base, ev.qf_err,
-            ev.qp_err, ev.phi, ev.ref, ev.obs_pos, ev.obs_vel, out)  # fmt: skip
+    # the policy observes what the controller senses (delayed, noisy when the sensing options are on)
+    args = (batch.n, kslots, ev.s_pos, ev.s_psi, state.vel, batch.cfg, batch.obs_kind, ev.u_base, ev.s_qf_err,
+            ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
     if bsz >= parallel_min:
         _observe_par(*args, n_chunks(bsz))
     else:

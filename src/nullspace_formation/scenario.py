@@ -29,6 +29,7 @@ tables below; every field has a default except the formation's start. Unknown fi
     [robot]       # a, limits, u_max, w_max, dynamics, substeps, theta
     [potential]   # eps, r_v, l_o, p_o, r_o of a robot seen as an obstacle
     [collision]   # obstacle_distance, robot_distance
+    [sensing]     # position_std, heading_std, obstacle_position_std, delay_steps, seed (realism; off by default)
     [[variants]]  # name, obstacle_speed_scale, use_dphidt: derived runs (the paper's Fig. 12)
 """
 
@@ -150,6 +151,21 @@ class Collision:
 
 
 @dataclass(frozen=True)
+class Sensing:
+    """What the controller and the policy observe (realism options; all off by default)."""
+
+    position_std: float = 0.0
+    heading_std: float = 0.0
+    obstacle_position_std: float = 0.0
+    delay_steps: int = 0
+    seed: int = 0
+
+    @property
+    def on(self) -> bool:
+        return self.position_std > 0 or self.heading_std > 0 or self.obstacle_position_std > 0 or self.delay_steps > 0
+
+
+@dataclass(frozen=True)
 class Variant:
     name: str
     obstacle_speed_scale: float = 1.0
@@ -172,6 +188,7 @@ class Scenario:
     robot: Robot = field(default_factory=Robot)
     potential: Potential = field(default_factory=Potential)
     collision: Collision = field(default_factory=Collision)
+    sensing: Sensing = field(default_factory=Sensing)
     variants: tuple[Variant, ...] = ()
     source: str = "<memory>"
 
@@ -268,7 +285,7 @@ class _Ctx:
             if isinstance(default, bool):
                 kw[f.name] = self.boolean(val, w)
             elif isinstance(default, int):
-                n = self.number(val, w, positive=True)
+                n = self.number(val, w)
                 if n != int(n):
                     raise self.fail(w, f"expected an integer, got {val!r}")
                 kw[f.name] = int(n)
@@ -287,19 +304,28 @@ _POSITIVE = {
     "potential": ("r_v", "l_o", "p_o"),
     "collision": ("obstacle_distance", "robot_distance"),
 }
+_POSITIVE_INT = {"robot": ("substeps",)}
 
 
 def _check_positive(ctx: _Ctx, obj, section: str) -> None:
-    for name in _POSITIVE.get(section, ()):
+    for name in _POSITIVE.get(section, ()) + _POSITIVE_INT.get(section, ()):
         if getattr(obj, name) <= 0:
             raise ctx.fail(f"{section}.{name}", f"must be > 0, got {getattr(obj, name)}")
+    if section == "sensing":
+        for f in fields(obj):
+            if getattr(obj, f.name) < 0:
+                raise ctx.fail(f"sensing.{f.name}", f"must be >= 0, got {getattr(obj, f.name)}")
+
+
+OPTION_SECTIONS = (("controller", Controller), ("robot", Robot), ("potential", Potential), ("collision", Collision),
+                   ("sensing", Sensing))  # fmt: skip
 
 
 def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
     """Validate a parsed TOML document and build the :class:`Scenario`."""
     ctx = _Ctx(source)
     top = {"name", "description", "horizon_s", "dt", "formation", "trajectory", "obstacles", "free_robots",
-           "controller", "robot", "potential", "collision", "variants"}  # fmt: skip
+           "controller", "robot", "potential", "collision", "sensing", "variants"}  # fmt: skip
     ctx.table(data, "", top)
     if "formation" not in data:
         raise ctx.fail("formation", "missing table (the robots' start positions)")
@@ -388,8 +414,7 @@ def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
         free.append(FreeRobot(**kw))
     # ---- option tables
     sections = {}
-    for name, cls in (("controller", Controller), ("robot", Robot), ("potential", Potential),
-                      ("collision", Collision)):  # fmt: skip
+    for name, cls in OPTION_SECTIONS:
         obj = ctx.simple(cls, data.get(name, {}), name)
         _check_positive(ctx, obj, name)
         sections[name] = obj

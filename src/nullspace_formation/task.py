@@ -137,14 +137,18 @@ class FormationTask:
         idx = np.asarray(idx, dtype=np.int64)
         if idx.size == 0:
             return
+        u = np.empty((idx.size, N_UNIFORMS))
+        seeds = np.empty(idx.size, dtype=np.int64)
+        for row, rng in enumerate(rngs):
+            u[row] = rng.random(N_UNIFORMS)
+            seeds[row] = rng.integers(0, 2**62)  # the episode's sensor-noise seed
         if self.family is not None:
-            u = np.empty((idx.size, N_UNIFORMS))
-            for row, rng in enumerate(rngs):
-                u[row] = rng.random(N_UNIFORMS)
             sample(self.family, self.batch, self.state, idx, u)
         else:
             for i in idx:
                 self.state.assign(slice(i, i + 1), self._template)
+        self.state.noise_seed[idx] = seeds
+        self.state.restart_history(idx)
         sub_state = self.state.take(idx)
         sub_batch = self.batch.take(idx)
         sub_ev = evaluate(sub_state, sub_batch)
@@ -201,7 +205,8 @@ class FormationTask:
         self.inputs = u
         self.elapsed += 1
         self.terminated = self.ev.collision & self.terminate_on_collision
-        self.truncated = (self.elapsed >= self.horizon) & ~self.terminated
+        # as gymnasium's TimeLimit: a collision on the last step is both terminated and truncated
+        self.truncated = self.elapsed >= self.horizon
 
     # ---------------------------------------------------------------------------------------------------
     def infos(self, i: int | None = None) -> dict[str, Any]:
