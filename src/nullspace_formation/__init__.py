@@ -18,7 +18,16 @@ try:  # the gymnasium front end is a core dependency; registering must never bre
 except ImportError:  # pragma: no cover
     ENV_ID = "NullSpaceFormation-v0"
 
+
+
+def parallel_env(**kwargs):
+    """A PettingZoo ``ParallelEnv`` in which each robot is an agent (see :mod:`nullspace_formation.parallel`)."""
+    from .parallel import parallel_env as _parallel_env
+
+    return _parallel_env(**kwargs)
+
+
 __all__ = [
     "ENV_ID", "Batch", "Evaluation", "Log", "Scenario", "ScenarioError", "State",
-    "advance", "batch_from_scenarios", "evaluate", "load", "rollout",
+    "advance", "batch_from_scenarios", "evaluate", "load", "parallel_env", "rollout",
 ]  # fmt: skip

@@ -65,10 +65,14 @@ class NullSpaceFormationEnv(gym.Env):
     Per step, with the errors at the new state and the commands ``U`` applied:
 
     ``r = -(w_shape * |q~_f|^2 + w_posture * (x~_c^2 + y~_c^2 + theta~^2)
-    + w_effort * mean_i((u_i/u_max)^2 + (omega_i/omega_max)^2) + w_collision * [collision])``
+    + w_effort * mean_i((u_i/u_max)^2 + (omega_i/omega_max)^2) + w_collision * [collision]
+    + w_proximity * max(0, 1 - clearance / 0.2 m))``
 
-    with defaults ``w_shape = 1``, ``w_posture = 1``, ``w_effort = 0.01``, ``w_collision = 10`` (distances
-    in m, angles in rad). ``info["reward_terms"]`` holds the four weighted terms (their sum is the reward).
+    with defaults ``w_shape = 1``, ``w_posture = 1``, ``w_effort = 0.01``, ``w_collision = 10``,
+    ``w_proximity = 0`` (distances in m, angles in rad). ``info["reward_terms"]`` holds the five weighted
+    terms (their sum is the reward). The rewards are costs (<= 0): with ``terminate_on_collision=True`` an
+    early end also ends the costs, so a learner can find ending the episode attractive; ``train.py`` trains
+    with ``terminate_on_collision=False`` and the collision penalty on every step in contact.
 
     ## Starting State
 
@@ -101,7 +105,7 @@ class NullSpaceFormationEnv(gym.Env):
     import gymnasium as gym, nullspace_formation
     env = gym.make("NullSpaceFormation-v0", scenario=None, action_mode="residual", residual_scale=0.3,
                    n_robots=None, w_shape=1.0, w_posture=1.0, w_effort=0.01, w_collision=10.0,
-                   terminate_on_collision=True, n_nearest_obstacles=4, render_mode=None)
+                   w_proximity=0.0, terminate_on_collision=True, n_nearest_obstacles=4, render_mode=None)
     ```
 
     - ``scenario``: a name under ``envs/`` (``"random"``, ``"paper_exp1"``, ...), a path to a TOML file, or

@@ -27,7 +27,9 @@ per slot j         5 values from ``m + 5 + 9 N + 5 j``, the K nearest obstacles 
 =================  ====================================================  ===========  ==================
 
 Reward per step: ``r = -(w_shape * sum q~_f^2 + w_posture * (x~_c^2 + y~_c^2 + theta~^2)
-+ w_effort * mean_i((u_i/u_max)^2 + (omega_i/omega_max)^2) + w_collision * [collision])``.
++ w_effort * mean_i((u_i/u_max)^2 + (omega_i/omega_max)^2) + w_collision * [collision]
++ w_proximity * max(0, 1 - clearance / PROXIMITY_MARGIN))``; the proximity term (off by default) shapes a
+learner away from contact before it happens.
 """
 
 from __future__ import annotations
@@ -47,7 +49,9 @@ POS_SCALE = 2.0
 REF_VEL_SCALE = 0.5
 OBS_VEL_SCALE = 1.0
 #: Names of the reward terms, in the order of the kernel's output columns.
-REWARD_TERMS = ("shape", "posture", "effort", "collision")
+REWARD_TERMS = ("shape", "posture", "effort", "collision", "proximity")
+#: Clearance (m) below which the optional proximity term starts to cost.
+PROXIMITY_MARGIN = 0.2
 
 
 def obs_size(n: int, k: int) -> int:
@@ -66,13 +70,90 @@ def _put(out, i, v):
     out[i] = v
 
 
+@njit(cache=True, inline="always")
+def _write_shared(o, n, qf_err, qp_err, ref):
+    """Formation errors and reference velocity into ``o[0 : m + 5]``."""
+    m = 2 * n - 3
+    for r in range(m):
+        _put(o, r, qf_err[r] / (math.pi if r >= n - 1 else 1.0))
+    _put(o, m, qp_err[0] / POS_SCALE)
+    _put(o, m + 1, qp_err[1] / POS_SCALE)
+    _put(o, m + 2, qp_err[2] / math.pi)
+    _put(o, m + 3, ref[3] / REF_VEL_SCALE)
+    _put(o, m + 4, ref[4] / REF_VEL_SCALE)
+
+
+@njit(cache=True, inline="always")
+def _write_robot(o, j, i, pos, psi, vel, u_base, phi, cx, cy, umax, wmax):
+    """Robot i's 9 values into ``o[j : j + 9]``, its position relative to ``(cx, cy)``."""
+    _put(o, j, (pos[i, 0] - cx) / POS_SCALE)
+    _put(o, j + 1, (pos[i, 1] - cy) / POS_SCALE)
+    o[j + 2] = math.cos(psi[i])
+    o[j + 3] = math.sin(psi[i])
+    _put(o, j + 4, vel[i, 0] / umax)
+    _put(o, j + 5, vel[i, 1] / wmax)
+    _put(o, j + 6, u_base[i, 0] / umax)
+    _put(o, j + 7, u_base[i, 1] / wmax)
+    _put(o, j + 8, phi[i])
+
+
+@njit(cache=True)
+def _gather_sources(n, pos, psi, vel, a, obs_kind, obs_pos, obs_vel, sx, sy, svx, svy):
+    """Active obstacles, then free robots (their velocity ``J_r U`` of the last step); returns the count."""
+    cnt = 0
+    for s in range(obs_kind.shape[0]):
+        if obs_kind[s] != OBS_OFF:
+            sx[cnt] = obs_pos[s, 0]
+            sy[cnt] = obs_pos[s, 1]
+            svx[cnt] = obs_vel[s, 0]
+            svy[cnt] = obs_vel[s, 1]
+            cnt += 1
+    for i in range(n, pos.shape[0]):
+        sx[cnt] = pos[i, 0]
+        sy[cnt] = pos[i, 1]
+        vx, vy = jr_apply(psi[i], vel[i, 0], vel[i, 1], a)
+        svx[cnt] = vx
+        svy[cnt] = vy
+        cnt += 1
+    return cnt
+
+
+@njit(cache=True)
+def _write_nearest(o, base, width, kslots, cnt, sx, sy, svx, svy, cx, cy, dist, order, flag):
+    """The ``kslots`` sources nearest ``(cx, cy)`` (selection; ties keep their order), each ``width`` values
+    from ``o[base]``: ``[1,] dx, dy, vx, vy`` (the presence flag when ``flag``); zero-padded."""
+    for s in range(cnt):
+        dist[s] = (sx[s] - cx) ** 2 + (sy[s] - cy) ** 2
+        order[s] = s
+    f = 1 if flag else 0
+    for j in range(kslots):
+        q = base + width * j
+        if j < cnt:
+            best = j
+            for s in range(j + 1, cnt):
+                if dist[order[s]] < dist[order[best]]:
+                    best = s
+            tmp = order[j]
+            order[j] = order[best]
+            order[best] = tmp
+            s = order[j]
+            if flag:
+                o[q] = 1.0
+            _put(o, q + f, (sx[s] - cx) / POS_SCALE)
+            _put(o, q + f + 1, (sy[s] - cy) / POS_SCALE)
+            _put(o, q + f + 2, svx[s] / OBS_VEL_SCALE)
+            _put(o, q + f + 3, svy[s] / OBS_VEL_SCALE)
+        else:
+            for z in range(width):
+                o[q + z] = 0.0
+
+
 @njit(cache=True)
 def _observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos,
                    obs_vel, out):  # fmt: skip
     r_all = pos.shape[1]
-    n_obs = obs_kind.shape[1]
     m = 2 * n - 3
-    ns = n_obs + r_all - n
+    ns = obs_kind.shape[1] + r_all - n
     dist = np.empty(ns)
     order = np.empty(ns, dtype=np.int64)
     sx = np.empty(ns)
@@ -81,15 +162,7 @@ def _observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_e
     svy = np.empty(ns)
     for b in range(lo, hi):
         o = out[b]
-        umax = cfg[b, C.U_MAX]
-        wmax = cfg[b, C.W_MAX]
-        for r in range(m):
-            _put(o, r, qf_err[b, r] / (math.pi if r >= n - 1 else 1.0))
-        _put(o, m, qp_err[b, 0] / POS_SCALE)
-        _put(o, m + 1, qp_err[b, 1] / POS_SCALE)
-        _put(o, m + 2, qp_err[b, 2] / math.pi)
-        _put(o, m + 3, ref[b, 3] / REF_VEL_SCALE)
-        _put(o, m + 4, ref[b, 4] / REF_VEL_SCALE)
+        _write_shared(o, n, qf_err[b], qp_err[b], ref[b])
         cx = 0.0
         cy = 0.0
         for i in range(n):
@@ -97,58 +170,79 @@ def _observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_e
             cy += pos[b, i, 1]
         cx /= n
         cy /= n
-        base = m + 5
         for i in range(n):
-            j = base + 9 * i
-            _put(o, j, (pos[b, i, 0] - cx) / POS_SCALE)
-            _put(o, j + 1, (pos[b, i, 1] - cy) / POS_SCALE)
-            o[j + 2] = math.cos(psi[b, i])
-            o[j + 3] = math.sin(psi[b, i])
-            _put(o, j + 4, vel[b, i, 0] / umax)
-            _put(o, j + 5, vel[b, i, 1] / wmax)
-            _put(o, j + 6, u_base[b, i, 0] / umax)
-            _put(o, j + 7, u_base[b, i, 1] / wmax)
-            _put(o, j + 8, phi[b, i])
-        # sources: active obstacles, then free robots
-        cnt = 0
-        for s in range(n_obs):
-            if obs_kind[b, s] != OBS_OFF:
-                sx[cnt] = obs_pos[b, s, 0]
-                sy[cnt] = obs_pos[b, s, 1]
-                svx[cnt] = obs_vel[b, s, 0]
-                svy[cnt] = obs_vel[b, s, 1]
-                cnt += 1
-        for i in range(n, r_all):
-            sx[cnt] = pos[b, i, 0]
-            sy[cnt] = pos[b, i, 1]
-            vx, vy = jr_apply(psi[b, i], vel[b, i, 0], vel[b, i, 1], cfg[b, C.A])
-            svx[cnt] = vx
-            svy[cnt] = vy
-            cnt += 1
-        for s in range(cnt):
-            dist[s] = (sx[s] - cx) ** 2 + (sy[s] - cy) ** 2
-            order[s] = s
-        # selection of the K nearest (stable: ties keep their order)
-        base = m + 5 + 9 * n
-        for j in range(kslots):
-            q = base + 5 * j
-            if j < cnt:
-                best = j
-                for s in range(j + 1, cnt):
-                    if dist[order[s]] < dist[order[best]]:
-                        best = s
-                tmp = order[j]
-                order[j] = order[best]
-                order[best] = tmp
-                s = order[j]
-                o[q] = 1.0
-                _put(o, q + 1, (sx[s] - cx) / POS_SCALE)
-                _put(o, q + 2, (sy[s] - cy) / POS_SCALE)
-                _put(o, q + 3, svx[s] / OBS_VEL_SCALE)
-                _put(o, q + 4, svy[s] / OBS_VEL_SCALE)
-            else:
-                for z in range(5):
-                    o[q + z] = 0.0
+            _write_robot(o, m + 5 + 9 * i, i, pos[b], psi[b], vel[b], u_base[b], phi[b], cx, cy, cfg[b, C.U_MAX],
+                         cfg[b, C.W_MAX])  # fmt: skip
+        cnt = _gather_sources(n, pos[b], psi[b], vel[b], cfg[b, C.A], obs_kind[b], obs_pos[b], obs_vel[b], sx, sy,
+                              svx, svy)  # fmt: skip
+        _write_nearest(o, m + 5 + 9 * n, 5, kslots, cnt, sx, sy, svx, svy, cx, cy, dist, order, True)
+
+
+def agent_obs_size(n: int, k: int) -> int:
+    """Length of one agent's observation (see :mod:`nullspace_formation.parallel`)."""
+    return (2 * n - 3) + 5 + n + 9 + 5 * k + 4 * (n - 1)
+
+
+@njit(cache=True)
+def _agent_observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref,
+                         obs_pos, obs_vel, out):  # fmt: skip
+    """Per-agent observations ``out`` (B, N, agent_obs_size): shared errors, the agent's one-hot index, its own
+    9 values (position relative to the centroid), its K nearest obstacles and its N-1 teammates, nearest
+    first, relative to the agent."""
+    r_all = pos.shape[1]
+    m = 2 * n - 3
+    ns = max(obs_kind.shape[1] + r_all - n, n)
+    dist = np.empty(ns)
+    order = np.empty(ns, dtype=np.int64)
+    sx = np.empty(ns)
+    sy = np.empty(ns)
+    svx = np.empty(ns)
+    svy = np.empty(ns)
+    tx = np.empty(n)
+    ty = np.empty(n)
+    tvx = np.empty(n)
+    tvy = np.empty(n)
+    for b in range(lo, hi):
+        cx = 0.0
+        cy = 0.0
+        for i in range(n):
+            cx += pos[b, i, 0]
+            cy += pos[b, i, 1]
+        cx /= n
+        cy /= n
+        a = cfg[b, C.A]
+        for i in range(n):
+            o = out[b, i]
+            _write_shared(o, n, qf_err[b], qp_err[b], ref[b])
+            for j in range(n):
+                o[m + 5 + j] = 1.0 if j == i else 0.0
+            base = m + 5 + n
+            _write_robot(o, base, i, pos[b], psi[b], vel[b], u_base[b], phi[b], cx, cy, cfg[b, C.U_MAX],
+                         cfg[b, C.W_MAX])  # fmt: skip
+            cnt = _gather_sources(n, pos[b], psi[b], vel[b], a, obs_kind[b], obs_pos[b], obs_vel[b], sx, sy, svx,
+                                  svy)  # fmt: skip
+            px = pos[b, i, 0]
+            py = pos[b, i, 1]
+            _write_nearest(o, base + 9, 5, kslots, cnt, sx, sy, svx, svy, px, py, dist, order, True)
+            t = 0
+            for j in range(n):
+                if j != i:
+                    tx[t] = pos[b, j, 0]
+                    ty[t] = pos[b, j, 1]
+                    vx, vy = jr_apply(psi[b, j], vel[b, j, 0], vel[b, j, 1], a)
+                    tvx[t] = vx
+                    tvy[t] = vy
+                    t += 1
+            _write_nearest(o, base + 9 + 5 * kslots, 4, n - 1, n - 1, tx, ty, tvx, tvy, px, py, dist, order, False)
+
+
+def agent_observe(state, ev, batch, kslots: int, out: np.ndarray | None = None) -> np.ndarray:
+    """Per-agent observations (B, N, agent_obs_size(N, kslots)) float32, from what the controller senses."""
+    if out is None:
+        out = np.empty((batch.size, batch.n, agent_obs_size(batch.n, kslots)), dtype=np.float32)
+    _agent_observe_range(0, batch.size, batch.n, kslots, ev.s_pos, ev.s_psi, state.vel, batch.cfg, batch.obs_kind,
+                         ev.u_base, ev.s_qf_err, ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
+    return out
 
 
 @njit(cache=True, parallel=True)
@@ -179,7 +273,7 @@ def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None, parall
 
 
 @njit(cache=True)
-def _reward_kernel(n, inputs, cfg, qf_err, qp_err, collision, weights, terms, reward):
+def _reward_kernel(n, inputs, cfg, qf_err, qp_err, collision, clearance, weights, terms, reward):
     m = 2 * n - 3
     for b in range(inputs.shape[0]):
         sh = 0.0
@@ -191,21 +285,23 @@ def _reward_kernel(n, inputs, cfg, qf_err, qp_err, collision, weights, terms, re
             ef += (inputs[b, i, 0] / cfg[b, C.U_MAX]) ** 2 + (inputs[b, i, 1] / cfg[b, C.W_MAX]) ** 2
         ef /= n
         co = 1.0 if collision[b] else 0.0
+        px = max(0.0, 1.0 - clearance[b] / PROXIMITY_MARGIN) if clearance[b] < PROXIMITY_MARGIN else 0.0
         terms[b, 0] = -weights[0] * sh
         terms[b, 1] = -weights[1] * po
         terms[b, 2] = -weights[2] * ef
         terms[b, 3] = -weights[3] * co
-        reward[b] = terms[b, 0] + terms[b, 1] + terms[b, 2] + terms[b, 3]
+        terms[b, 4] = -weights[4] * px
+        reward[b] = terms[b, 0] + terms[b, 1] + terms[b, 2] + terms[b, 3] + terms[b, 4]
 
 
 def reward(inputs: np.ndarray, ev, batch, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-step reward (B,) and its weighted terms (B, 4) in the order of :data:`REWARD_TERMS`.
+    """Per-step reward (B,) and its weighted terms (B, 5) in the order of :data:`REWARD_TERMS`.
 
     ``inputs`` (B, R, 2) are the commands applied this step; ``ev`` the evaluation at the new state.
     """
     bsz = batch.size
-    terms = np.empty((bsz, 4))
+    terms = np.empty((bsz, len(REWARD_TERMS)))
     rew = np.empty(bsz)
-    _reward_kernel(batch.n, np.ascontiguousarray(inputs), batch.cfg, ev.qf_err, ev.qp_err, ev.collision,
+    _reward_kernel(batch.n, np.ascontiguousarray(inputs), batch.cfg, ev.qf_err, ev.qp_err, ev.collision, ev.clearance,
                    np.ascontiguousarray(weights, dtype=np.float64), terms, rew)  # fmt: skip
     return rew, terms

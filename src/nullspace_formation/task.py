@@ -37,7 +37,7 @@ class FormationTask:
             ``U`` in the core.
         residual_scale: fraction of ``U_max`` that a residual of 1 adds.
         n_robots: N for a family (3-6 in the registered env); for a fixed scenario it must match.
-        w_shape, w_posture, w_effort, w_collision: reward weights (see :mod:`.observation`).
+        w_shape, w_posture, w_effort, w_collision, w_proximity: reward weights (see :mod:`.observation`).
         terminate_on_collision: end the episode (terminated) at the first collision.
         n_nearest_obstacles: K obstacle slots in the observation.
     """
@@ -54,6 +54,7 @@ class FormationTask:
         w_posture: float = 1.0,
         w_effort: float = 0.01,
         w_collision: float = 10.0,
+        w_proximity: float = 0.0,
         terminate_on_collision: bool = True,
         n_nearest_obstacles: int = 4,
     ) -> None:
@@ -65,7 +66,7 @@ class FormationTask:
             raise ValueError(f"residual_scale must be finite and >= 0, got {residual_scale}")
         if int(n_nearest_obstacles) < 0:
             raise ValueError(f"n_nearest_obstacles must be >= 0, got {n_nearest_obstacles}")
-        weights = np.array([w_shape, w_posture, w_effort, w_collision], dtype=np.float64)
+        weights = np.array([w_shape, w_posture, w_effort, w_collision, w_proximity], dtype=np.float64)
         if not np.all(np.isfinite(weights)):
             raise ValueError(f"reward weights must be finite, got {weights.tolist()}")
         self.num_envs = int(num_envs)

@@ -1,0 +1,68 @@
+"""Trained policies on disk: an SB3 model ``NAME.zip``, its env kwargs ``NAME.json`` and its observation
+normalisation ``NAME.vecnormalize.pkl`` (SB3's ``VecNormalize`` statistics), as ``train.py`` saves them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .task import FormationTask
+
+
+def sidecars(path: str | Path) -> tuple[Path, Path]:
+    """The ``.json`` (env kwargs) and ``.vecnormalize.pkl`` files that go with ``path`` (a ``.zip``)."""
+    p = Path(path)
+    stem = p.with_suffix("")
+    return stem.with_suffix(".json"), Path(str(stem) + ".vecnormalize.pkl")
+
+
+def save_policy(model, vecnorm, path: str | Path, env_kwargs: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
+    """Save ``model`` to ``path`` with its env kwargs and (if any) the VecNormalize statistics."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    model.save(p)
+    meta_path, norm_path = sidecars(p)
+    obs_size = int(np.prod(model.observation_space.shape))
+    meta = {"env_kwargs": env_kwargs, "observation_size": obs_size,
+            "action_size": int(np.prod(model.action_space.shape)), **(extra or {})}  # fmt: skip
+    meta_path.write_text(json.dumps(meta, indent=1, default=str))
+    if vecnorm is not None:
+        vecnorm.save(str(norm_path))
+
+
+def load_sb3_policy(path: str | Path):
+    """A :class:`~nullspace_formation.scoring.PolicySpec` acting with the SB3 model at ``path``."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from .scoring import PolicySpec
+    from .sb3 import make_vec_env
+
+    p = Path(path)
+    meta_path, norm_path = sidecars(p)
+    if not meta_path.exists():
+        raise FileNotFoundError(f"{meta_path}: missing (train.py writes it beside {p.name}: the env kwargs)")
+    meta = json.loads(meta_path.read_text())
+    env_kwargs = dict(meta["env_kwargs"])
+    model = PPO.load(p, device="cpu")
+    norm = None
+    if norm_path.exists():
+        norm = VecNormalize.load(str(norm_path), make_vec_env(1, **env_kwargs))
+        norm.training = False
+        norm.norm_reward = False
+    want = int(np.prod(model.observation_space.shape))
+
+    def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
+        if obs.shape[1] != want:
+            raise ValueError(f"{p}: the policy observes {want} values, the task gives {obs.shape[1]} "
+                             f"(another N or n_nearest_obstacles?)")  # fmt: skip
+        x = norm.normalize_obs(obs) if norm is not None else obs
+        a, _ = model.predict(x, deterministic=True)
+        return a
+
+    # what the policy's actions and observations depend on; the suite gives the scenario, the scorer the rewards
+    acting = {k: v for k, v in env_kwargs.items() if k in ("action_mode", "residual_scale", "n_nearest_obstacles")}
+    return PolicySpec(p.stem, act, acting)

@@ -1,0 +1,369 @@
+"""Scoring: fixed, seeded suites of scenarios; per-episode metrics; paired comparison with the baseline.
+
+A suite (``envs/suites/NAME.toml``) lists entries (a scenario or family, optionally a variant and
+``n_robots``) and a default episode count. Episode ``i`` of an entry uses the seed ``seed_start + i``: the
+environment's generator is seeded with it (the episode's draws and its sensor-noise seed). The policy and
+the analytical baseline run on the same seeds, so every metric is compared *paired*, episode by episode.
+
+Seeds (documented in docs/scoring.md): training uses generator seeds below :data:`VALIDATION_SEED_START`,
+validation (the training eval callback) ``[VALIDATION_SEED_START, SCORING_SEED_START)``, scoring
+``SCORING_SEED_START`` and up.
+
+Every episode runs its whole horizon (``terminate_on_collision=False``) so that every metric is defined for
+every policy. Metrics per episode (distances in m, angles in rad):
+
+- ``collided`` 1 if any collision happened, ``collision_steps`` the number of steps in collision;
+- ``min_clearance_m``: smallest distance minus its collision threshold;
+- ``rms_shape_m`` / ``rms_shape_rad``: RMS of the shape errors' distance / angle components;
+- ``rms_centroid_m``: RMS of ``sqrt(x~_c^2 + y~_c^2)``; ``rms_theta_rad``: RMS of ``theta~``;
+- ``effort``: mean over steps and robots of ``(u/u_max)^2 + (omega/omega_max)^2``;
+- ``success``: no collision and, over the last 10 s, RMS centroid error < 0.1 m and RMS shape distance
+  error < 0.1 m;
+- ``return``: the sum of the env's rewards;
+- **``primary_cost = 100 * collided + rms_shape_m + rms_shape_rad + rms_centroid_m + rms_theta_rad``**:
+  a collision outweighs any tracking difference (tracking RMS errors are O(0.01-1)), then the RMS errors
+  count equally. Lower is better.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .env import seeded_generators
+from .family import load_any
+from .scenario import Scenario, ScenarioError, _Ctx, envs_dir, tomllib
+from .task import FormationTask
+
+VALIDATION_SEED_START = 500_000
+SCORING_SEED_START = 1_000_000
+SUCCESS_WINDOW_S = 10.0
+SUCCESS_TOL_M = 0.1
+COLLISION_WEIGHT = 100.0
+
+#: metric -> True if higher is better
+METRICS: dict[str, bool] = {
+    "primary_cost": False,
+    "collided": False,
+    "min_clearance_m": True,
+    "rms_shape_m": False,
+    "rms_shape_rad": False,
+    "rms_centroid_m": False,
+    "rms_theta_rad": False,
+    "effort": False,
+    "success": True,
+    "return": True,
+}
+
+Policy = Callable[[np.ndarray, FormationTask], np.ndarray]
+
+
+# --------------------------------------------------------------------------------------------------------
+# suites
+# --------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SuiteEntry:
+    scenario: str
+    variant: str | None = None
+    n_robots: int | None = None
+
+    @property
+    def label(self) -> str:
+        s = self.scenario + (f":{self.variant}" if self.variant else "")
+        return s + (f":N={self.n_robots}" if self.n_robots else "")
+
+    def source(self):
+        src = load_any(self.scenario)
+        if self.variant is not None:
+            if not isinstance(src, Scenario):
+                raise ScenarioError(f"{self.scenario}: a variant needs a scenario, not a family")
+            src = src.variant(self.variant)
+        return src
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    entries: tuple[SuiteEntry, ...]
+    episodes: int = 1
+    description: str = ""
+    source: str = "<memory>"
+
+
+def load_suite(name_or_path: str) -> Suite:
+    """A suite by name (``envs/suites/NAME.toml``) or path; errors name the file and the field."""
+    p = Path(name_or_path)
+    if not p.suffix:
+        p = envs_dir() / "suites" / f"{name_or_path}.toml"
+    if not p.exists():
+        have = sorted(q.stem for q in (envs_dir() / "suites").glob("*.toml"))
+        raise ScenarioError(f"{name_or_path}: no such suite (have {have})")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p}: invalid TOML: {exc}") from exc
+    ctx = _Ctx(str(p))
+    ctx.table(data, "", {"name", "description", "episodes", "entries"})
+    raw = data.get("entries")
+    if not isinstance(raw, list) or not raw:
+        raise ctx.fail("entries", "expected a non-empty array of tables ([[entries]])")
+    entries = []
+    for i, e in enumerate(raw):
+        w = f"entries[{i}]"
+        ctx.table(e, w, {"scenario", "variant", "n_robots"})
+        if "scenario" not in e:
+            raise ctx.fail(f"{w}.scenario", "missing")
+        n = e.get("n_robots")
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 3):
+            raise ctx.fail(f"{w}.n_robots", f"expected an integer >= 3, got {n!r}")
+        entries.append(SuiteEntry(ctx.string(e["scenario"], f"{w}.scenario"),
+                                  ctx.string(e["variant"], f"{w}.variant") if "variant" in e else None, n))  # fmt: skip
+    episodes = data.get("episodes", 1)
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ctx.fail("episodes", f"expected an integer >= 1, got {episodes!r}")
+    return Suite(ctx.string(data.get("name", p.stem), "name"), tuple(entries), episodes,
+                 ctx.string(data.get("description", ""), "description"), str(p))  # fmt: skip
+
+
+def parse_seeds(text: str | None, default_count: int) -> tuple[int, int]:
+    """``START:COUNT`` (or ``START``) -> (start, count); default ``SCORING_SEED_START:default_count``."""
+    if text is None:
+        return SCORING_SEED_START, default_count
+    parts = text.split(":")
+    try:
+        start = int(parts[0])
+        count = int(parts[1]) if len(parts) > 1 and parts[1] else default_count
+    except ValueError as exc:
+        raise ValueError(f"--seeds must be START:COUNT with integers, got {text!r}") from exc
+    if len(parts) > 2 or start < 0 or count < 1:
+        raise ValueError(f"--seeds must be START:COUNT with START >= 0 and COUNT >= 1, got {text!r}")
+    return start, count
+
+
+# --------------------------------------------------------------------------------------------------------
+# policies
+# --------------------------------------------------------------------------------------------------------
+@dataclass
+class PolicySpec:
+    """What to run: a name for the table, how to act, and the env kwargs its actions and observations need."""
+
+    name: str
+    act: Policy
+    env_kwargs: dict[str, Any]
+
+
+def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
+    return np.zeros((task.num_envs, task.action_size))
+
+
+def make_policy(spec: str, seed: int = 0) -> PolicySpec:
+    """``baseline``, ``zero``, ``random`` or the path of an SB3 ``.zip`` saved by ``train.py``."""
+    if spec == "baseline":
+        return PolicySpec("baseline", zero_policy, {"action_mode": "residual"})
+    if spec == "zero":
+        return PolicySpec("zero", zero_policy, {})
+    if spec == "random":
+        rng = np.random.default_rng(seed)
+
+        def act(obs, task):
+            return rng.uniform(-1.0, 1.0, size=(task.num_envs, task.action_size))
+
+        return PolicySpec("random", act, {})
+    path = Path(spec)
+    if path.suffix != ".zip":
+        raise ValueError(f"--policy must be baseline, zero, random or a PATH.zip, got {spec!r}")
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such policy file")
+    from .policy import load_sb3_policy
+
+    return load_sb3_policy(path)
+
+
+# --------------------------------------------------------------------------------------------------------
+# running episodes
+# --------------------------------------------------------------------------------------------------------
+def run_episodes(entry: SuiteEntry, seeds: list[int], policy: PolicySpec, env_kwargs: dict[str, Any] | None = None,
+                 progress: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
+    """Run one episode per seed of ``entry`` under ``policy`` in one batch; per-episode metric rows."""
+    kw = dict(policy.env_kwargs)
+    kw.update(env_kwargs or {})
+    kw["terminate_on_collision"] = False
+    if entry.n_robots is not None:
+        kw["n_robots"] = entry.n_robots
+    task = FormationTask(len(seeds), entry.source(), **kw)
+    task.reset_envs(np.arange(len(seeds)), seeded_generators(list(seeds), len(seeds)))
+    b = task.num_envs
+    n = task.n
+    steps = int(task.horizon.max())
+    window = max(1, int(round(SUCCESS_WINDOW_S / task.dt)))
+    acc = {k: np.zeros(b) for k in ("sh_m", "sh_rad", "cen", "th", "eff", "ret", "csteps", "tail_cen", "tail_sh")}
+    collided = np.zeros(b, dtype=bool)
+    min_clear = task.ev.clearance.copy()
+    for k in range(steps):
+        task.step(policy.act(task.obs, task))
+        ev = task.ev
+        qf = ev.qf_err
+        acc["sh_m"] += (qf[:, : n - 1] ** 2).mean(axis=1)
+        acc["sh_rad"] += (qf[:, n - 1 :] ** 2).mean(axis=1)
+        cen2 = ev.qp_err[:, 0] ** 2 + ev.qp_err[:, 1] ** 2
+        acc["cen"] += cen2
+        acc["th"] += ev.qp_err[:, 2] ** 2
+        u = task.inputs[:, :n]
+        acc["eff"] += ((u[..., 0] / task.u_max[:, None, 0]) ** 2 + (u[..., 1] / task.u_max[:, None, 1]) ** 2).mean(1)
+        acc["ret"] += task.reward
+        acc["csteps"] += ev.collision
+        collided |= ev.collision
+        np.minimum(min_clear, ev.clearance, out=min_clear)
+        if k >= steps - window:
+            acc["tail_cen"] += cen2
+            acc["tail_sh"] += (qf[:, : n - 1] ** 2).mean(axis=1)
+        if progress is not None:
+            progress(1)
+    rows = []
+    for i in range(b):
+        rms = {key: math.sqrt(acc[key][i] / steps) for key in ("sh_m", "sh_rad", "cen", "th")}
+        tail_ok = math.sqrt(acc["tail_cen"][i] / window) < SUCCESS_TOL_M and math.sqrt(acc["tail_sh"][i] / window) < SUCCESS_TOL_M
+        row = {
+            "entry": entry.label,
+            "seed": int(seeds[i]),
+            "collided": float(collided[i]),
+            "collision_steps": int(acc["csteps"][i]),
+            "min_clearance_m": float(min_clear[i]),
+            "rms_shape_m": rms["sh_m"],
+            "rms_shape_rad": rms["sh_rad"],
+            "rms_centroid_m": rms["cen"],
+            "rms_theta_rad": rms["th"],
+            "effort": float(acc["eff"][i] / steps),
+            "success": float((not collided[i]) and tail_ok),
+            "return": float(acc["ret"][i]),
+        }
+        row["primary_cost"] = primary_cost(row)
+        rows.append(row)
+    return rows
+
+
+def primary_cost(row: dict[str, float]) -> float:
+    """``100 * collided + rms_shape_m + rms_shape_rad + rms_centroid_m + rms_theta_rad`` (lower is better)."""
+    return (COLLISION_WEIGHT * row["collided"] + row["rms_shape_m"] + row["rms_shape_rad"] + row["rms_centroid_m"]
+            + row["rms_theta_rad"])  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------------------
+# statistics
+# --------------------------------------------------------------------------------------------------------
+def paired_bootstrap_ci(diff: np.ndarray, n_boot: int = 10_000, level: float = 0.95, seed: int = 0
+                        ) -> tuple[float, float]:  # fmt: skip
+    """Percentile bootstrap CI of the mean of paired differences ``diff`` (one per episode)."""
+    diff = np.asarray(diff, dtype=np.float64)
+    if diff.size == 0:
+        return (math.nan, math.nan)
+    if np.all(diff == diff[0]):
+        return (float(diff[0]), float(diff[0]))
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, diff.size, size=(n_boot, diff.size))
+    means = diff[idx].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, 1 - (1 - level) / 2])
+    return float(lo), float(hi)
+
+
+def verdict(lo: float, hi: float, higher_is_better: bool) -> str:
+    """``better`` / ``worse`` when the CI of (policy - baseline) excludes zero, else ``indistinguishable``."""
+    if not (lo > 0 or hi < 0):
+        return "indistinguishable"
+    improved = lo > 0 if higher_is_better else hi < 0
+    return "better" if improved else "worse"
+
+
+def summarize(policy_rows: list[dict], baseline_rows: list[dict], seed: int = 0) -> dict[str, dict[str, Any]]:
+    """Per metric: policy mean, baseline mean, mean paired difference, its 95% bootstrap CI and a verdict."""
+    if [(r["entry"], r["seed"]) for r in policy_rows] != [(r["entry"], r["seed"]) for r in baseline_rows]:
+        raise ValueError("policy and baseline rows must pair up (same entries and seeds, same order)")
+    out = {}
+    for m, higher in METRICS.items():
+        p = np.array([r[m] for r in policy_rows])
+        b = np.array([r[m] for r in baseline_rows])
+        lo, hi = paired_bootstrap_ci(p - b, seed=seed)
+        out[m] = {"policy": float(p.mean()), "baseline": float(b.mean()), "diff": float((p - b).mean()),
+                  "ci95": [lo, hi], "verdict": verdict(lo, hi, higher), "higher_is_better": higher}  # fmt: skip
+    return out
+
+
+# --------------------------------------------------------------------------------------------------------
+# the command
+# --------------------------------------------------------------------------------------------------------
+def score(policy: str, suite: str, episodes: int | None = None, seeds: str | None = None,
+          out: str | None = None, show: bool = True) -> dict[str, Any]:  # fmt: skip
+    """``nsf score``: run ``policy`` and the baseline on the suite's seeds; print the table; write JSON."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    st = load_suite(suite)
+    start, count = parse_seeds(seeds, episodes if episodes is not None else st.episodes)
+    if episodes is not None and seeds is not None and ":" in seeds and int(seeds.split(":")[1] or count) != episodes:
+        raise ValueError("--episodes and the COUNT of --seeds disagree; give one of them")
+    pol = make_policy(policy, seed=start)
+    base = make_policy("baseline")
+    seed_list = list(range(start, start + count))
+    console = Console(stderr=False)
+    rows_p: list[dict] = []
+    rows_b: list[dict] = []
+    horizon = {e.label: int(round(_horizon_s(e) / _dt(e))) for e in st.entries}
+    total = 2 * sum(horizon.values())
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, disable=not show, transient=False) as prog:  # fmt: skip
+        bar = prog.add_task(f"{pol.name} vs baseline on {st.name}", total=total)
+        for e in st.entries:
+            rows_p += run_episodes(e, seed_list, pol, progress=lambda k: prog.advance(bar, k))
+            rows_b += run_episodes(e, seed_list, base, progress=lambda k: prog.advance(bar, k))
+    summary = summarize(rows_p, rows_b, seed=start)
+    result = {
+        "policy": pol.name, "suite": st.name, "suite_file": st.source, "seeds": [start, count],
+        "entries": [e.label for e in st.entries], "episodes_per_entry": count, "primary_cost":
+        primary_cost.__doc__, "summary": summary, "policy_episodes": rows_p, "baseline_episodes": rows_b,
+    }  # fmt: skip
+    if show:
+        console.print(summary_table(result))
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps(result, indent=1))
+    return result
+
+
+def _horizon_s(e: SuiteEntry) -> float:
+    return e.source().horizon_s
+
+
+def _dt(e: SuiteEntry) -> float:
+    return e.source().dt
+
+
+def summary_table(result: dict[str, Any]):
+    """A rich table of :func:`score`'s summary."""
+    from rich.table import Table
+
+    t = Table(title=f"{result['policy']} vs baseline - suite {result['suite']} - seeds "
+                    f"{result['seeds'][0]}:{result['seeds'][1]} x {len(result['entries'])} entries")  # fmt: skip
+    for col in ("metric", result["policy"], "baseline", "diff (paired)", "95% CI", "verdict"):
+        t.add_column(col, justify="right" if col != "metric" else "left")
+    colors = {"better": "green", "worse": "red", "indistinguishable": "yellow"}
+    for m, s in result["summary"].items():
+        name = {"collided": "collision rate", "success": "success rate"}.get(m, m)
+        t.add_row(name, f"{s['policy']:.4g}", f"{s['baseline']:.4g}", f"{s['diff']:+.4g}",
+                  f"[{s['ci95'][0]:+.3g}, {s['ci95'][1]:+.3g}]", f"[{colors[s['verdict']]}]{s['verdict']}")  # fmt: skip
+    return t
+
+
+def markdown_table(result: dict[str, Any]) -> str:
+    """The summary as a markdown table (for baselines/)."""
+    lines = [f"| metric | {result['policy']} | baseline | diff (paired) | 95% CI | verdict |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for m, s in result["summary"].items():
+        lines.append(f"| {m} | {s['policy']:.4g} | {s['baseline']:.4g} | {s['diff']:+.4g} | "
+                     f"[{s['ci95'][0]:+.3g}, {s['ci95'][1]:+.3g}] | {s['verdict']} |")  # fmt: skip
+    return "\n".join(lines)

@@ -1,0 +1,35 @@
+#!/usr/bin/env python
+"""Train a residual PPO policy on NullSpaceFormation (also ``nsf train``).
+
+    python train.py                                  # realistic family, 200k steps, 16 envs, seed 0
+    python train.py --timesteps 50000 --n-envs 8 --out runs/quick
+    python train.py --config configs/ppo_realistic.toml
+    python train.py --resume runs/train/checkpoints/ppo_100000_steps.zip --timesteps 100000
+
+Writes OUT/best_model.zip (+ .json env kwargs, + .vecnormalize.pkl), OUT/final_model.zip, checkpoints,
+tensorboard logs (OUT/tb), OUT/eval_log.json and OUT/summary.json; score a model with
+``nsf score --policy OUT/best_model.zip --suite realistic``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from nullspace_formation.training import add_arguments, config_from_args, train
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+    except (ValueError, TypeError) as exc:
+        parser.error(str(exc))
+    train(cfg, progress=not args.no_progress)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
