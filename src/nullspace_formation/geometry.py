@@ -165,15 +165,24 @@ def damped_pinv_apply_1(
     The m x m system is symmetric positive definite (positive semi-definite plus ``lam^2 I``) and is solved
     by a Cholesky factorisation in place (m <= 9 here, so a hand-written factorisation beats a LAPACK call).
     A zero row of ``J`` gives a zero column of ``J^+``, never an inf.
+
+    Near singular configurations ``J`` can be rank-deficient with large entries (e.g. ``1 / |v|`` for a robot
+    a few mm from robot 1); ``lam^2`` then falls below the rounding of ``J J^T`` and the factorisation would
+    break down (NaN, or gains of 1e12). So the damping is floored at ``1e-14 max diag(J J^T)`` (a few tens of
+    ulps) and every pivot at the damping (exact pivots of ``J J^T + lam^2 I`` are ``>= lam^2``). In regular
+    configurations ``lam^2`` dominates and neither floor changes a bit.
     """
     m, ncol = j.shape
-    lam2 = lam * lam
+    dmax = 0.0
     for r in range(m):
         for c in range(r + 1):
             acc = 0.0
             for k in range(ncol):
                 acc += j[r, k] * j[c, k]
             a[r, c] = acc
+        dmax = max(dmax, a[r, r])
+    lam2 = max(lam * lam, 1e-14 * dmax, 1e-300)
+    for r in range(m):
         a[r, r] += lam2
     # Cholesky A = L L^T into the lower triangle of a
     for r in range(m):
@@ -182,8 +191,8 @@ def damped_pinv_apply_1(
             for k in range(c):
                 acc -= a[r, k] * a[c, k]
             if r == c:
-                if acc < 1e-300:
-                    acc = 1e-300
+                if acc < lam2:
+                    acc = lam2
                 a[r, r] = math.sqrt(acc)
             else:
                 a[r, c] = acc / a[c, c]

@@ -50,10 +50,18 @@ def load_sb3_policy(path: str | Path):
     model = PPO.load(p, device="cpu")
     norm = None
     if norm_path.exists():
-        norm = VecNormalize.load(str(norm_path), make_vec_env(1, **env_kwargs))
+        if meta.get("policy_kind") == "shared_agents":
+            from .sb3_agents import make_agent_vec_env
+
+            dummy = make_agent_vec_env(1, **env_kwargs)
+        else:
+            dummy = make_vec_env(1, **env_kwargs)
+        norm = VecNormalize.load(str(norm_path), dummy)
         norm.training = False
         norm.norm_reward = False
     want = int(np.prod(model.observation_space.shape))
+    if meta.get("policy_kind") == "shared_agents":
+        return _shared_agent_spec(p, model, env_kwargs, norm, want)
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
         if obs.shape[1] != want:
@@ -64,5 +72,24 @@ def load_sb3_policy(path: str | Path):
         return a
 
     # what the policy's actions and observations depend on; the suite gives the scenario, the scorer the rewards
+    acting = {k: v for k, v in env_kwargs.items() if k in ("action_mode", "residual_scale", "n_nearest_obstacles")}
+    return PolicySpec(p.stem, act, acting)
+
+
+def _shared_agent_spec(p: Path, model, env_kwargs: dict[str, Any], norm, want: int):
+    """A shared-parameter policy over agents (``examples/shared_policy_ppo.py``): one model acts for every robot."""
+    from .observation import agent_observe
+    from .scoring import PolicySpec
+
+    def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
+        aobs = agent_observe(task.state, task.ev, task.batch, task.k_obs)
+        b, n, d = aobs.shape
+        if d != want:
+            raise ValueError(f"{p}: the policy observes {want} values per agent, the task gives {d}")
+        x = aobs.reshape(b * n, d)
+        x = norm.normalize_obs(x) if norm is not None else x
+        a, _ = model.predict(x, deterministic=True)
+        return a.reshape(b, 2 * n)
+
     acting = {k: v for k, v in env_kwargs.items() if k in ("action_mode", "residual_scale", "n_nearest_obstacles")}
     return PolicySpec(p.stem, act, acting)

@@ -1,0 +1,197 @@
+"""The ``nsf`` command.
+
+``nsf reproduce {exp1,exp2,fig12,all} --out DIR``: the paper's experiments (see
+:mod:`nullspace_formation.reproduce`): a progress bar over the simulation steps, the figures and
+``DIR/summary.json``, then a summary table. Further subcommands (``score``, ``train``) register in
+:func:`build_parser` the same way: a subparser with ``set_defaults(func=...)`` returning an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from . import __version__
+
+
+def _fmt_windows(wins) -> str:
+    if not wins:
+        return "none"
+    return "\n".join(f"{a:g}-{b:g}" for a, b in wins)
+
+
+def _fmt_vec(v, angle_last: int) -> str:
+    """Lengths in m with 3 decimals, the last ``angle_last`` values (rad) shown in degrees."""
+    parts = []
+    for i, x in enumerate(v):
+        if i >= len(v) - angle_last:
+            parts.append(f"{math.degrees(x):.1f}°")
+        else:
+            parts.append(f"{x:.3f}")
+    return " ".join(parts)
+
+
+def summary_tables(summary: dict):
+    """The two rich tables printed at the end of ``nsf reproduce``."""
+    from rich.table import Table
+
+    n_ang = len(summary["_meta"]["shape_variables"]) - len(
+        [v for v in summary["_meta"]["shape_variables"] if v.startswith("rho")]
+    )
+    runs = [k for k in summary if not k.startswith("_")]
+    t1 = Table(title="Collisions (events), their pairs, min clearance, closest pair, phi > 0 windows",
+               title_justify="left")  # fmt: skip
+    t1.add_column("run", no_wrap=True)
+    for col in ("coll.", "pairs @ t (s)", "min clear. (m)", "closest @ t", "phi>0 (s)"):
+        t1.add_column(col, overflow="fold")
+    for k in runs:
+        d = summary[k]
+        pairs = "\n".join(f"{e['pair']} @ {e['t_start_s']:g}" for e in d["collision_events"]) or "-"
+        ca = d["closest_approach"]
+        t1.add_row(k, str(d["collisions"]), pairs, f"{d['min_clearance_m']:+.3f}",
+                   f"{ca['pair']}\n@ {ca['t_s']:g} s", _fmt_windows(d["phi_windows_s"]))  # fmt: skip
+    tr = summary["_meta"]["transient_s"]
+    sv = " ".join(v.split(" ")[0] for v in summary["_meta"]["shape_variables"])
+    t2 = Table(title=f"Errors: shape ({sv}) in m, m, deg; posture (x_c y_c theta) in m, m, deg; "
+                     f"peak over t >= {tr:g} s, final signed, rms whole run", title_justify="left")  # fmt: skip
+    t2.add_column("run", no_wrap=True)
+    for col in ("peak shape", "peak posture", "final shape", "final posture", "rms shape", "rms posture"):
+        t2.add_column(col, overflow="fold")
+    for k in runs:
+        d = summary[k]
+        t2.add_row(
+            k, _fmt_vec(d["peak_shape_error"], n_ang), _fmt_vec(d["peak_posture_error"], 1),
+            _fmt_vec(d["final_shape_error"], n_ang), _fmt_vec(d["final_posture_error"], 1),
+            _fmt_vec(d["rms_shape_error"], n_ang), _fmt_vec(d["rms_posture_error"], 1),
+        )  # fmt: skip
+    return t1, t2
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from .reproduce import TARGETS, reproduce
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        print(f"nsf reproduce: error: --out {out} exists and is not a directory", file=sys.stderr)
+        return 2
+    console = Console()
+    err = Console(stderr=True)
+    runs = ", ".join(TARGETS[args.target])
+    err.print(f"[bold]nsf reproduce {args.target}[/]: {runs} -> {out}/")
+    try:
+        if args.no_progress:
+            res = reproduce(args.target, out)
+        else:
+            columns = (
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+            )
+            with Progress(*columns, console=err, transient=False) as bar:
+                tasks: dict[str, int] = {}
+
+                def progress(label: str, done: int, total: int) -> None:
+                    if label not in tasks:
+                        unit = "figure groups" if label == "figures" else "steps"
+                        tasks[label] = bar.add_task(f"{label} ({unit})", total=total)
+                    bar.update(tasks[label], completed=done)
+
+                res = reproduce(args.target, out, progress=progress)
+    except OSError as exc:
+        print(f"nsf reproduce: error: cannot write to {out}: {exc}", file=sys.stderr)
+        return 1
+    for table in summary_tables(res.summary):
+        console.print(table)
+    console.print(f"wrote {res.summary_path} and {len(res.figures)} figures to {out}/ "
+                  f"(simulation {res.summary['_meta']['simulation_s']:.2f} s)")  # fmt: skip
+    return 0
+
+
+def _cmd_score(args: argparse.Namespace) -> int:
+    from .scenario import ScenarioError
+    from .scoring import score
+
+    try:
+        score(args.policy, args.suite, episodes=args.episodes, seeds=args.seeds, out=args.out,
+              show=not args.quiet)  # fmt: skip
+    except (ScenarioError, ValueError, FileNotFoundError) as exc:
+        print(f"nsf score: error: {exc}", file=sys.stderr)
+        return 2
+    if args.out:
+        print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .scenario import ScenarioError
+    from .training import config_from_args, train
+
+    try:
+        cfg = config_from_args(args)
+        train(cfg, progress=not args.no_progress)
+    except (ScenarioError, ValueError, FileNotFoundError) as exc:
+        print(f"nsf train: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nsf", description="NullSpaceFormation: the paper's experiments, scoring and training.",
+    )  # fmt: skip
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    rp = sub.add_parser(
+        "reproduce", help="run the paper's experiments; write figures and summary.json",
+        description="Run the paper's Experiments 1 and 2 and the Fig. 12 ablation under the analytical "
+                    "baseline; write the figures (PNG) and DIR/summary.json, then print a summary table.",
+    )  # fmt: skip
+    rp.add_argument("target", choices=("exp1", "exp2", "fig12", "all"), help="which experiment(s)")
+    rp.add_argument("--out", metavar="DIR", default="runs/reproduction",
+                    help="output directory (default: runs/reproduction)")  # fmt: skip
+    rp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rp.set_defaults(func=_cmd_reproduce)
+    sp = sub.add_parser(
+        "score", help="score a policy against the analytical baseline on a seeded suite",
+        description="Run a policy and the analytical baseline on the same seeded episodes of a suite "
+                    "(envs/suites/NAME.toml) and print, per metric, both means, the paired difference with a "
+                    "95%% bootstrap CI and a verdict. See docs/scoring.md.",
+    )  # fmt: skip
+    sp.add_argument("--policy", required=True, help="baseline, zero, random or PATH.zip (saved by train.py)")
+    sp.add_argument("--suite", required=True, help="paper, standard, realistic, large, or a suite TOML path")
+    sp.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")
+    sp.add_argument("--seeds", default=None, metavar="START:COUNT",
+                    help="scoring seeds (default 1000000:EPISODES; training and validation use lower seeds)")  # fmt: skip
+    sp.add_argument("--out", metavar="FILE.json", default=None, help="write per-episode rows and the summary")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    sp.set_defaults(func=_cmd_score)
+    from .training import add_arguments
+
+    tp = sub.add_parser("train", help="train a residual PPO policy (same as train.py)",
+                        description="Residual PPO on the SB3 adapter (see train.py --help).")  # fmt: skip
+    add_arguments(tp)
+    tp.set_defaults(func=_cmd_train)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``nsf`` console script; returns the exit code (argparse exits 2 on bad usage)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "func", None) is None:
+        parser.print_help(sys.stderr)
+        print("\nnsf: error: a command is required (e.g. `nsf reproduce all --out runs/reproduction`)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    return int(args.func(args))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
