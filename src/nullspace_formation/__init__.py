@@ -8,6 +8,34 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+
+def _numba_cache_dir() -> None:
+    """Key numba's on-disk cache by a hash of this package's sources.
+
+    numba's ``cache=True`` does not notice an edit to a jitted function in *another* file (numba issue
+    #1833): a kernel that inlines an edited helper would keep running the old code. A cache directory per
+    source hash makes every edit start from a fresh cache. ``NUMBA_CACHE_DIR`` set by the user wins.
+    """
+    import hashlib
+    import os
+    from pathlib import Path
+
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha1()
+    for f in sorted(here.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    path = here / "__pycache__" / f"numba-{h.hexdigest()[:12]}"
+    os.environ["NUMBA_CACHE_DIR"] = str(path)
+    import numba.core.config
+
+    numba.core.config.CACHE_DIR = str(path)
+
+
+_numba_cache_dir()
+
 from .core import Batch, Evaluation, Log, State, advance, batch_from_scenarios, evaluate, rollout
 from .scenario import Scenario, ScenarioError, load
 

@@ -1,0 +1,49 @@
+#!/usr/bin/env python
+"""Write the scorecards of baselines/: every policy given on every suite, JSON + one markdown table.
+
+    python baselines/make_scorecards.py                          # baseline, zero, random on every suite
+    python baselines/make_scorecards.py --policies runs/ppo/best_model.zip --suites realistic --tag ppo
+
+Each scorecard is `nsf score --policy P --suite S --out baselines/S/P.json` (default scoring seeds
+1000000:EPISODES, the suite's default episode count). baselines/README.md collects the markdown tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+from nullspace_formation.scoring import markdown_table, score
+
+HERE = Path(__file__).resolve().parent
+SUITES = ("paper", "standard", "realistic", "large")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policies", nargs="+", default=["baseline", "zero", "random"])
+    ap.add_argument("--suites", nargs="+", default=list(SUITES))
+    ap.add_argument("--tag", default=None, help="file name for a PATH.zip policy (default: its stem)")
+    args = ap.parse_args()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
+    for suite in args.suites:
+        for pol in args.policies:
+            name = args.tag if (args.tag and pol.endswith(".zip")) else Path(pol).stem
+            out = HERE / suite / f"{name}.json"
+            t0 = time.time()
+            res = score(pol, suite, out=str(out), show=True)
+            res["made_by"] = {"command": f"nsf score --policy {pol} --suite {suite} --out {out.relative_to(HERE.parent)}",
+                              "wall_s": round(time.time() - t0, 1), "commit": commit, "machine": platform.platform()}
+            out.write_text(json.dumps(res, indent=1))
+            (HERE / suite / f"{name}.md").write_text(
+                f"### {name} vs baseline on `{suite}` (seeds {res['seeds'][0]}:{res['seeds'][1]} per entry)\n\n"
+                f"`{res['made_by']['command']}` ({res['made_by']['wall_s']} s, commit {commit})\n\n"
+                + markdown_table(res) + "\n")
+
+
+if __name__ == "__main__":
+    main()

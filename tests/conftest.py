@@ -1,0 +1,30 @@
+"""Shared test settings.
+
+Hypothesis profiles: ``nsf`` (the default) is deterministic (``derandomize``), has no deadline (numba's
+first call compiles or loads a cache, which would trip a deadline) and a modest number of examples so the
+suite stays fast on 2 cores; ``thorough`` explores more and at random. Pick one with
+``HYPOTHESIS_PROFILE=thorough pytest``.
+"""
+
+from __future__ import annotations
+
+import os
+
+from hypothesis import HealthCheck, settings
+
+settings.register_profile(
+    "nsf",
+    deadline=None,
+    max_examples=40,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+    print_blob=True,
+)
+settings.register_profile(
+    "thorough",
+    deadline=None,
+    max_examples=500,
+    suppress_health_check=[HealthCheck.too_slow],
+    print_blob=True,
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "nsf"))
