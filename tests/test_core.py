@@ -432,10 +432,10 @@ def test_limits_are_never_exceeded(cmds):
 
 
 def test_limits_with_dynamic_model():
-    """Limits clip U_ref; a first-order model with unit static gain (th4 = th6 = 1, th3 = th5 = 0) then never
-    exceeds them. With the identified Pioneer parameters the static gain of u is 1/th4 = 1.0035, so a
-    saturated command settles at 0.75 / 0.9965 = 0.7526 m/s: the limits bound the command, not the model's
-    output (documented here)."""
+    """Limits clip U_ref and saturate the model's velocities: with unit static gain (th4 = th6 = 1,
+    th3 = th5 = 0) the velocities reach the limits exactly; with the identified Pioneer parameters (static gain
+    of u 1/th4 = 1.0035, so an unsaturated model would settle at 0.75 / 0.9965 = 0.7526 m/s) they never exceed
+    them either."""
     unit = (0.2604, 0.2509, 0.0, 1.0, 0.0, 1.0)
     s = scenario(PAPER_POS, PAPER_HD, robot=Robot(limits=True, dynamics=True, theta=unit))
     batch, state = core.batch_from_scenarios([s])
@@ -449,9 +449,12 @@ def test_limits_with_dynamic_model():
     s2 = scenario(PAPER_POS, PAPER_HD, robot=Robot(limits=True, dynamics=True))
     batch2, state2 = core.batch_from_scenarios([s2])
     cmd2 = np.array([[[5.0, 0.0], [5.0, 0.0], [5.0, 0.0]]])
+    peak2 = 0.0
     for _ in range(60):
         state2 = core.advance(state2, cmd2, batch2)
-    assert state2.vel[0, 0, 0] == pytest.approx(0.75 / 0.9965, abs=1e-9)
+        peak2 = max(peak2, float(np.abs(state2.vel[0, :, 0]).max()))
+    assert peak2 <= 0.75
+    assert state2.vel[0, 0, 0] == 0.75  # saturated, where the unsaturated model would give 0.7526
 
 
 # --------------------------------------------------------------------------------------------------------

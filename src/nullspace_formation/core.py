@@ -204,29 +204,65 @@ class Evaluation:
 # --------------------------------------------------------------------------------------------------------
 # compiled kernels
 # --------------------------------------------------------------------------------------------------------
-@njit(cache=True)
+# The per-environment kernels ``_eval_range``, ``_sense_1``, ``_advance_range`` and ``_step_range`` are
+# compiled without numba's reference counting (``_nrt=False``): they allocate nothing and only take views of
+# arrays that their caller owns for the whole call, so no count could drop to zero. With reference counting
+# on, every view such as ``pos[b]`` costs an atomic increment and decrement, which took 40 % of the step time
+# (docs/benchmarks.md); it changes no number. Their callers (``_*_ser``, ``_*_par``) allocate the scratch.
+@njit(cache=True, inline="always")
+def _scratch_sizes(r_all, n_obs, n):
+    """Sizes of the float and the bool scratch of one ``_eval_range`` call."""
+    m = 2 * n - 3
+    nx = 2 * n
+    ns = n_obs + r_all
+    return 8 * ns + m * nx + 3 * nx + m * m + 6 * nx + 4 * n_obs + 6, ns + n_obs
+
+
+@njit(cache=True, inline="always")
+def _closest(dx, dy, best2, bx, by, far):
+    """Fold the pair ``(dx, dy)`` into a running minimum distance: ``best2`` the smallest squared distance and
+    ``(bx, by)`` its pair; ``far`` the smallest ``hypot`` of the pairs whose square overflows."""
+    d2 = dx * dx + dy * dy
+    if d2 < best2:
+        return d2, dx, dy, far
+    if d2 == math.inf:
+        far = min(far, math.hypot(dx, dy))
+    return best2, bx, by, far
+
+
+@njit(cache=True, _nrt=False)
 def _eval_range(
     lo, hi, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
     nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel,
-    o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel,
+    o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, wsf, wsb,
 ):  # fmt: skip
     r_all = pos.shape[1]
     n_obs = obs_kind.shape[1]
     m = 2 * n - 3
     nx = 2 * n
     ns = n_obs + r_all
-    src_pos = np.empty((ns, 2))
-    src_vel = np.empty((ns, 2))
-    src_par = np.empty((ns, 4))
-    src_on = np.empty(ns, dtype=np.bool_)
-    jf = np.empty((m, nx))
-    jp = np.empty((3, nx))
-    wa = np.empty((m, m))
-    wv = np.empty((6, nx))
-    obs_on = np.empty(n_obs, dtype=np.bool_)
-    obs_p4 = np.empty((n_obs, 4))
-    qpd = np.empty(3)
-    dqpd = np.empty(3)
+    # the scratch, carved out of wsf (floats) and wsb (bools) of _scratch_sizes
+    o0 = 0
+    src_pos = wsf[o0 : o0 + 2 * ns].reshape((ns, 2))
+    o0 += 2 * ns
+    src_vel = wsf[o0 : o0 + 2 * ns].reshape((ns, 2))
+    o0 += 2 * ns
+    src_par = wsf[o0 : o0 + 4 * ns].reshape((ns, 4))
+    o0 += 4 * ns
+    jf = wsf[o0 : o0 + m * nx].reshape((m, nx))
+    o0 += m * nx
+    jp = wsf[o0 : o0 + 3 * nx].reshape((3, nx))
+    o0 += 3 * nx
+    wa = wsf[o0 : o0 + m * m].reshape((m, m))
+    o0 += m * m
+    wv = wsf[o0 : o0 + 6 * nx].reshape((6, nx))
+    o0 += 6 * nx
+    obs_p4 = wsf[o0 : o0 + 4 * n_obs].reshape((n_obs, 4))
+    o0 += 4 * n_obs
+    qpd = wsf[o0 : o0 + 3]
+    dqpd = wsf[o0 + 3 : o0 + 6]
+    src_on = wsb[:ns]
+    obs_on = wsb[ns : ns + n_obs]
     for b in range(lo, hi):
         dt = cfg[b, C.DT]
         t = k[b] * dt
@@ -256,10 +292,14 @@ def _eval_range(
             _sense_1(b, k[b], pos, psi, hist_pos, hist_psi, noise_seed[b], cfg[b], obs_kind[b], obs_par[b],
                      o_spos[b], o_spsi[b], o_sopos[b], o_sovel[b])  # fmt: skip
         else:
-            o_spos[b] = pos[b]
-            o_spsi[b] = psi[b]
-            o_sopos[b] = o_opos[b]
-            o_sovel[b] = o_ovel[b]
+            for i in range(r_all):
+                o_spos[b, i, 0] = pos[b, i, 0]
+                o_spos[b, i, 1] = pos[b, i, 1]
+                o_spsi[b, i] = psi[b, i]
+            for o in range(n_obs):
+                for j in range(2):
+                    o_sopos[b, o, j] = o_opos[b, o, j]
+                    o_sovel[b, o, j] = o_ovel[b, o, j]
         control_1(
             o_spos[b], o_spsi[b], vel[b], n, cfg[b], qfd[b], qpd, dqpd, o_sopos[b], o_sovel[b], obs_p4, obs_on,
             free_vnom[b], free_psinom[b], src_pos, src_vel, src_par, src_on, jf, jp, wa, wv,
@@ -268,25 +308,32 @@ def _eval_range(
         if cfg[b, C.SENSING_ON] > 0.5:
             formation_errors_1(pos[b], n, qfd[b], qpd, wv[0], wv[1], o_qf[b], o_qp[b])  # the true errors
         else:
-            o_qf[b] = o_sqf[b]
-            o_qp[b] = o_sqp[b]
-        # clearance over robot-obstacle and robot-robot pairs (true positions)
-        clear = math.inf
-        c_obs = cfg[b, C.COLL_OBS]
-        c_rob = cfg[b, C.COLL_ROB]
+            for j in range(m):
+                o_qf[b, j] = o_sqf[b, j]
+            for j in range(3):
+                o_qp[b, j] = o_sqp[b, j]
+        # clearance over robot-obstacle and robot-robot pairs (true positions): min of hypot - threshold,
+        # with one hypot per kind of pair (the closest pair by squared distance) instead of one per pair
+        b2o, bxo, byo, far_o = math.inf, 0.0, 0.0, math.inf
+        b2r, bxr, byr, far_r = math.inf, 0.0, 0.0, math.inf
         for i in range(r_all):
             for o in range(n_obs):
                 if obs_on[o]:
-                    d = math.hypot(pos[b, i, 0] - o_opos[b, o, 0], pos[b, i, 1] - o_opos[b, o, 1]) - c_obs
-                    clear = min(clear, d)
+                    b2o, bxo, byo, far_o = _closest(
+                        pos[b, i, 0] - o_opos[b, o, 0], pos[b, i, 1] - o_opos[b, o, 1], b2o, bxo, byo, far_o
+                    )
             for j in range(i + 1, r_all):
-                d = math.hypot(pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1]) - c_rob
-                clear = min(clear, d)
+                b2r, bxr, byr, far_r = _closest(
+                    pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1], b2r, bxr, byr, far_r
+                )
+        d_obs = math.hypot(bxo, byo) if b2o < math.inf else far_o
+        d_rob = math.hypot(bxr, byr) if b2r < math.inf else far_r
+        clear = min(d_obs - cfg[b, C.COLL_OBS], d_rob - cfg[b, C.COLL_ROB])
         o_clear[b] = clear
         o_coll[b] = clear < 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _sense_1(b, kb, pos, psi, hist_pos, hist_psi, seed, cfg, obs_kind, obs_par, s_pos, s_psi, s_opos, s_ovel):
     """Delayed (``DELAY`` steps) and noisy measurement of environment ``b`` (see :mod:`.sensing`)."""
     r_all = pos.shape[1]
@@ -327,27 +374,29 @@ def _sense_1(b, kb, pos, psi, hist_pos, hist_psi, seed, cfg, obs_kind, obs_par, 
         s_ovel[o, 1] = vy
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _advance_range(lo, hi, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k, o_pos, o_psi, o_vel, o_hpos,
                    o_hpsi):  # fmt: skip
     r_all = pos.shape[1]
     depth = hist_pos.shape[1]
-    th = np.empty(6)
     for b in range(lo, hi):
         a = cfg[b, C.A]
         dt = cfg[b, C.DT]
         limits = cfg[b, C.LIMITS_ON] > 0.5
         dyn = cfg[b, C.DYN_ON] > 0.5
         nsub = max(1, int(cfg[b, C.DYN_SUBSTEPS]))
-        for j in range(6):
-            th[j] = cfg[b, C.TH1 + j]
+        th = cfg[b, C.TH1 : C.TH1 + 6]
         # pose history for the measurement delay: newest first
         for j in range(depth - 1, 0, -1):
-            o_hpos[b, j] = hist_pos[b, j - 1]
-            o_hpsi[b, j] = hist_psi[b, j - 1]
+            for i in range(r_all):
+                o_hpos[b, j, i, 0] = hist_pos[b, j - 1, i, 0]
+                o_hpos[b, j, i, 1] = hist_pos[b, j - 1, i, 1]
+                o_hpsi[b, j, i] = hist_psi[b, j - 1, i]
         if depth > 0:
-            o_hpos[b, 0] = pos[b]
-            o_hpsi[b, 0] = psi[b]
+            for i in range(r_all):
+                o_hpos[b, 0, i, 0] = pos[b, i, 0]
+                o_hpos[b, 0, i, 1] = pos[b, i, 1]
+                o_hpsi[b, 0, i] = psi[b, i]
         for i in range(r_all):
             u = u_cmd[b, i, 0]
             w = u_cmd[b, i, 1]
@@ -364,6 +413,8 @@ def _advance_range(lo, hi, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k
                 for _ in range(nsub):
                     x, y, p = zoh_step(x, y, p, vu, vw, a, h)
                     vu, vw = dynamics_step(vu, vw, u, w, th, h)
+                    if limits:  # the actuators saturate the motion too (the model's static gain is not 1)
+                        vu, vw = clip_inputs(vu, vw, cfg[b, C.U_MAX], cfg[b, C.W_MAX])
                 o_vel[b, i, 0] = vu
                 o_vel[b, i, 1] = vw
             else:
@@ -376,6 +427,38 @@ def _advance_range(lo, hi, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k
         o_k[b] = k[b] + 1
 
 
+@njit(cache=True, _nrt=False)
+def _step_range(
+    lo, hi, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
+    wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf,
+    o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel,
+    wsf, wsb,
+):  # fmt: skip
+    """``_advance_range`` then ``_eval_range`` at the new state, for environments ``lo:hi``."""
+    _advance_range(lo, hi, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k, o_pos, o_psi, o_vel, o_hpos,
+                   o_hpsi)  # fmt: skip
+    _eval_range(
+        lo, hi, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
+        wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos,
+        o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, wsf, wsb,
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _eval_ser(
+    k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
+    obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
+    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel,
+):  # fmt: skip
+    nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+    _eval_range(
+        0, pos.shape[0], k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind,
+        traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref,
+        o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, np.empty(nf),
+        np.empty(nb, dtype=np.bool_),
+    )  # fmt: skip
+
+
 @njit(cache=True, parallel=True)
 def _eval_par(
     k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
@@ -383,12 +466,13 @@ def _eval_par(
     o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, nchunk,
 ):  # fmt: skip
     bsz = pos.shape[0]
+    nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
     for c in prange(nchunk):
         _eval_range(
             c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg,
             qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf,
             o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos,
-            o_sovel,
+            o_sovel, np.empty(nf), np.empty(nb, dtype=np.bool_),
         )  # fmt: skip
 
 
@@ -399,6 +483,38 @@ def _advance_par(k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k, o_pos, o
     for c in prange(nchunk):
         _advance_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, hist_pos, hist_psi, u_cmd,
                        cfg, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi)  # fmt: skip
+
+
+@njit(cache=True)
+def _step_ser(
+    k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
+    obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
+    o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel,
+):  # fmt: skip
+    nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+    _step_range(
+        0, pos.shape[0], k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed, n, cfg, qfd, theta_d, traj_kind,
+        traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi,
+        o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp,
+        o_sopos, o_sovel, np.empty(nf), np.empty(nb, dtype=np.bool_),
+    )  # fmt: skip
+
+
+@njit(cache=True, parallel=True)
+def _step_par(
+    k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
+    obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
+    o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, nchunk,
+):  # fmt: skip
+    bsz = pos.shape[0]
+    nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+    for c in prange(nchunk):
+        _step_range(
+            c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed,
+            n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k,
+            o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
+            o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, np.empty(nf), np.empty(nb, dtype=np.bool_),
+        )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -427,14 +543,15 @@ def evaluate(state: State, batch: Batch, out: Evaluation | None = None) -> Evalu
     if batch.size >= PARALLEL_MIN_BATCH:
         _eval_par(*args, n_chunks(batch.size))
     else:
-        _eval_range(0, batch.size, *args)
+        _eval_ser(*args)
     return ev
 
 
 def advance(state: State, inputs: np.ndarray, batch: Batch, out: State | None = None) -> State:
     """Integrate every robot over one control period under ``inputs`` (B, R, 2) ``(u, omega)``.
 
-    Exact zero-order hold, after the actuator limits (when on) and through the dynamic model (when on).
+    Exact zero-order hold, after the actuator limits (when on) and through the dynamic model (when on; the
+    limits then also saturate the model's velocities, whose static gain ``1/th4`` is not exactly 1).
     Returns a new state (or fills ``out``, which may not alias ``state``).
     """
     inputs = np.ascontiguousarray(inputs, dtype=np.float64)
@@ -449,6 +566,36 @@ def advance(state: State, inputs: np.ndarray, batch: Batch, out: State | None = 
     else:
         _advance_range(0, batch.size, *args)
     return nxt
+
+
+def step(
+    state: State,
+    inputs: np.ndarray,
+    batch: Batch,
+    out_state: State | None = None,
+    out_eval: Evaluation | None = None,
+) -> tuple[State, Evaluation]:
+    """:func:`advance` then :func:`evaluate` at the new state, in one pass over the batch.
+
+    The same per-environment code as the two calls, hence the same numbers bit for bit, in one parallel
+    region instead of two. Fills ``out_state`` (which may not alias ``state``) and ``out_eval`` when given.
+    Returns ``(next_state, evaluation at next_state)``.
+    """
+    inputs = np.ascontiguousarray(inputs, dtype=np.float64)
+    if inputs.shape != state.vel.shape:
+        raise ValueError(f"inputs must have shape {state.vel.shape} (B, R, 2), got {inputs.shape}")
+    nxt = state.empty_like() if out_state is None else out_state
+    nxt.noise_seed[:] = state.noise_seed
+    ev = Evaluation.empty(batch) if out_eval is None else out_eval
+    args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, inputs, nxt.noise_seed,
+            *_batch_args(batch), nxt.k, nxt.pos, nxt.psi, nxt.vel, nxt.hist_pos, nxt.hist_psi, ev.u_base,
+            ev.qf_err, ev.qp_err, ev.phi, ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel, ev.clearance, ev.collision,
+            ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos, ev.s_obs_vel)  # fmt: skip
+    if batch.size >= PARALLEL_MIN_BATCH:
+        _step_par(*args, n_chunks(batch.size))
+    else:
+        _step_ser(*args)
+    return nxt, ev
 
 
 def full_inputs(ev: Evaluation, formation_inputs: np.ndarray | None, n: int) -> np.ndarray:
