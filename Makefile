@@ -18,8 +18,15 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[train,dev]'
 	touch $(STAMP)
 
+# The main job on defaults: the paper's experiments, a short residual-PPO run (a few CPU minutes) and the
+# score table of that policy against the analytical baseline on the realistic suite.
+DEMO_TRAIN ?= runs/demo_train
 demo: $(STAMP)
 	$(BIN)/nsf reproduce all --out $(OUT)
+	$(BIN)/python train.py --scenario realistic --timesteps 300000 --n-envs 32 --n-steps 128 --batch-size 1024 \
+		--eval-every 100000 --eval-episodes 32 --checkpoint-every 100000 --seed 0 --out $(DEMO_TRAIN)
+	$(BIN)/nsf score --policy $(DEMO_TRAIN)/best_model.zip --suite realistic --episodes 64 \
+		--out $(DEMO_TRAIN)/score_realistic.json
 
 # pytest exits 5 when it collects nothing: a non-zero exit, so `make test` (and CI) fail loudly.
 test: $(STAMP)

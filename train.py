@@ -25,9 +25,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         cfg = config_from_args(args)
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError) as exc:  # ScenarioError (a bad config file) is a ValueError
         parser.error(str(exc))
-    train(cfg, progress=not args.no_progress)
+    try:
+        train(cfg, progress=not args.no_progress)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"train.py: error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

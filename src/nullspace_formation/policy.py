@@ -4,6 +4,7 @@ normalisation ``NAME.vecnormalize.pkl`` (SB3's ``VecNormalize`` statistics), as 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -12,11 +13,25 @@ import numpy as np
 from .task import FormationTask
 
 
+#: Written by ``train.py`` beside its checkpoints: the env kwargs every checkpoint of the run shares.
+RUN_META = "env.json"
+
+
 def sidecars(path: str | Path) -> tuple[Path, Path]:
-    """The ``.json`` (env kwargs) and ``.vecnormalize.pkl`` files that go with ``path`` (a ``.zip``)."""
+    """The ``.json`` (env kwargs) and ``.vecnormalize.pkl`` files that go with ``path`` (a ``.zip``).
+
+    For SB3's ``CheckpointCallback`` files ``PREFIX_N_steps.zip`` they are the run's ``env.json`` in the same
+    folder and ``PREFIX_vecnormalize_N_steps.pkl``."""
     p = Path(path)
     stem = p.with_suffix("")
-    return stem.with_suffix(".json"), Path(str(stem) + ".vecnormalize.pkl")
+    meta, norm = stem.with_suffix(".json"), Path(str(stem) + ".vecnormalize.pkl")
+    ckpt = re.fullmatch(r"(.+)_(\d+)_steps", p.stem)
+    if ckpt:
+        if not meta.exists():
+            meta = p.with_name(RUN_META)
+        if not norm.exists():
+            norm = p.with_name(f"{ckpt[1]}_vecnormalize_{ckpt[2]}_steps.pkl")
+    return meta, norm
 
 
 def save_policy(model, vecnorm, path: str | Path, env_kwargs: dict[str, Any], extra: dict[str, Any] | None = None) -> None:

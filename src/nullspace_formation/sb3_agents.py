@@ -79,7 +79,7 @@ class AgentSlotsVecEnv(VecEnv):
                 for i in range(self.n_agents):
                     s = b * self.n_agents + i
                     infos[s]["terminal_observation"] = obs[s].copy()
-                    infos[s]["TimeLimit.truncated"] = bool(t.truncated[b])
+                    infos[s]["TimeLimit.truncated"] = bool(t.truncated[b] and not t.terminated[b])  # as SB3
             t.reset_envs(ended, [self._rngs[b] for b in ended])
             agent_observe(t.state, t.ev, t.batch, t.k_obs, out=self._obs)
             fresh = self._obs.reshape(self.num_envs, -1)

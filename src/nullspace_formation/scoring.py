@@ -304,6 +304,8 @@ def score(policy: str, suite: str, episodes: int | None = None, seeds: str | Non
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     st = load_suite(suite)
+    if episodes is not None and episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {episodes}")
     start, count = parse_seeds(seeds, episodes if episodes is not None else st.episodes)
     if episodes is not None and seeds is not None and ":" in seeds and int(seeds.split(":")[1] or count) != episodes:
         raise ValueError("--episodes and the COUNT of --seeds disagree; give one of them")

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from .scoring import (
+    SCORING_SEED_START,
     VALIDATION_SEED_START,
     PolicySpec,
     SuiteEntry,
@@ -85,6 +86,20 @@ class TrainConfig:
         for k in data:
             if k not in names:
                 raise ScenarioError(f"{p}: {k}: unknown field (expected one of {sorted(names)})")
+        types = {f.name: f.type for f in fields(TrainConfig)}
+        for k, v in data.items():
+            want = types[k]
+            ok = {
+                "int": isinstance(v, int) and not isinstance(v, bool),
+                "int | None": v is None or (isinstance(v, int) and not isinstance(v, bool)),
+                "float": isinstance(v, (int, float)) and not isinstance(v, bool),
+                "bool": isinstance(v, bool),
+                "str": isinstance(v, str),
+                "str | None": v is None or isinstance(v, str),
+                "tuple[int, ...]": isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) for x in v),
+            }.get(want, True)
+            if not ok:
+                raise ScenarioError(f"{p}: {k}: expected {want}, got {v!r}")
         data.update({k: v for k, v in overrides.items() if v is not None})
         if "net_arch" in data:
             data["net_arch"] = tuple(int(v) for v in data["net_arch"])
@@ -98,6 +113,9 @@ class TrainConfig:
         for name in ("timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_episodes"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if VALIDATION_SEED_START + self.eval_episodes > SCORING_SEED_START:
+            raise ValueError(f"eval_episodes must be <= {SCORING_SEED_START - VALIDATION_SEED_START} "
+                             "(validation seeds must stay below the scoring seeds)")  # fmt: skip
 
 
 def init_residual_head(model, head_scale: float) -> float:
@@ -198,7 +216,9 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     base = VecMonitor(make_vec_env(cfg.n_envs, seed=cfg.seed, **env_kwargs))
     if cfg.resume:
         model_path = Path(cfg.resume)
-        meta_path, norm_path = sidecars(model_path)
+        if not model_path.is_file():
+            raise FileNotFoundError(f"{model_path}: no such checkpoint")
+        meta_path, norm_path = sidecars(model_path)  # also finds CheckpointCallback's file names
         meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
         want_obs = int(base.observation_space.shape[0])
         want_act = int(base.action_space.shape[0])
@@ -227,6 +247,12 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         )  # fmt: skip
         init_residual_head(model, cfg.head_scale)
         reset = True
+    from .policy import RUN_META
+
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (out / "checkpoints" / RUN_META).write_text(json.dumps({
+        "env_kwargs": env_kwargs, "observation_size": int(base.observation_space.shape[0]),
+        "action_size": int(base.action_space.shape[0])}, indent=1))  # fmt: skip
     evalcb = BaselineEvalCallback(cfg, out, env_kwargs, console=console if progress else None)
     ckpt = CheckpointCallback(save_freq=max(1, cfg.checkpoint_every // cfg.n_envs), save_path=str(out / "checkpoints"),
                               name_prefix="ppo", save_vecnormalize=True)  # fmt: skip

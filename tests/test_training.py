@@ -1,0 +1,211 @@
+"""Residual PPO training (issue 4): a smoke run saves, loads and scores; the untrained policy is the baseline;
+resuming works and refuses another N; config errors name the field; ``train.py --help``."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("stable_baselines3")
+from stable_baselines3 import PPO  # noqa: E402
+from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
+
+from nullspace_formation.cli import main as nsf  # noqa: E402
+from nullspace_formation.env import seeded_generators  # noqa: E402
+from nullspace_formation.observation import obs_size  # noqa: E402
+from nullspace_formation.policy import load_sb3_policy  # noqa: E402
+from nullspace_formation.sb3 import make_vec_env  # noqa: E402
+from nullspace_formation.scenario import ScenarioError  # noqa: E402
+from nullspace_formation.scoring import VALIDATION_SEED_START, SuiteEntry, make_policy, run_episodes  # noqa: E402
+from nullspace_formation.task import FormationTask  # noqa: E402
+from nullspace_formation.training import TrainConfig, init_residual_head, train  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = {"timesteps": 2048, "n_envs": 4, "n_steps": 128, "batch_size": 256, "n_epochs": 2, "eval_every": 1024,
+         "eval_episodes": 2, "checkpoint_every": 1024, "scenario": "random", "net_arch": (64, 64)}  # fmt: skip
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny nets on 2 busy cores: threads only add overhead
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("train")
+    cfg = TrainConfig(out=str(out), **SMOKE)
+    summary = train(cfg, progress=False)
+    return cfg, out, summary
+
+
+def test_smoke_run_writes_models_sidecars_logs_and_summary(run):
+    cfg, out, summary = run
+    for stem in ("best_model", "final_model"):
+        for ext in (".zip", ".json", ".vecnormalize.pkl"):
+            assert (out / f"{stem}{ext}").is_file(), f"{stem}{ext}"
+        meta = json.loads((out / f"{stem}.json").read_text())
+        assert meta["env_kwargs"] == cfg.env_kwargs()
+        assert meta["observation_size"] == obs_size(3, 4) == 55 and meta["action_size"] == 6
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "env.json", "ppo_1024_steps.zip", "ppo_2048_steps.zip", "ppo_vecnormalize_1024_steps.pkl",
+        "ppo_vecnormalize_2048_steps.pkl"]  # fmt: skip
+    # a checkpoint scores like any saved policy: its sidecars are the run's env.json and SB3's vecnormalize file
+    from nullspace_formation.policy import sidecars
+
+    meta_p, norm_p = sidecars(out / "checkpoints" / "ppo_1024_steps.zip")
+    assert meta_p.name == "env.json" and norm_p.name == "ppo_vecnormalize_1024_steps.pkl" and norm_p.is_file()
+    assert list((out / "tb").rglob("events.out.tfevents*"))
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["timesteps"] == summary["timesteps"] == 2048
+    assert on_disk["config"]["timesteps"] == 2048 and on_disk["best_model"] == str(out / "best_model.zip")
+    assert summary["env_steps_per_s"] > 0 and summary["wall_s"] > 0
+    log = json.loads((out / "eval_log.json").read_text())
+    hist = log["history"]
+    assert [h["timesteps"] for h in hist] == [1024, 2048, 2048]  # every 1024 steps, then the final evaluation
+    for h in hist:
+        assert np.isfinite(h["primary_cost"]) and h["verdict"] in ("better", "worse", "indistinguishable")
+        assert h["ci95"][0] <= h["diff"] <= h["ci95"][1]
+    assert summary["best_validation_primary_cost"] == min(h["primary_cost"] for h in hist)
+    # the callback's baseline is the analytical controller on the validation seeds
+    rows = run_episodes(SuiteEntry("random"), [VALIDATION_SEED_START, VALIDATION_SEED_START + 1], make_policy("baseline"))
+    assert hist[-1]["baseline_primary_cost"] == pytest.approx(np.mean([r["primary_cost"] for r in rows]), rel=1e-12)
+    assert summary["final_validation"]["primary_cost"] == hist[-1]["primary_cost"]
+
+
+def test_saved_model_loads_and_scores(run, tmp_path, capsys):
+    _, out, _ = run
+    path = out / "best_model.zip"
+    spec = load_sb3_policy(path)
+    assert spec.name == "best_model" and spec.env_kwargs == {"action_mode": "residual", "residual_scale": 0.3}
+    # its actions are the model's on the VecNormalize-normalised observation
+    model = PPO.load(path, device="cpu")
+    norm = VecNormalize.load(str(out / "best_model.vecnormalize.pkl"), make_vec_env(1, scenario="random"))
+    task = FormationTask(3, "random")
+    task.reset_envs(np.arange(3), seeded_generators(5, 3))
+    want, _ = model.predict(np.clip((task.obs - norm.obs_rms.mean) / np.sqrt(norm.obs_rms.var + norm.epsilon),
+                                    -norm.clip_obs, norm.clip_obs), deterministic=True)  # fmt: skip
+    np.testing.assert_allclose(spec.act(task.obs, task), want, rtol=0, atol=1e-6)
+    res_path = tmp_path / "s.json"
+    assert nsf(["score", "--policy", str(path), "--suite", "standard", "--episodes", "2", "--out", str(res_path),
+                "--quiet"]) == 0  # fmt: skip
+    res = json.loads(res_path.read_text())
+    assert res["policy"] == "best_model" and len(res["policy_episodes"]) == 2
+    assert all(np.isfinite(s["policy"]) and np.isfinite(s["diff"]) for s in res["summary"].values())
+    # a trained residual is not exactly zero: its episodes differ from the baseline's
+    assert res["policy_episodes"] != res["baseline_episodes"]
+    # a 3-robot policy on the 5- and 6-robot suite fails naming both observation sizes
+    assert nsf(["score", "--policy", str(path), "--suite", "large", "--episodes", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "observes 55 values" in err and f"gives {obs_size(5, 4)}" in err
+
+
+def test_untrained_policy_outputs_about_zero():
+    venv = VecNormalize(make_vec_env(4, seed=0, scenario="random"))
+    model = PPO("MlpPolicy", venv, device="cpu", seed=0, policy_kwargs={"net_arch": [128, 128], "log_std_init": -2.0})
+    net = model.policy.action_net
+    w0 = net.weight.detach().clone()
+    worst = init_residual_head(model, 0.1)
+    assert 0 < worst < 0.05
+    assert torch.equal(net.bias, torch.zeros_like(net.bias))
+    assert torch.allclose(net.weight, 0.1 * w0)
+    assert torch.allclose(model.policy.log_std, torch.full((6,), -2.0))
+    # on the env's own (normalised) observations the deterministic residual is about zero ...
+    obs = venv.reset()
+    acts = []
+    for _ in range(20):
+        a, _ = model.predict(obs, deterministic=True)
+        acts.append(a)
+        obs = venv.step(a)[0]
+    acts = np.array(acts)
+    assert np.abs(acts).max() < 0.05 and np.abs(acts).max() > 0
+    # ... and the sampled ones explore around it with std exp(-2) = 0.135 of the action box
+    a, _ = model.predict(obs, deterministic=False)
+    assert 0.01 < np.abs(a).mean() < 0.3
+
+
+def test_resume_from_a_checkpoint_continues_with_its_normalisation(run, tmp_path):
+    _, out, _ = run
+    ckpt = out / "checkpoints" / "ppo_2048_steps.zip"
+    with open(out / "checkpoints" / "ppo_vecnormalize_2048_steps.pkl", "rb") as fh:
+        before = pickle.load(fh).obs_rms
+    cfg = TrainConfig(out=str(tmp_path), resume=str(ckpt), **dict(SMOKE, timesteps=1024, eval_every=10**9))
+    summary = train(cfg, progress=False)
+    assert summary["timesteps"] == 2048 + 1024  # the step count continues
+    assert PPO.load(tmp_path / "final_model.zip", device="cpu").num_timesteps == 3072
+    with open(tmp_path / "final_model.vecnormalize.pkl", "rb") as fh:
+        after = pickle.load(fh).obs_rms
+    # the checkpoint's running statistics were loaded and updated, not restarted
+    assert before.count > 2048
+    assert after.count == pytest.approx(before.count + 1024, abs=8)
+    # resuming from a model saved with sidecars works too
+    cfg2 = TrainConfig(out=str(tmp_path / "again"), resume=str(tmp_path / "final_model.zip"),
+                       **dict(SMOKE, timesteps=512, eval_every=10**9))  # fmt: skip
+    assert train(cfg2, progress=False)["timesteps"] == 3072 + 512
+
+
+def test_resume_with_another_n_fails_naming_the_sizes(run, tmp_path, capsys):
+    _, out, _ = run
+    cfg = TrainConfig(out=str(tmp_path), resume=str(out / "best_model.zip"), **dict(SMOKE, n_robots=4))
+    with pytest.raises(ValueError) as exc:
+        train(cfg, progress=False)
+    msg = str(exc.value)
+    assert "observes 55 values" in msg and f"has {obs_size(4, 4)} and 8" in msg and "N = 4" in msg
+    assert "best_model.zip" in msg
+    # a checkpoint without a sidecar (the model's own spaces are used) fails the same way, through nsf train
+    ckpt = out / "checkpoints" / "ppo_1024_steps.zip"
+    rc = nsf(["train", "--resume", str(ckpt), "--n-robots", "5", "--timesteps", "64", "--n-envs", "2",
+              "--out", str(tmp_path / "x"), "--no-progress"])  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "observes 55 values" in err and f"has {obs_size(5, 4)} and 10" in err and "N = 5" in err
+
+
+def test_resume_from_a_missing_file_names_it(tmp_path):
+    cfg = TrainConfig(out=str(tmp_path), resume=str(tmp_path / "nope.zip"), **dict(SMOKE, timesteps=64))
+    with pytest.raises(FileNotFoundError, match="nope.zip"):
+        train(cfg, progress=False)
+
+
+def test_toml_config(tmp_path, capsys):
+    good = tmp_path / "ppo.toml"
+    good.write_text('scenario = "random"\ntimesteps = 5000\nnet_arch = [32, 16]\nlearning_rate = 1e-4\n')
+    cfg = TrainConfig.from_toml(good, timesteps=7000, seed=None)
+    assert (cfg.scenario, cfg.timesteps, cfg.net_arch, cfg.learning_rate, cfg.seed) == ("random", 7000, (32, 16), 1e-4, 0)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('scenario = "random"\nlearning_rat = 1e-4\n')
+    with pytest.raises(ScenarioError, match="learning_rat: unknown field") as exc:
+        TrainConfig.from_toml(bad)
+    assert str(bad) in str(exc.value)
+    # through train.py: argparse's usage error (exit 2) with the message
+    sys.path.insert(0, str(ROOT))
+    try:
+        import train as train_script
+    finally:
+        sys.path.remove(str(ROOT))
+    with pytest.raises(SystemExit) as ex:
+        train_script.main(["--config", str(bad)])
+    assert ex.value.code == 2
+    err = capsys.readouterr().err
+    assert "learning_rat" in err and str(bad) in err
+    # and through nsf train
+    assert nsf(["train", "--config", str(bad)]) == 2
+    assert "learning_rat: unknown field" in capsys.readouterr().err
+
+
+def test_train_py_help_runs():
+    res = subprocess.run([sys.executable, str(ROOT / "train.py"), "--help"], capture_output=True, text=True,
+                         timeout=120, cwd=ROOT)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    for flag in ("--config", "--timesteps", "--n-envs", "--seed", "--resume", "--eval-every", "--learning-rate",
+                 "--net-arch", "--no-progress"):
+        assert flag in res.stdout, flag
