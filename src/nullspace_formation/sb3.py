@@ -113,7 +113,7 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         if done.size:
             for i in done:
                 infos[i]["terminal_observation"] = obs[i].copy()
-                infos[i]["TimeLimit.truncated"] = bool(t.truncated[i])
+                infos[i]["TimeLimit.truncated"] = bool(t.truncated[i] and not t.terminated[i])  # as SB3
             t.reset_envs(done, [self._rngs[i] for i in done])
             obs[done] = t.obs[done]
         return obs, rew, dones, infos

@@ -76,8 +76,11 @@ class NullSpaceFormationVectorEnv(VectorEnv):
             raise RuntimeError("NullSpaceFormationVectorEnv: step() called on a closed environment")
         if self._needs_reset:
             raise RuntimeError("NullSpaceFormationVectorEnv: call reset() before step()")
+        a = np.asarray(actions)
+        if a.shape != self.action_space.shape:  # the task names (2N,) for B = 1, and would accept it
+            raise ValueError(f"actions must have shape {self.action_space.shape}, got {a.shape}")
         t = self.task
-        t.step(actions)
+        t.step(a)
         done = np.flatnonzero(self._autoreset)
         if done.size:
             # NEXT_STEP autoreset: these sub-environments ended last step; this step starts their new episode

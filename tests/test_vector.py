@@ -1,0 +1,203 @@
+"""The native vector env (issue 3): ``gym.make_vec(..., vectorization_mode="vector_entry_point")``.
+
+The key test: B sub-environments seeded s_1..s_B are, step for step and across many episode ends
+(truncations and collisions), bit for bit the B single envs ``gym.make`` seeded alike, with gymnasium's
+NEXT_STEP autoreset (the step after an episode ends returns the reset observation, reward 0, not done).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from envtools import ENV_ID, crowded_family, same
+from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from nullspace_formation.observation import REWARD_TERMS
+from nullspace_formation.vector import NullSpaceFormationVectorEnv
+
+B = 16  # the batched core runs its parallel kernels from 16 environments on
+
+
+def make_vec(num_envs=B, **kw) -> NullSpaceFormationVectorEnv:
+    return gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", **kw)
+
+
+def test_make_vec_is_a_batched_vector_env():
+    venv = make_vec()
+    single = gym.make(ENV_ID)
+    assert isinstance(venv, VectorEnv) and isinstance(venv, NullSpaceFormationVectorEnv)
+    assert venv.num_envs == B
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    assert venv.single_observation_space == single.observation_space
+    assert venv.single_action_space == single.action_space
+    assert venv.observation_space == batch_space(single.observation_space, B)
+    assert venv.action_space == batch_space(single.action_space, B)
+    assert venv.observation_space.shape == (B, 55) and venv.action_space.shape == (B, 6)
+    assert venv.spec.id == ENV_ID and venv.task.horizon.tolist() == [500] * B  # the registered limit
+    obs, info = venv.reset(seed=0)
+    assert venv.observation_space.contains(obs)
+    obs, rew, te, tr, info = venv.step(venv.action_space.sample())
+    assert venv.observation_space.contains(obs)
+    assert rew.shape == te.shape == tr.shape == (B,) and te.dtype == tr.dtype == bool
+    venv.close()
+    single.close()
+
+
+CASES = {
+    # name: (env kwargs, max_episode_steps, steps, seed)
+    "random-residual": ({}, 40, 130, 1000),
+    "crowded-direct-collisions": ({"scenario": crowded_family(), "action_mode": "direct"}, 50, 130, [7 * i + 3 for i in range(B)]),
+    "realistic-n4-strong-residual": ({"scenario": "realistic", "n_robots": 4, "residual_scale": 1.0}, 30, 100, 99),
+    "paper_exp2-free-robots": ({"scenario": "paper_exp2", "action_mode": "direct"}, 45, 100, 5),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_vector_env_is_the_single_envs_bit_for_bit(case):
+    kwargs, horizon, steps, seed = CASES[case]
+    venv = make_vec(max_episode_steps=horizon, **kwargs)
+    envs = [gym.make(ENV_ID, max_episode_steps=horizon, **kwargs) for _ in range(B)]
+    seeds = [seed + i for i in range(B)] if isinstance(seed, int) else seed
+
+    vobs, vinfo = venv.reset(seed=seed)
+    for i, env in enumerate(envs):
+        obs, info = env.reset(seed=seeds[i])
+        assert np.array_equal(vobs[i], obs)
+        assert same({k: v for k, v in _unbatch(vinfo, i).items()}, info)
+
+    rng = np.random.default_rng(42)
+    done = np.zeros(B, dtype=bool)
+    ends = np.zeros(B, dtype=int)
+    terminations = truncations = 0
+    for _ in range(steps):
+        actions = rng.uniform(-1.0, 1.0, venv.action_space.shape).astype(np.float32)
+        vobs, vrew, vterm, vtrunc, vinfo = venv.step(actions)
+        for i, env in enumerate(envs):
+            if done[i]:  # NEXT_STEP: this step resets the sub-environment and ignores its action
+                obs, info = env.reset()
+                rew, term, trunc = 0.0, False, False
+            else:
+                obs, rew, term, trunc, info = env.step(actions[i])
+            assert np.array_equal(vobs[i], obs)
+            assert vrew[i] == rew and vterm[i] == term and vtrunc[i] == trunc
+            assert same(_unbatch(vinfo, i), info)
+            done[i] = term or trunc
+            ends[i] += done[i]
+        terminations += int(vterm.sum())
+        truncations += int(vtrunc.sum())
+    assert ends.min() >= 2, "every sub-environment must cross several episode ends"
+    if case.startswith("crowded"):
+        assert terminations >= 20
+    assert truncations >= B
+    venv.close()
+
+
+def _unbatch(vinfo, i):
+    """Sub-environment i's info from gymnasium's batched layout (every key has a ``_key`` mask)."""
+    out = {}
+    for k, v in vinfo.items():
+        if k.startswith("_"):
+            continue
+        assert vinfo[f"_{k}"][i]
+        out[k] = _unbatch(v, i) if isinstance(v, dict) else v[i]
+    return out
+
+
+def test_int_seed_is_seed_plus_index():
+    a, b = make_vec(), make_vec()
+    obs_a, _ = a.reset(seed=30)
+    obs_b, _ = b.reset(seed=[30 + i for i in range(B)])
+    assert np.array_equal(obs_a, obs_b)
+    for _ in range(3):
+        act = a.action_space.sample()
+        assert same(a.step(act), b.step(act))
+    assert len({row.tobytes() for row in obs_a}) == B  # each sub-environment draws its own episode
+    with pytest.raises(ValueError, match=f"{B} entries"):
+        a.reset(seed=[1, 2])
+
+
+def test_info_is_batched_as_gymnasium_does():
+    """The native env's info has the keys, masks, shapes and values of gymnasium's SyncVectorEnv over
+    single envs seeded alike."""
+    horizon = 20
+    venv = make_vec(num_envs=4, max_episode_steps=horizon)
+    sync = SyncVectorEnv([lambda: gym.make(ENV_ID, max_episode_steps=horizon) for _ in range(4)])
+    assert sync.metadata["autoreset_mode"] == venv.metadata["autoreset_mode"]
+    infos = [(venv.reset(seed=3)[1], sync.reset(seed=3)[1])]
+    rng = np.random.default_rng(0)
+    for _ in range(2 * horizon + 3):
+        act = rng.uniform(-1, 1, venv.action_space.shape).astype(np.float32)
+        v, s = venv.step(act), sync.step(act)
+        for j in range(4):
+            assert np.array_equal(v[j], s[j])
+        infos.append((v[4], s[4]))
+    for vi, si in infos:
+        _compare_batched_infos(vi, si)
+    n = 3
+    vi = infos[-1][0]
+    assert vi["positions"].shape == (4, n, 2) and vi["baseline_action"].shape == (4, 2 * n)
+    assert vi["obstacle_positions"].shape == (4, 4, 2) and vi["collision"].shape == (4,)
+    assert vi["_positions"].dtype == bool and vi["_positions"].all()
+    assert set(vi["reward_terms"]) == set(REWARD_TERMS) | {f"_{k}" for k in REWARD_TERMS}
+
+
+def _compare_batched_infos(vi, si):
+    assert set(vi) == set(si)
+    for k in vi:
+        if isinstance(vi[k], dict):
+            _compare_batched_infos(vi[k], si[k])
+        else:
+            assert np.asarray(vi[k]).shape == np.asarray(si[k]).shape, k
+            assert np.array_equal(np.asarray(vi[k], dtype=float), np.asarray(si[k], dtype=float)), k
+
+
+def test_action_errors_and_closed_env():
+    venv = make_vec(num_envs=4)
+    with pytest.raises(RuntimeError, match="reset"):
+        venv.step(np.zeros((4, 6)))
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(4, 6\)"):
+        venv.step(np.zeros((4, 5)))
+    with pytest.raises(ValueError, match=r"shape \(4, 6\)"):
+        venv.step(np.zeros(24))
+    a = np.zeros((4, 6))
+    a[2, 5] = np.nan
+    with pytest.raises(ValueError, match=r"index \(2, 5\)"):
+        venv.step(a)
+    a[2, 5] = -np.inf
+    with pytest.raises(ValueError, match=r"index \(2, 5\)"):
+        venv.step(a)
+    # out-of-box values are clipped
+    twin = make_vec(num_envs=4)
+    twin.reset(seed=0)
+    big = np.random.default_rng(0).uniform(-5, 5, (4, 6))
+    assert same(venv.step(big), twin.step(np.clip(big, -1, 1)))
+    venv.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        venv.step(np.zeros((4, 6)))
+    with pytest.raises(RuntimeError, match="closed"):
+        venv.reset()
+
+
+def test_reset_mask_resets_only_the_masked_envs():
+    venv = make_vec(num_envs=4)
+    obs0, _ = venv.reset(seed=0)
+    for _ in range(5):
+        obs, *_ = venv.step(np.zeros((4, 6)))
+    mask = np.array([True, False, True, False])
+    obs1, info = venv.reset(options={"reset_mask": mask})
+    assert np.array_equal(obs1[~mask], obs[~mask])
+    assert not np.array_equal(obs1[mask], obs0[mask])  # new episodes from the continuing generators
+    assert np.all(info["time"][mask] == 0.0) and np.all(info["time"][~mask] > 0.0)
+
+
+def test_vector_render():
+    venv = make_vec(num_envs=2, render_mode="rgb_array")
+    venv.reset(seed=0)
+    frame = venv.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    venv.render_env = 1
+    assert not np.array_equal(venv.render(), frame)
+    assert make_vec(num_envs=2).render() is None
