@@ -36,6 +36,11 @@ def _numba_cache_dir() -> None:
 
 _numba_cache_dir()
 
+# numba's parallel kernels run on OpenMP here; its default of spinning while waiting makes them 4-100x
+# slower whenever another process shares the cores (measured in docs/benchmarks.md). Set before the first
+# parallel region starts the runtime; an explicit OMP_WAIT_POLICY wins.
+__import__("os").environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 from .core import Batch, Evaluation, Log, State, advance, batch_from_scenarios, evaluate, rollout
 from .scenario import Scenario, ScenarioError, load
 
