@@ -45,5 +45,17 @@ def main() -> None:
                 + markdown_table(res) + "\n")
 
 
+def write_index() -> None:
+    """baselines/README.md: the intro (baselines/INTRO.md) then every scorecard table, suite by suite."""
+    parts = [(HERE / "INTRO.md").read_text().rstrip() + "\n"] if (HERE / "INTRO.md").exists() else ["# Scorecards\n"]
+    for suite in SUITES:
+        cards = sorted((HERE / suite).glob("*.md")) if (HERE / suite).exists() else []
+        if cards:
+            parts.append(f"\n## Suite `{suite}`\n")
+            parts += ["\n" + c.read_text() for c in cards]
+    (HERE / "README.md").write_text("".join(parts))
+
+
 if __name__ == "__main__":
     main()
+    write_index()

@@ -43,6 +43,8 @@ class TrainConfig:
     n_envs: int = 16
     action_mode: str = "residual"
     residual_scale: float = 0.3
+    w_shape: float = 1.0
+    w_posture: float = 1.0
     w_collision: float = 10.0
     w_proximity: float = 1.0
     terminate_on_collision: bool = False
@@ -67,7 +69,8 @@ class TrainConfig:
 
     def env_kwargs(self) -> dict[str, Any]:
         kw: dict[str, Any] = {"scenario": self.scenario, "action_mode": self.action_mode,
-                              "residual_scale": self.residual_scale, "w_collision": self.w_collision,
+                              "residual_scale": self.residual_scale, "w_shape": self.w_shape,
+                              "w_posture": self.w_posture, "w_collision": self.w_collision,
                               "w_proximity": self.w_proximity, "terminate_on_collision": self.terminate_on_collision}  # fmt: skip
         if self.n_robots is not None:
             kw["n_robots"] = self.n_robots
