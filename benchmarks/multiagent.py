@@ -63,7 +63,7 @@ def main() -> None:
         venv.reset()
         act = np.zeros((venv.num_envs, 2), np.float32)
 
-        def vs():
+        def vs(venv=venv, act=act):
             venv.step(act)
 
         for _ in range(20):

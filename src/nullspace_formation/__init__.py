@@ -41,8 +41,8 @@ _numba_cache_dir()
 # parallel region starts the runtime; an explicit OMP_WAIT_POLICY wins.
 __import__("os").environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from .core import Batch, Evaluation, Log, State, advance, batch_from_scenarios, evaluate, rollout
-from .scenario import Scenario, ScenarioError, load
+from .core import Batch, Evaluation, Log, State, advance, batch_from_scenarios, evaluate, rollout  # noqa: E402
+from .scenario import Scenario, ScenarioError, load  # noqa: E402
 
 try:  # the gymnasium front end is a core dependency; registering must never break a physics-only import
     from .registration import ENV_ID, register_envs

@@ -56,7 +56,7 @@ def formation_errors_1(p, n, qfd, qpd, qf, qp, qf_err, qp_err):
     qp_err[2] = wrap_angle(qpd[2] - qp[2])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined into the core's kernel: about 5 % of a step
 def control_1(
     p,
     psi,

@@ -23,8 +23,8 @@ from . import config as C
 from .controller import control_1, formation_errors_1
 from .geometry import wrap_angle, wrap_angles
 from .kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step
-from .sensing import gauss
 from .scenario import TRAJ_FIELDS, Obstacle, Scenario
+from .sensing import gauss
 from .trajectory import OBS_KINDS, OBS_OFF, OBS_PARAMS, TRAJ_KINDS, TRAJ_PARAMS, obstacle_1, reference_1
 
 #: Batches at least this large run on all threads; smaller ones on the calling thread.

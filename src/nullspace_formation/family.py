@@ -32,9 +32,9 @@ from numba import njit
 from .core import Batch, State, batch_from_scenarios
 from .geometry import formation_slots_1, wrap_angle
 from .scenario import (
+    OPTION_SECTIONS,
     Collision,
     Controller,
-    OPTION_SECTIONS,
     Formation,
     Potential,
     Robot,

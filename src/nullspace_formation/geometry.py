@@ -35,6 +35,10 @@ TWO_PI = 2.0 * math.pi
 @njit(cache=True, inline="always")
 def wrap_angle(x: float) -> float:
     """Wrap an angle to ``(-pi, pi]``."""
+    if -math.pi < x < math.pi:
+        # the common case without the floating-point remainder: (x + pi) is in (0, 2 pi] here, where the
+        # remainder below returns it unchanged (or 0 -> pi for 2 pi), so these are the same bits
+        return (x + math.pi) - math.pi
     w = (x + math.pi) % TWO_PI - math.pi  # in [-pi, pi)
     if w <= -math.pi:
         w += TWO_PI

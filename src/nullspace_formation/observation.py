@@ -13,7 +13,7 @@ index              meaning                                               unit   
 ``m + 0, 1``       posture errors ``x~_c, y~_c``                         m            2
 ``m + 2``          posture error ``theta~``                              rad          pi
 ``m + 3, 4``       reference velocity ``dx_d, dy_d``                     m/s          0.5
-per robot i        9 values from ``m + 5 + 9 i``:                                     
+per robot i        9 values from ``m + 5 + 9 i``:
   ``+0, +1``       position relative to the formation's centroid         m            2
   ``+2, +3``       ``cos psi_i, sin psi_i``                              1            1
   ``+4, +5``       velocity ``(u_i, omega_i)`` of the last step          m/s, rad/s   u_max, omega_max

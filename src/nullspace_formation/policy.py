@@ -12,7 +12,6 @@ import numpy as np
 
 from .task import FormationTask
 
-
 #: Written by ``train.py`` beside its checkpoints: the env kwargs every checkpoint of the run shares.
 RUN_META = "env.json"
 
@@ -53,8 +52,8 @@ def load_sb3_policy(path: str | Path):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from .scoring import PolicySpec
     from .sb3 import make_vec_env
+    from .scoring import PolicySpec
 
     p = Path(path)
     meta_path, norm_path = sidecars(p)

@@ -27,6 +27,8 @@ from numba import njit, prange
 #: Defaults of DESIGN §3 [choice]: r_v = 1, l_o = p_o = 0.35 m^2 (the paper's Fig. 1), r_o = 0.1, eps = 0.1 1/m.
 DEFAULT_SOURCE = (1.0, 0.35, 0.35, 0.1)
 DEFAULT_EPS = 0.1
+#: An upper bound of exp(-10) = 4.5399929762e-05, with a margin far above rounding (see phi_pair).
+_EXP_M10_UP = 4.55e-05
 
 
 @njit(cache=True, inline="always")
@@ -35,8 +37,11 @@ def phi_pair(dx: float, dy: float, r_v: float, l_o: float, p_o: float, r_o: floa
     e = -(dx * dx / l_o + dy * dy / p_o)
     if e < -700.0:  # exp underflows: far outside every region
         return 0.0, 0.0, 0.0
-    g = r_v * math.exp(e)
     tilt = 1.0 + eps * (dx + dy)
+    if e < -10.0 and abs(r_v * tilt) * _EXP_M10_UP <= r_o:
+        # far outside the region: exp(e) < exp(-10) < _EXP_M10_UP, so r_v exp(e) tilt - r_o < 0; skip exp
+        return 0.0, 0.0, 0.0
+    g = r_v * math.exp(e)
     val = g * tilt - r_o
     if val <= 0.0:
         return 0.0, 0.0, 0.0

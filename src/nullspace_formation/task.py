@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import config as C
-from .core import Evaluation, State, advance, batch_from_scenarios, evaluate
+from .core import Evaluation, advance, batch_from_scenarios, evaluate
 from .family import N_UNIFORMS, Family, load_any, sample
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size, observe, reward
 from .scenario import Scenario
