@@ -44,9 +44,8 @@ from .scenario import (
     _check_positive,
     _Ctx,
     default_shape,
-    envs_dir,
+    read_toml,
     scenario_from_dict,
-    tomllib,
 )
 from .trajectory import OBS_LINEAR, OBS_OFF, OBS_STATIC, TRAJ_KINDS, reference_1
 
@@ -382,18 +381,7 @@ def load_any(name_or_path) -> Scenario | Family:
     """Load a scenario or a family by name (under ``envs/``) or path; families have ``kind = "family"``."""
     if isinstance(name_or_path, (Scenario, Family)):
         return name_or_path
-    p = Path(name_or_path)
-    if not p.suffix:
-        cand = envs_dir() / f"{p}.toml"
-        if cand.exists():
-            p = cand
-    if not p.exists():
-        raise ScenarioError(f"{name_or_path}: no such scenario file (looked in {envs_dir()})")
-    try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{p}: invalid TOML: {exc}") from exc
+    data, p = read_toml(name_or_path)
     if data.get("kind") == "family":
         return family_from_dict(data, source=str(p))
     if "kind" in data:

@@ -463,20 +463,30 @@ def default_shape(n: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
     return (1.2,) * (n - 1), betas
 
 
-def load(name_or_path: str | os.PathLike) -> Scenario:
-    """Load a scenario by name (``envs/NAME.toml``) or path; errors name the file and the field."""
+def read_toml(name_or_path: str | os.PathLike, folder: Path | None = None, what: str = "scenario file"
+              ) -> tuple[dict, Path]:  # fmt: skip
+    """Parse a TOML file given by name (``FOLDER/NAME.toml``, default ``envs/``) or path.
+
+    Raises :class:`ScenarioError` naming the file when it is missing or not valid TOML."""
+    folder = envs_dir() if folder is None else folder
     p = Path(name_or_path)
     if not p.suffix:
-        cand = envs_dir() / f"{p}.toml"
+        cand = folder / f"{p}.toml"
         if cand.exists():
             p = cand
     if not p.exists():
-        raise ScenarioError(f"{name_or_path}: no such scenario file (looked in {envs_dir()})")
+        have = sorted(q.stem for q in folder.glob("*.toml")) if folder.exists() else []
+        raise ScenarioError(f"{name_or_path}: no such {what} (looked in {folder}; have {have})")
     try:
         with open(p, "rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh), p
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p}: invalid TOML: {exc}") from exc
+
+
+def load(name_or_path: str | os.PathLike) -> Scenario:
+    """Load a scenario by name (``envs/NAME.toml``) or path; errors name the file and the field."""
+    data, p = read_toml(name_or_path)
     return scenario_from_dict(data, source=str(p))
 
 

@@ -38,7 +38,7 @@ import numpy as np
 
 from .env import seeded_generators
 from .family import load_any
-from .scenario import Scenario, ScenarioError, _Ctx, envs_dir, tomllib
+from .scenario import Scenario, ScenarioError, _Ctx, envs_dir, read_toml
 from .task import FormationTask
 
 VALIDATION_SEED_START = 500_000
@@ -98,16 +98,7 @@ class Suite:
 
 def load_suite(name_or_path: str) -> Suite:
     """A suite by name (``envs/suites/NAME.toml``) or path; errors name the file and the field."""
-    p = Path(name_or_path)
-    if not p.suffix:
-        p = envs_dir() / "suites" / f"{name_or_path}.toml"
-    if not p.exists():
-        have = sorted(q.stem for q in (envs_dir() / "suites").glob("*.toml"))
-        raise ScenarioError(f"{name_or_path}: no such suite (have {have})")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{p}: invalid TOML: {exc}") from exc
+    data, p = read_toml(name_or_path, envs_dir() / "suites", what="suite")
     ctx = _Ctx(str(p))
     ctx.table(data, "", {"name", "description", "episodes", "entries"})
     raw = data.get("entries")
