@@ -28,15 +28,19 @@ def main() -> None:
     ap.add_argument("--policies", nargs="+", default=["baseline", "zero", "random"])
     ap.add_argument("--suites", nargs="+", default=list(SUITES))
     ap.add_argument("--tag", default=None, help="file name for a PATH.zip policy (default: its stem)")
+    ap.add_argument("--seeds", default=None, metavar="START:COUNT", help="as nsf score (default: the suite's)")
     args = ap.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
     for suite in args.suites:
         for pol in args.policies:
             name = args.tag if (args.tag and pol.endswith(".zip")) else Path(pol).stem
+            if args.seeds:
+                name += "_seeds_" + args.seeds.replace(":", "_")
             out = HERE / suite / f"{name}.json"
             t0 = time.time()
-            res = score(pol, suite, out=str(out), show=True)
-            res["made_by"] = {"command": f"nsf score --policy {pol} --suite {suite} --out {out.relative_to(HERE.parent)}",
+            res = score(pol, suite, seeds=args.seeds, out=str(out), show=True)
+            seeds = f" --seeds {args.seeds}" if args.seeds else ""
+            res["made_by"] = {"command": f"nsf score --policy {pol} --suite {suite}{seeds} --out {out.relative_to(HERE.parent)}",
                               "wall_s": round(time.time() - t0, 1), "commit": commit, "machine": platform.platform()}
             out.write_text(json.dumps(res, indent=1))
             (HERE / suite / f"{name}.md").write_text(
