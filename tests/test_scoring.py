@@ -312,3 +312,24 @@ def test_seed_ranges_are_disjoint(tmp_path):
     cb = BaselineEvalCallback(TrainConfig(scenario="random", eval_episodes=2), tmp_path, {"scenario": "random"})
     assert [r["seed"] for r in cb.baseline_rows] == [VALIDATION_SEED_START, VALIDATION_SEED_START + 1]
     assert [r["entry"] for r in cb.baseline_rows] == ["random", "random"]
+
+
+def test_committed_ppo_policy_loads_and_scores():
+    """The trained policy committed in baselines/ scores as its scorecard says. The same batch of 128 episodes:
+    torch's matrix products round differently for other batch sizes, so only the same batch reproduces the
+    card's numbers to the last digits."""
+    import json
+    from pathlib import Path
+
+    from nullspace_formation.scoring import score
+
+    root = Path(__file__).resolve().parents[1]
+    model = root / "baselines" / "ppo_realistic" / "ppo_realistic.zip"
+    card = json.loads((root / "baselines" / "realistic" / "ppo_realistic.json").read_text())
+    res = score(str(model), "realistic", seeds="1000000:128", show=False)
+    assert len(res["policy_episodes"]) == len(card["policy_episodes"]) == 128
+    assert res["summary"]["primary_cost"]["diff"] == pytest.approx(card["summary"]["primary_cost"]["diff"], rel=1e-9)
+    for got, want in zip(res["policy_episodes"], card["policy_episodes"]):
+        assert got["seed"] == want["seed"]
+        for k in ("primary_cost", "collided", "rms_centroid_m", "min_clearance_m"):
+            assert got[k] == pytest.approx(want[k], rel=1e-9, abs=1e-12), k
