@@ -329,7 +329,7 @@ def test_committed_ppo_policy_loads_and_scores():
     res = score(str(model), "realistic", seeds="1000000:128", show=False)
     assert len(res["policy_episodes"]) == len(card["policy_episodes"]) == 128
     assert res["summary"]["primary_cost"]["diff"] == pytest.approx(card["summary"]["primary_cost"]["diff"], rel=1e-9)
-    for got, want in zip(res["policy_episodes"], card["policy_episodes"]):
+    for got, want in zip(res["policy_episodes"], card["policy_episodes"], strict=True):
         assert got["seed"] == want["seed"]
         for k in ("primary_cost", "collided", "rms_centroid_m", "min_clearance_m"):
             assert got[k] == pytest.approx(want[k], rel=1e-9, abs=1e-12), k

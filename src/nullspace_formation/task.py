@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import config as C
-from .core import Evaluation, advance, batch_from_scenarios, evaluate
+from .core import Evaluation, batch_from_scenarios, evaluate, step
 from .family import N_UNIFORMS, Family, load_any, sample
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size, observe, reward
 from .scenario import Scenario
@@ -198,9 +198,8 @@ class FormationTask:
         ``terminated``, ``truncated``, ``terms``, ``ev``."""
         a = self.check_actions(actions)
         u = self.commands(a)
-        advance(self.state, u, self.batch, out=self._next)
+        step(self.state, u, self.batch, out_state=self._next, out_eval=self.ev)  # advance + evaluate, one pass
         self.state, self._next = self._next, self.state
-        evaluate(self.state, self.batch, out=self.ev)
         observe(self.state, self.ev, self.batch, self.k_obs, out=self.obs)
         self.reward, self.terms = reward(u, self.ev, self.batch, self.weights)
         self.inputs = u
