@@ -146,8 +146,7 @@ class FormationTask:
         if self.family is not None:
             sample(self.family, self.batch, self.state, idx, u)
         else:
-            for i in idx:
-                self.state.assign(slice(i, i + 1), self._template)
+            self.state.assign(idx, self._template)  # the fixed start, broadcast to every environment in idx
         self.state.noise_seed[idx] = seeds
         self.state.restart_history(idx)
         sub_state = self.state.take(idx)
