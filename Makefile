@@ -18,13 +18,15 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[train,dev]'
 	touch $(STAMP)
 
-# The main job on defaults: the paper's experiments, a short residual-PPO run (a few CPU minutes) and the
-# score table of that policy against the analytical baseline on the realistic suite.
+# The main job on defaults: the paper's experiments, a short residual-PPO run (about 4 CPU minutes, the
+# settings of baselines/INTRO.md but 1 M steps instead of 12 M) and the score table of that policy against
+# the analytical baseline on the realistic suite.
 DEMO_TRAIN ?= runs/demo_train
 demo: $(STAMP)
 	$(BIN)/nsf reproduce all --out $(OUT)
-	$(BIN)/python train.py --scenario realistic --timesteps 300000 --n-envs 32 --n-steps 128 --batch-size 1024 \
-		--eval-every 100000 --eval-episodes 32 --checkpoint-every 100000 --seed 0 --out $(DEMO_TRAIN)
+	$(BIN)/python train.py --scenario realistic --timesteps 1000000 --n-envs 64 --n-steps 64 --batch-size 1024 \
+		--residual-scale 0.5 --w-posture 5 --w-proximity 5 --w-collision 20 --net-arch 256 256 \
+		--eval-every 250000 --eval-episodes 64 --checkpoint-every 250000 --seed 0 --out $(DEMO_TRAIN)
 	$(BIN)/nsf score --policy $(DEMO_TRAIN)/best_model.zip --suite realistic --episodes 64 \
 		--out $(DEMO_TRAIN)/score_realistic.json
 
