@@ -33,8 +33,10 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numba
 import numpy as np
+from machine import cpu_model, load_average  # noqa: E402
 
 import nullspace_formation as nsf
 from nullspace_formation import core
@@ -48,14 +50,6 @@ SEGMENT = 100  # steps per timed segment before the batch is reset to its start 
 # --------------------------------------------------------------------------------------------------------
 # machine facts
 # --------------------------------------------------------------------------------------------------------
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def machine() -> dict:
@@ -76,11 +70,6 @@ def machine() -> dict:
     }
 
 
-def load_average() -> str:
-    try:
-        return " ".join(f"{x:.2f}" for x in os.getloadavg())
-    except OSError:  # pragma: no cover
-        return "n/a"
 
 
 def cpu_ticks() -> tuple[int, int, int] | None:
