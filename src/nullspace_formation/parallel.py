@@ -23,9 +23,10 @@ index (offsets)                 meaning                                         
 ``o+4, 5``                      own velocity ``(u, omega)`` of the last step                u_max, omega_max
 ``o+6, 7``                      own baseline command ``(u_c, omega_c)``                     u_max, omega_max
 ``o+8``                         own potential ``phi_i``                                     1
-``o+9+5j .. +4``                obstacle slot j (nearest to the agent): present, dx, dy,    1, 2, 2, 1, 1
-                                vx, vy (relative to the agent; free robots count)
-``o+9+5K+4t .. +3``             teammate t (nearest first): dx, dy (m), vx, vy (m/s)        2, 2, 1, 1
+``o+9+5j .. +4``                obstacle slot j (nearest to the agent): present, dx, dy     1, 2, 2, 1, 1
+                                relative to the agent, world vx, vy (free robots count)
+``o+9+5K+4t .. +3``             teammate t (nearest first): dx, dy (m) relative to the      2, 2, 1, 1
+                                agent, world vx, vy (m/s)
 ==============================  ==========================================================  ============
 
 Rewards: one shared team reward, the gymnasium env's (every agent gets it). ``infos[agent]`` carries the
