@@ -68,7 +68,8 @@ def test_smoke_run_writes_models_sidecars_logs_and_summary(run):
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["timesteps"] == summary["timesteps"] == 2048
     assert on_disk["config"]["timesteps"] == 2048 and on_disk["best_model"] == str(out / "best_model.zip")
-    assert summary["env_steps_per_s"] > 0 and summary["wall_s"] > 0
+    recorded = (summary["env_steps_per_s"], summary["wall_s"])  # recorded, not a speed target
+    assert all(v > 0 for v in recorded)
     log = json.loads((out / "eval_log.json").read_text())
     hist = log["history"]
     assert [h["timesteps"] for h in hist] == [1024, 2048, 2048]  # every 1024 steps, then the final evaluation
