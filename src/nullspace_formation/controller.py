@@ -30,18 +30,19 @@ from numba import njit
 
 from . import config as C
 from .geometry import (
-    damped_pinv_apply_1,
+    damped_factor_1,
+    damped_solve_apply_1,
     posture_1,
     posture_jacobian_1,
     shape_1,
     shape_jacobian_1,
     wrap_angle,
 )
-from .kinematics import jr_apply, jr_inverse_apply
+from .kinematics import jr_apply_cs, jr_inverse_apply_cs
 from .potential import robot_potential_1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def formation_errors_1(p, n, qfd, qpd, qf, qp, qf_err, qp_err):
     """``q~_f = q_fd - q_f`` (m,) and ``q~_p = q_pd - q_p`` (3,), angles wrapped; ``qf`` (>= m,) and
     ``qp`` (>= 3,) receive ``q_f`` and ``q_p``."""
@@ -59,7 +60,7 @@ def formation_errors_1(p, n, qfd, qpd, qf, qp, qf_err, qp_err):
 @njit(cache=True, inline="always")  # inlined into the core's kernel: about 5 % of a step
 def control_1(
     p,
-    psi,
+    cs,
     vel,
     n,
     cfg,
@@ -79,6 +80,7 @@ def control_1(
     ws_jf,
     ws_jp,
     ws_a,
+    ws_ap,
     ws_vec,
     u_out,
     qf_err,
@@ -89,12 +91,13 @@ def control_1(
     """Baseline commands of one environment.
 
     Args (shapes; R = N + M robots, the N formation robots first; O obstacle slots; m = 2N - 3):
-        p (R, 2), psi (R,), vel (R, 2) the inputs applied in the last step, n = N, cfg (CFG_SIZE,),
+        p (R, 2), cs (R, 2) ``(cos psi_i, sin psi_i)`` of the headings, vel (R, 2) the inputs applied in the
+        last step, n = N, cfg (CFG_SIZE,),
         qfd (m,) the shape reference, qpd (3,) and dqpd (3,) the posture reference and its derivative,
         obs_pos / obs_vel (O, 2), obs_par (O, 4) rows ``[r_v, l_o, p_o, r_o]``, obs_on (O,) bool,
         free_vnom (M,), free_psinom (M,) the free robots' nominal speed and heading.
         ws_*: scratch, ``(O + R, 2)``, ``(O + R, 2)``, ``(O + R, 4)``, ``(O + R,)``, ``(m, 2N)``, ``(3, 2N)``,
-        ``(m, m)``, ``(6, 2N)``.
+        ``(m, m)``, ``(3, 3)``, ``(6, 2N)``.
 
     Outputs (written): u_out (R, 2) the commands ``(u, omega)``, qf_err (m,) ``q~_f``, qp_err (3,) ``q~_p``,
     phi_out (R,) each robot's potential, dphi_out (R,) its ``dphi/dt``.
@@ -123,7 +126,7 @@ def control_1(
         s = n_obs + i
         ws_src_pos[s, 0] = p[i, 0]
         ws_src_pos[s, 1] = p[i, 1]
-        vx, vy = jr_apply(psi[i], vel[i, 0], vel[i, 1], a)
+        vx, vy = jr_apply_cs(cs[i, 0], cs[i, 1], vel[i, 0], vel[i, 1], a)
         ws_src_vel[s, 0] = vx
         ws_src_vel[s, 1] = vy
         ws_src_par[s, 0] = cfg[C.ROBOT_RV]
@@ -147,7 +150,7 @@ def control_1(
             den = gx * gx + gy * gy + lam_phi2
             vx += gx * sgain / den
             vy += gy * sgain / den
-        u, w = jr_inverse_apply(psi[i], vx, vy, a)
+        u, w = jr_inverse_apply_cs(cs[i, 0], cs[i, 1], vx, vy, a)
         u_out[i, 0] = u
         u_out[i, 1] = w
     # the formation sees the free robots' velocities of this step, and not itself
@@ -156,7 +159,7 @@ def control_1(
         if i < n:
             ws_src_on[s] = False
         else:
-            vx, vy = jr_apply(psi[i], u_out[i, 0], u_out[i, 1], a)
+            vx, vy = jr_apply_cs(cs[i, 0], cs[i, 1], u_out[i, 0], u_out[i, 1], a)
             ws_src_vel[s, 0] = vx
             ws_src_vel[s, 1] = vy
 
@@ -166,6 +169,10 @@ def control_1(
     formation_errors_1(p, n, qfd, qpd, qf, qp, qf_err, qp_err)
     shape_jacobian_1(p, n, ws_jf)
     posture_jacobian_1(p, n, ws_jp)
+    # both damped factorisations now: they do not depend on the right-hand sides, and their chains of
+    # square roots and divisions overlap with each other and with the potentials below
+    damped_factor_1(ws_jp, lam_j, ws_ap)
+    damped_factor_1(ws_jf, lam_j, ws_a)
 
     # ---- potential of the formation: phi = sum_i phi_i, J_phi (eq. 17), dphi/dt (eq. 16)
     g = ws_vec[2]
@@ -201,7 +208,7 @@ def control_1(
     for r in range(3):
         rhs[r] = dqpd[r] + k_p * math.tanh(qp_err[r])
     z = ws_vec[5]
-    damped_pinv_apply_1(ws_jp, rhs[:3], lam_j, ws_a[:3, :3], qp[:3], z)
+    damped_solve_apply_1(ws_jp, ws_ap, rhs[:3], qp[:3], z)
     # (qp is no longer needed and serves as the 3-vector scratch of the solve)
 
     # ---- dX = z + J_f^+ (dq_fc + J_f (xob - z))   (eqs. 21-23)
@@ -214,8 +221,8 @@ def control_1(
             acc += ws_jf[r, k] * xob[k]
         rhs[r] = acc
     dx = ws_vec[2]  # g is no longer needed
-    damped_pinv_apply_1(ws_jf, rhs[:m], lam_j, ws_a, qf[:m], dx)
+    damped_solve_apply_1(ws_jf, ws_a, rhs[:m], qf[:m], dx)
     for i in range(n):
-        u, w = jr_inverse_apply(psi[i], z[2 * i] + dx[2 * i], z[2 * i + 1] + dx[2 * i + 1], a)
+        u, w = jr_inverse_apply_cs(cs[i, 0], cs[i, 1], z[2 * i] + dx[2 * i], z[2 * i + 1] + dx[2 * i + 1], a)
         u_out[i, 0] = u
         u_out[i, 1] = w

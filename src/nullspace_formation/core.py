@@ -22,7 +22,7 @@ from numba import get_num_threads, njit, prange
 from . import config as C
 from .controller import control_1, formation_errors_1
 from .geometry import wrap_angle, wrap_angles
-from .kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step
+from .kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step_from
 from .scenario import TRAJ_FIELDS, Obstacle, Scenario
 from .sensing import gauss
 from .trajectory import OBS_KINDS, OBS_OFF, OBS_PARAMS, TRAJ_KINDS, TRAJ_PARAMS, obstacle_1, reference_1
@@ -135,6 +135,8 @@ class State:
 
     def restart_history(self, idx=slice(None)) -> None:
         """Fill the pose history of environments ``idx`` with their current pose (at rest before t = 0)."""
+        if self.hist_pos.shape[1] == 0:  # no measurement delay: no history
+            return
         self.hist_pos[idx] = self.pos[idx][:, None]
         self.hist_psi[idx] = self.psi[idx][:, None]
 
@@ -147,7 +149,8 @@ class Evaluation:
     their avoidance); qf_err (B, 2N-3) ``q~_f``; qp_err (B, 3) ``q~_p``; phi (B, R) each robot's potential;
     dphidt (B, R) its ``dphi/dt``; ref (B, 6) ``[x_d, y_d, theta_d, dx_d, dy_d, dtheta_d]``;
     obs_pos, obs_vel (B, O, 2); clearance (B,) the smallest distance minus its collision threshold over
-    every robot-obstacle and robot-robot pair (m; +inf with no pair); collision (B,) bool ``clearance < 0``.
+    every robot-obstacle and robot-robot pair (m; +inf with no pair); collision (B,) bool ``clearance < 0``;
+    cs (B, R, 2) ``(cos psi, sin psi)`` of the headings (the next step's integration starts from them).
     These are the true values. What the controller (and a policy) sensed: s_pos (B, R, 2), s_psi (B, R),
     s_qf_err (B, 2N-3), s_qp_err (B, 3), s_obs_pos, s_obs_vel (B, O, 2); equal to the true values when the
     sensing options are off.
@@ -169,6 +172,7 @@ class Evaluation:
     s_qp_err: np.ndarray
     s_obs_pos: np.ndarray
     s_obs_vel: np.ndarray
+    cs: np.ndarray
 
     @staticmethod
     def empty(batch: Batch) -> Evaluation:
@@ -190,6 +194,7 @@ class Evaluation:
             np.empty((b, 3)),
             np.empty((b, o, 2)),
             np.empty((b, o, 2)),
+            np.empty((b, r, 2)),
         )
 
     def take(self, idx) -> Evaluation:
@@ -215,7 +220,33 @@ def _scratch_sizes(r_all, n_obs, n):
     m = 2 * n - 3
     nx = 2 * n
     ns = n_obs + r_all
-    return 8 * ns + m * nx + 3 * nx + m * m + 6 * nx + 4 * n_obs + 6, ns + n_obs
+    return 8 * ns + m * nx + 3 * nx + m * m + 9 + 6 * nx + 4 * n_obs + 6, ns + n_obs
+
+
+@njit(cache=True, inline="always")
+def private_floats(n):
+    """``n`` floats of scratch for one chunk of a parallel loop, with a cache line of guard on each side: the
+    scratch of chunks on other threads never shares a cache line with it (false sharing made two threads
+    1.35x faster than one instead of 1.7x; docs/benchmarks.md)."""
+    return np.empty(n + 16)[8 : 8 + n]
+
+
+@njit(cache=True, inline="always")
+def private_bools(n):
+    """``n`` bools of chunk scratch with guards (see :func:`private_floats`)."""
+    return np.empty(n + 128, dtype=np.bool_)[64 : 64 + n]
+
+
+@njit(cache=True, inline="always")
+def private_ints(n):
+    """``n`` int64 of chunk scratch with guards (see :func:`private_floats`)."""
+    return np.empty(n + 16, dtype=np.int64)[8 : 8 + n]
+
+
+@njit(cache=True, inline="always")
+def private_trig(m, r_all):
+    """``(m, R, 2)`` float chunk scratch with guards (see :func:`private_floats`)."""
+    return np.empty((m + 8, r_all, 2))[4 : 4 + m]
 
 
 @njit(cache=True, inline="always")
@@ -230,12 +261,15 @@ def _closest(dx, dy, best2, bx, by, far):
     return best2, bx, by, far
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _eval_range(
-    lo, hi, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
+    lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
     nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel,
-    o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, wsf, wsb,
+    o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, wsf, wsb, cs, have_cs,
 ):  # fmt: skip
+    """Evaluate environments ``idx[lo:hi]``. ``cs`` (hi - lo, R, 2) holds ``(cos psi, sin psi)`` of the true
+    headings on entry when ``have_cs`` (``_advance_range`` computed them), and receives those of the sensed
+    headings (what the controller used) on exit; ``o_cs`` receives those of the true headings."""
     r_all = pos.shape[1]
     n_obs = obs_kind.shape[1]
     m = 2 * n - 3
@@ -255,6 +289,8 @@ def _eval_range(
     o0 += 3 * nx
     wa = wsf[o0 : o0 + m * m].reshape((m, m))
     o0 += m * m
+    wap = wsf[o0 : o0 + 9].reshape((3, 3))
+    o0 += 9
     wv = wsf[o0 : o0 + 6 * nx].reshape((6, nx))
     o0 += 6 * nx
     obs_p4 = wsf[o0 : o0 + 4 * n_obs].reshape((n_obs, 4))
@@ -263,7 +299,8 @@ def _eval_range(
     dqpd = wsf[o0 + 3 : o0 + 6]
     src_on = wsb[:ns]
     obs_on = wsb[ns : ns + n_obs]
-    for b in range(lo, hi):
+    for q in range(lo, hi):
+        b = idx[q]
         dt = cfg[b, C.DT]
         t = k[b] * dt
         # references and obstacles: closed form in t
@@ -287,10 +324,26 @@ def _eval_range(
             o_ovel[b, o, 1] = ovy
             for j in range(4):
                 obs_p4[o, j] = obs_par[b, o, 5 + j]
-        # what the controller senses: the true state, or a delayed, noisy measurement of it
+        # what the controller senses: the true state, or a delayed, noisy measurement of it; and the cosine
+        # and sine of the sensed headings, computed once here for the controller and the observation
+        csb = cs[q - lo]
+        for i in range(r_all):
+            if have_cs:
+                o_cs[b, i, 0] = csb[i, 0]
+                o_cs[b, i, 1] = csb[i, 1]
+            else:
+                c = math.cos(psi[b, i])
+                s = math.sin(psi[b, i])
+                o_cs[b, i, 0] = c
+                o_cs[b, i, 1] = s
+                csb[i, 0] = c
+                csb[i, 1] = s
         if cfg[b, C.SENSING_ON] > 0.5:
             _sense_1(b, k[b], pos, psi, hist_pos, hist_psi, noise_seed[b], cfg[b], obs_kind[b], obs_par[b],
                      o_spos[b], o_spsi[b], o_sopos[b], o_sovel[b])  # fmt: skip
+            for i in range(r_all):
+                csb[i, 0] = math.cos(o_spsi[b, i])
+                csb[i, 1] = math.sin(o_spsi[b, i])
         else:
             for i in range(r_all):
                 o_spos[b, i, 0] = pos[b, i, 0]
@@ -301,8 +354,8 @@ def _eval_range(
                     o_sopos[b, o, j] = o_opos[b, o, j]
                     o_sovel[b, o, j] = o_ovel[b, o, j]
         control_1(
-            o_spos[b], o_spsi[b], vel[b], n, cfg[b], qfd[b], qpd, dqpd, o_sopos[b], o_sovel[b], obs_p4, obs_on,
-            free_vnom[b], free_psinom[b], src_pos, src_vel, src_par, src_on, jf, jp, wa, wv,
+            o_spos[b], csb, vel[b], n, cfg[b], qfd[b], qpd, dqpd, o_sopos[b], o_sovel[b], obs_p4, obs_on,
+            free_vnom[b], free_psinom[b], src_pos, src_vel, src_par, src_on, jf, jp, wa, wap, wv,
             o_u[b], o_sqf[b], o_sqp[b], o_phi[b], o_dphi[b],
         )  # fmt: skip
         if cfg[b, C.SENSING_ON] > 0.5:
@@ -333,7 +386,7 @@ def _eval_range(
         o_coll[b] = clear < 0.0
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _sense_1(b, kb, pos, psi, hist_pos, hist_psi, seed, cfg, obs_kind, obs_par, s_pos, s_psi, s_opos, s_ovel):
     """Delayed (``DELAY`` steps) and noisy measurement of environment ``b`` (see :mod:`.sensing`)."""
     r_all = pos.shape[1]
@@ -374,12 +427,15 @@ def _sense_1(b, kb, pos, psi, hist_pos, hist_psi, seed, cfg, obs_kind, obs_par, 
         s_ovel[o, 1] = vy
 
 
-@njit(cache=True, _nrt=False)
-def _advance_range(lo, hi, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k, o_pos, o_psi, o_vel, o_hpos,
-                   o_hpsi):  # fmt: skip
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _advance_range(lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, cs_in, have_cs_in, o_k, o_pos,
+                   o_psi, o_vel, o_hpos, o_hpsi, o_cs):  # fmt: skip
+    """Advance environments ``idx[lo:hi]``; ``o_cs`` (hi - lo, R, 2) receives ``(cos psi', sin psi')``. With
+    ``have_cs_in``, ``cs_in`` (B, R, 2) holds ``(cos psi, sin psi)`` of the current headings."""
     r_all = pos.shape[1]
     depth = hist_pos.shape[1]
-    for b in range(lo, hi):
+    for q in range(lo, hi):
+        b = idx[q]
         a = cfg[b, C.A]
         dt = cfg[b, C.DT]
         limits = cfg[b, C.LIMITS_ON] > 0.5
@@ -405,57 +461,66 @@ def _advance_range(lo, hi, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k
             x = pos[b, i, 0]
             y = pos[b, i, 1]
             p = psi[b, i]
+            if have_cs_in:
+                c1 = cs_in[b, i, 0]
+                s1 = cs_in[b, i, 1]
+            else:
+                c1 = math.cos(p)
+                s1 = math.sin(p)
             if dyn:
                 # the robot receives U_ref = (u, w); its velocities follow the first-order model
                 vu = vel[b, i, 0]
                 vw = vel[b, i, 1]
                 h = dt / nsub
                 for _ in range(nsub):
-                    x, y, p = zoh_step(x, y, p, vu, vw, a, h)
+                    x, y, p, c1, s1 = zoh_step_from(x, y, p, c1, s1, vu, vw, a, h)
                     vu, vw = dynamics_step(vu, vw, u, w, th, h)
                     if limits:  # the actuators saturate the motion too (the model's static gain is not 1)
                         vu, vw = clip_inputs(vu, vw, cfg[b, C.U_MAX], cfg[b, C.W_MAX])
                 o_vel[b, i, 0] = vu
                 o_vel[b, i, 1] = vw
             else:
-                x, y, p = zoh_step(x, y, p, u, w, a, dt)
+                x, y, p, c1, s1 = zoh_step_from(x, y, p, c1, s1, u, w, a, dt)
                 o_vel[b, i, 0] = u
                 o_vel[b, i, 1] = w
             o_pos[b, i, 0] = x
             o_pos[b, i, 1] = y
             o_psi[b, i] = p
+            o_cs[q - lo, i, 0] = c1
+            o_cs[q - lo, i, 1] = s1
         o_k[b] = k[b] + 1
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _step_range(
-    lo, hi, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
-    wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf,
-    o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel,
-    wsf, wsb,
+    lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cs_in, have_cs_in, noise_seed, n, cfg, qfd, theta_d,
+    traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos,
+    o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp,
+    o_sopos, o_sovel, o_cs, wsf, wsb, cs,
 ):  # fmt: skip
-    """``_advance_range`` then ``_eval_range`` at the new state, for environments ``lo:hi``."""
-    _advance_range(lo, hi, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k, o_pos, o_psi, o_vel, o_hpos,
-                   o_hpsi)  # fmt: skip
+    """``_advance_range`` then ``_eval_range`` at the new state, for environments ``idx[lo:hi]``; ``cs`` is
+    scratch (hi - lo, R, 2) and receives ``(cos, sin)`` of the sensed headings."""
+    _advance_range(lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, cs_in, have_cs_in, o_k, o_pos,
+                   o_psi, o_vel, o_hpos, o_hpsi, cs)  # fmt: skip
     _eval_range(
-        lo, hi, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
+        lo, hi, idx, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
         wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos,
-        o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, wsf, wsb,
+        o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, wsf, wsb, cs, True,
     )  # fmt: skip
 
 
 @njit(cache=True)
 def _eval_ser(
-    k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
+    idx, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
     obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel,
+    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs,
 ):  # fmt: skip
     nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
     _eval_range(
-        0, pos.shape[0], k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind,
+        0, idx.shape[0], idx, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind,
         traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref,
-        o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, np.empty(nf),
-        np.empty(nb, dtype=np.bool_),
+        o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, np.empty(nf),
+        np.empty(nb, dtype=np.bool_), np.empty((idx.shape[0], pos.shape[1], 2)), False,
     )  # fmt: skip
 
 
@@ -463,16 +528,19 @@ def _eval_ser(
 def _eval_par(
     k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
     obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, nchunk,
+    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, nchunk,
 ):  # fmt: skip
     bsz = pos.shape[0]
     nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+    idx = np.arange(bsz)
     for c in prange(nchunk):
+        lo = c * bsz // nchunk
+        hi = (c + 1) * bsz // nchunk
         _eval_range(
-            c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg,
-            qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf,
-            o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos,
-            o_sovel, np.empty(nf), np.empty(nb, dtype=np.bool_),
+            lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
+            wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos,
+            o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, private_floats(nf),
+            private_bools(nb), private_trig(hi - lo, pos.shape[1]), False,
         )  # fmt: skip
 
 
@@ -480,23 +548,27 @@ def _eval_par(
 def _advance_par(k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi,
                  nchunk):  # fmt: skip
     bsz = pos.shape[0]
+    idx = np.arange(bsz)
     for c in prange(nchunk):
-        _advance_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, hist_pos, hist_psi, u_cmd,
-                       cfg, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi)  # fmt: skip
+        lo = c * bsz // nchunk
+        hi = (c + 1) * bsz // nchunk
+        _advance_range(lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, vel, False, o_k, o_pos, o_psi,
+                       o_vel, o_hpos, o_hpsi, private_trig(hi - lo, pos.shape[1]))  # fmt: skip
 
 
 @njit(cache=True)
 def _step_ser(
     k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
     obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
-    o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel,
+    o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs,
 ):  # fmt: skip
     nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
     _step_range(
-        0, pos.shape[0], k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed, n, cfg, qfd, theta_d, traj_kind,
-        traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi,
-        o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp,
-        o_sopos, o_sovel, np.empty(nf), np.empty(nb, dtype=np.bool_),
+        0, pos.shape[0], np.arange(pos.shape[0]), k, pos, psi, vel, hist_pos, hist_psi, u_cmd, vel, False,
+        noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom,
+        o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
+        o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, np.empty(nf), np.empty(nb, dtype=np.bool_),
+        np.empty((pos.shape[0], pos.shape[1], 2)),
     )  # fmt: skip
 
 
@@ -504,16 +576,20 @@ def _step_ser(
 def _step_par(
     k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
     obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
-    o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, nchunk,
+    o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, nchunk,
 ):  # fmt: skip
     bsz = pos.shape[0]
     nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+    idx = np.arange(bsz)
     for c in prange(nchunk):
+        lo = c * bsz // nchunk
+        hi = (c + 1) * bsz // nchunk
         _step_range(
-            c * bsz // nchunk, (c + 1) * bsz // nchunk, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed,
-            n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k,
-            o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-            o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, np.empty(nf), np.empty(nb, dtype=np.bool_),
+            lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, vel, False, noise_seed, n, cfg, qfd, theta_d,
+            traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel,
+            o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi,
+            o_sqf, o_sqp, o_sopos, o_sovel, o_cs, private_floats(nf), private_bools(nb),
+            private_trig(hi - lo, pos.shape[1]),
         )  # fmt: skip
 
 
@@ -532,18 +608,27 @@ def _batch_args(batch: Batch) -> tuple:
     )  # fmt: skip
 
 
-def evaluate(state: State, batch: Batch, out: Evaluation | None = None) -> Evaluation:
+def evaluate(state: State, batch: Batch, out: Evaluation | None = None, idx: np.ndarray | None = None) -> Evaluation:
     """Run the analytical controller and the sensors at ``state``: references, obstacles, potentials,
-    errors, baseline commands, clearance. Pure: ``state`` and ``batch`` are not modified."""
+    errors, baseline commands, clearance. Pure: ``state`` and ``batch`` are not modified.
+
+    With ``idx`` (an index array), only environments ``idx`` are evaluated, into their rows of ``out``
+    (required then; the other rows are left as they are), on the calling thread."""
+    if idx is not None:
+        if out is None:
+            raise ValueError("evaluate(idx=...) writes into out: pass out")
+        idx = np.ascontiguousarray(idx, dtype=np.int64)
     ev = Evaluation.empty(batch) if out is None else out
     args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, state.noise_seed,
             *_batch_args(batch), ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.dphidt, ev.ref, ev.obs_pos,
             ev.obs_vel, ev.clearance, ev.collision, ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos,
-            ev.s_obs_vel)  # fmt: skip
-    if batch.size >= PARALLEL_MIN_BATCH:
+            ev.s_obs_vel, ev.cs)  # fmt: skip
+    if idx is not None:
+        _eval_ser(idx, *args)
+    elif batch.size >= PARALLEL_MIN_BATCH:
         _eval_par(*args, n_chunks(batch.size))
     else:
-        _eval_ser(*args)
+        _eval_ser(np.arange(batch.size), *args)
     return ev
 
 
@@ -559,12 +644,13 @@ def advance(state: State, inputs: np.ndarray, batch: Batch, out: State | None = 
         raise ValueError(f"inputs must have shape {state.vel.shape} (B, R, 2), got {inputs.shape}")
     nxt = state.empty_like() if out is None else out
     nxt.noise_seed[:] = state.noise_seed
-    args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, inputs, batch.cfg, nxt.k,
-            nxt.pos, nxt.psi, nxt.vel, nxt.hist_pos, nxt.hist_psi)  # fmt: skip
+    args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, inputs, batch.cfg)
+    out_args = (nxt.k, nxt.pos, nxt.psi, nxt.vel, nxt.hist_pos, nxt.hist_psi)
     if batch.size >= PARALLEL_MIN_BATCH:
-        _advance_par(*args, n_chunks(batch.size))
+        _advance_par(*args, *out_args, n_chunks(batch.size))
     else:
-        _advance_range(0, batch.size, *args)
+        _advance_range(0, batch.size, np.arange(batch.size), *args, state.vel, False, *out_args,
+                       np.empty(state.vel.shape))  # fmt: skip
     return nxt
 
 
@@ -590,7 +676,7 @@ def step(
     args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, inputs, nxt.noise_seed,
             *_batch_args(batch), nxt.k, nxt.pos, nxt.psi, nxt.vel, nxt.hist_pos, nxt.hist_psi, ev.u_base,
             ev.qf_err, ev.qp_err, ev.phi, ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel, ev.clearance, ev.collision,
-            ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos, ev.s_obs_vel)  # fmt: skip
+            ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos, ev.s_obs_vel, ev.cs)  # fmt: skip
     if batch.size >= PARALLEL_MIN_BATCH:
         _step_par(*args, n_chunks(batch.size))
     else:

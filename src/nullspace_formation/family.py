@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -132,8 +133,15 @@ class Family:
             sensing=self.sensing, source=self.source,
         )  # fmt: skip
 
+    @cached_property
+    def _params(self) -> np.ndarray:
+        return self._make_params()
+
     def params(self) -> np.ndarray:
-        """The ranges as the flat float array the sampling kernel reads."""
+        """The ranges as the flat float array the sampling kernel reads (computed once; do not modify)."""
+        return self._params
+
+    def _make_params(self) -> np.ndarray:
         r, o, s = self.reference, self.obstacles, self.start
         kinds = np.zeros(5)
         for k in r.kinds:

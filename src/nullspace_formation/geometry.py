@@ -59,7 +59,7 @@ def wrap_angles(x: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------------
 # per-environment kernels: p is (R, 2) with the N formation robots first
 # --------------------------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def shape_1(p: np.ndarray, n: int, qf: np.ndarray) -> None:
     """Shape variables ``q_f`` (eq. 5, generalised) of one formation into ``qf`` (2n-3,)."""
     x1 = p[0, 0]
@@ -74,7 +74,7 @@ def shape_1(p: np.ndarray, n: int, qf: np.ndarray) -> None:
         qf[n - 1 + k - 2] = wrap_angle(a2 - ak)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def shape_jacobian_1(p: np.ndarray, n: int, jf: np.ndarray) -> None:
     """Closed-form ``J_f = d q_f / d X`` (eq. 9) into ``jf`` (2n-3, 2n); ``X = [x_1, y_1, ..., y_n]``."""
     jf[:, :] = 0.0
@@ -117,7 +117,7 @@ def shape_jacobian_1(p: np.ndarray, n: int, jf: np.ndarray) -> None:
             jf[row, 2 * k + 1] = -gky
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def posture_1(p: np.ndarray, n: int, qp: np.ndarray) -> None:
     """Posture variables ``q_p = [x_c, y_c, theta]`` (eq. 6) into ``qp`` (3,)."""
     cx = 0.0
@@ -132,7 +132,7 @@ def posture_1(p: np.ndarray, n: int, qp: np.ndarray) -> None:
     qp[2] = math.atan2(p[0, 0] - cx, p[0, 1] - cy)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def posture_jacobian_1(p: np.ndarray, n: int, jp: np.ndarray) -> None:
     """Closed-form ``J_p = d q_p / d X`` (eq. 14) into ``jp`` (3, 2n)."""
     cx = 0.0
@@ -167,8 +167,18 @@ def damped_pinv_apply_1(
     """``out = J^T (J J^T + lam^2 I)^-1 y`` for one ``J`` (m, n); ``a`` (m, m) and ``z`` (m,) are scratch.
 
     The m x m system is symmetric positive definite (positive semi-definite plus ``lam^2 I``) and is solved
-    by a Cholesky factorisation in place (m <= 9 here, so a hand-written factorisation beats a LAPACK call).
-    A zero row of ``J`` gives a zero column of ``J^+``, never an inf.
+    by a Cholesky factorisation in place (m <= 9 here, so a hand-written factorisation beats a LAPACK call):
+    :func:`damped_factor_1` then :func:`damped_solve_apply_1`, which the controller calls apart so that the
+    two factorisations of a step (``J_p`` and ``J_f``) run side by side. A zero row of ``J`` gives a zero
+    column of ``J^+``, never an inf.
+    """
+    damped_factor_1(j, lam, a)
+    damped_solve_apply_1(j, a, y, z, out)
+
+
+@njit(cache=True, inline="always")
+def damped_factor_1(j: np.ndarray, lam: float, a: np.ndarray) -> None:
+    """Cholesky factor ``L`` of ``J J^T + lam^2 I`` into the lower triangle of ``a`` (m, m).
 
     Near singular configurations ``J`` can be rank-deficient with large entries (e.g. ``1 / |v|`` for a robot
     a few mm from robot 1); ``lam^2`` then falls below the rounding of ``J J^T`` and the factorisation would
@@ -200,6 +210,12 @@ def damped_pinv_apply_1(
                 a[r, r] = math.sqrt(acc)
             else:
                 a[r, c] = acc / a[c, c]
+
+
+@njit(cache=True, inline="always")
+def damped_solve_apply_1(j: np.ndarray, a: np.ndarray, y: np.ndarray, z: np.ndarray, out: np.ndarray) -> None:
+    """``out = J^T (L L^T)^-1 y`` with ``L`` from :func:`damped_factor_1` in ``a``; ``z`` (m,) is scratch."""
+    m, ncol = j.shape
     # forward then backward substitution: A z = y
     for r in range(m):
         acc = y[r]

@@ -32,19 +32,27 @@ DEFAULT_THETA = (0.2604, 0.2509, -0.000499, 0.9965, 0.00263, 1.0768)
 
 
 @njit(cache=True, inline="always")
+def jr_apply_cs(c: float, s: float, u: float, w: float, a: float):
+    """:func:`jr_apply` given ``c = cos psi`` and ``s = sin psi`` (the core computes them once a step)."""
+    return c * u - a * s * w, s * u + a * c * w
+
+
+@njit(cache=True, inline="always")
 def jr_apply(psi: float, u: float, w: float, a: float):
     """``J_r(psi) (u, w)``: the control point's velocity (m/s)."""
-    c = math.cos(psi)
-    s = math.sin(psi)
-    return c * u - a * s * w, s * u + a * c * w
+    return jr_apply_cs(math.cos(psi), math.sin(psi), u, w, a)
+
+
+@njit(cache=True, inline="always")
+def jr_inverse_apply_cs(c: float, s: float, vx: float, vy: float, a: float):
+    """:func:`jr_inverse_apply` given ``c = cos psi`` and ``s = sin psi``."""
+    return c * vx + s * vy, (-s * vx + c * vy) / a
 
 
 @njit(cache=True, inline="always")
 def jr_inverse_apply(psi: float, vx: float, vy: float, a: float):
     """``J_r(psi)^-1 (vx, vy)``: the inputs ``(u, omega)`` that move the control point at ``(vx, vy)``."""
-    c = math.cos(psi)
-    s = math.sin(psi)
-    return c * vx + s * vy, (-s * vx + c * vy) / a
+    return jr_inverse_apply_cs(math.cos(psi), math.sin(psi), vx, vy, a)
 
 
 @njit(cache=True, inline="always")
@@ -58,8 +66,19 @@ def _sinc(x: float) -> float:
 @njit(cache=True, inline="always")
 def zoh_step(x: float, y: float, psi: float, u: float, w: float, a: float, dt: float):
     """Exact zero-order-hold step of one unicycle's control point; returns ``(x', y', psi')``."""
-    c0 = math.cos(psi)
-    s0 = math.sin(psi)
+    x1, y1, psi1, _, _ = zoh_step_cs(x, y, psi, u, w, a, dt)
+    return x1, y1, psi1
+
+
+@njit(cache=True, inline="always")
+def zoh_step_cs(x: float, y: float, psi: float, u: float, w: float, a: float, dt: float):
+    """:func:`zoh_step` that also returns ``cos psi'`` and ``sin psi'``: ``(x', y', psi', c', s')``."""
+    return zoh_step_from(x, y, psi, math.cos(psi), math.sin(psi), u, w, a, dt)
+
+
+@njit(cache=True, inline="always")
+def zoh_step_from(x: float, y: float, psi: float, c0: float, s0: float, u: float, w: float, a: float, dt: float):
+    """:func:`zoh_step_cs` given ``c0 = cos psi`` and ``s0 = sin psi`` (computed by the step before)."""
     mx = x - a * c0
     my = y - a * s0
     if abs(w) < OMEGA_EPS:
@@ -74,7 +93,9 @@ def zoh_step(x: float, y: float, psi: float, u: float, w: float, a: float, dt: f
         my += k * math.sin(mid)
         psi1 = psi + w * dt
     psi1 = wrap_angle(psi1)
-    return mx + a * math.cos(psi1), my + a * math.sin(psi1), psi1
+    c1 = math.cos(psi1)
+    s1 = math.sin(psi1)
+    return mx + a * c1, my + a * s1, psi1, c1, s1
 
 
 @njit(cache=True, inline="always")

@@ -40,8 +40,8 @@ import numpy as np
 from numba import njit, prange
 
 from . import config as C
-from .core import n_chunks
-from .kinematics import jr_apply
+from .core import n_chunks, private_floats, private_ints
+from .kinematics import jr_apply_cs
 from .trajectory import OBS_OFF
 
 OBS_CLIP = 100.0
@@ -84,12 +84,13 @@ def _write_shared(o, n, qf_err, qp_err, ref):
 
 
 @njit(cache=True, inline="always")
-def _write_robot(o, j, i, pos, psi, vel, u_base, phi, cx, cy, umax, wmax):
-    """Robot i's 9 values into ``o[j : j + 9]``, its position relative to ``(cx, cy)``."""
+def _write_robot(o, j, i, pos, cs, vel, u_base, phi, cx, cy, umax, wmax):
+    """Robot i's 9 values into ``o[j : j + 9]``, its position relative to ``(cx, cy)``; ``cs`` (R, 2) holds
+    ``(cos psi, sin psi)`` of the headings."""
     _put(o, j, (pos[i, 0] - cx) / POS_SCALE)
     _put(o, j + 1, (pos[i, 1] - cy) / POS_SCALE)
-    o[j + 2] = math.cos(psi[i])
-    o[j + 3] = math.sin(psi[i])
+    o[j + 2] = cs[i, 0]
+    o[j + 3] = cs[i, 1]
     _put(o, j + 4, vel[i, 0] / umax)
     _put(o, j + 5, vel[i, 1] / wmax)
     _put(o, j + 6, u_base[i, 0] / umax)
@@ -97,8 +98,8 @@ def _write_robot(o, j, i, pos, psi, vel, u_base, phi, cx, cy, umax, wmax):
     _put(o, j + 8, phi[i])
 
 
-@njit(cache=True)
-def _gather_sources(n, pos, psi, vel, a, obs_kind, obs_pos, obs_vel, sx, sy, svx, svy):
+@njit(cache=True, inline="always")
+def _gather_sources(n, pos, cs, vel, a, obs_kind, obs_pos, obs_vel, sx, sy, svx, svy):
     """Active obstacles, then free robots (their velocity ``J_r U`` of the last step); returns the count."""
     cnt = 0
     for s in range(obs_kind.shape[0]):
@@ -111,14 +112,14 @@ def _gather_sources(n, pos, psi, vel, a, obs_kind, obs_pos, obs_vel, sx, sy, svx
     for i in range(n, pos.shape[0]):
         sx[cnt] = pos[i, 0]
         sy[cnt] = pos[i, 1]
-        vx, vy = jr_apply(psi[i], vel[i, 0], vel[i, 1], a)
+        vx, vy = jr_apply_cs(cs[i, 0], cs[i, 1], vel[i, 0], vel[i, 1], a)
         svx[cnt] = vx
         svy[cnt] = vy
         cnt += 1
     return cnt
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _write_nearest(o, base, width, kslots, cnt, sx, sy, svx, svy, cx, cy, dist, order, flag):
     """The ``kslots`` sources nearest ``(cx, cy)`` (selection; ties keep their order), each ``width`` values
     from ``o[base]``: ``[1,] dx, dy, vx, vy`` (the presence flag when ``flag``); zero-padded."""
@@ -148,34 +149,54 @@ def _write_nearest(o, base, width, kslots, cnt, sx, sy, svx, svy, cx, cy, dist, 
                 o[q + z] = 0.0
 
 
-@njit(cache=True)
-def _observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos,
-                   obs_vel, out):  # fmt: skip
-    r_all = pos.shape[1]
+@njit(cache=True, inline="always")
+def observe_scratch_sizes(r_all, n_obs, n):
+    """Float and int scratch of one :func:`observe_1` call (plus ``2 R`` floats for the cosines)."""
+    ns = n_obs + r_all - n
+    return 5 * ns + 2 * r_all, ns
+
+
+@njit(cache=True, inline="always")
+def observe_1(o, n, kslots, pos, cs, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, wsf,
+              wsi):  # fmt: skip
+    """The observation of one environment into ``o`` (obs_size,): its arrays (sensed positions ``pos`` (R, 2),
+    ``cs`` (R, 2) the cosine and sine of the sensed headings, ...) and scratch of
+    :func:`observe_scratch_sizes`. Shared by every caller, so that they give the same bits."""
     m = 2 * n - 3
-    ns = obs_kind.shape[1] + r_all - n
-    dist = np.empty(ns)
-    order = np.empty(ns, dtype=np.int64)
-    sx = np.empty(ns)
-    sy = np.empty(ns)
-    svx = np.empty(ns)
-    svy = np.empty(ns)
-    for b in range(lo, hi):
-        o = out[b]
-        _write_shared(o, n, qf_err[b], qp_err[b], ref[b])
-        cx = 0.0
-        cy = 0.0
-        for i in range(n):
-            cx += pos[b, i, 0]
-            cy += pos[b, i, 1]
-        cx /= n
-        cy /= n
-        for i in range(n):
-            _write_robot(o, m + 5 + 9 * i, i, pos[b], psi[b], vel[b], u_base[b], phi[b], cx, cy, cfg[b, C.U_MAX],
-                         cfg[b, C.W_MAX])  # fmt: skip
-        cnt = _gather_sources(n, pos[b], psi[b], vel[b], cfg[b, C.A], obs_kind[b], obs_pos[b], obs_vel[b], sx, sy,
-                              svx, svy)  # fmt: skip
-        _write_nearest(o, m + 5 + 9 * n, 5, kslots, cnt, sx, sy, svx, svy, cx, cy, dist, order, True)
+    ns = wsi.shape[0]
+    sx = wsf[0:ns]
+    sy = wsf[ns : 2 * ns]
+    svx = wsf[2 * ns : 3 * ns]
+    svy = wsf[3 * ns : 4 * ns]
+    dist = wsf[4 * ns : 5 * ns]
+    _write_shared(o, n, qf_err, qp_err, ref)
+    cx = 0.0
+    cy = 0.0
+    for i in range(n):
+        cx += pos[i, 0]
+        cy += pos[i, 1]
+    cx /= n
+    cy /= n
+    for i in range(n):
+        _write_robot(o, m + 5 + 9 * i, i, pos, cs, vel, u_base, phi, cx, cy, cfg[C.U_MAX], cfg[C.W_MAX])
+    cnt = _gather_sources(n, pos, cs, vel, cfg[C.A], obs_kind, obs_pos, obs_vel, sx, sy, svx, svy)
+    _write_nearest(o, m + 5 + 9 * n, 5, kslots, cnt, sx, sy, svx, svy, cx, cy, dist, wsi, True)
+
+
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _observe_range(lo, hi, idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos,
+                   obs_vel, out, wsf, wsi):  # fmt: skip
+    """Observations of environments ``idx[lo:hi]``; ``wsf``, ``wsi`` scratch of ``observe_scratch_sizes``."""
+    r_all = pos.shape[1]
+    nf = wsf.shape[0] - 2 * r_all
+    cs = wsf[nf:].reshape((r_all, 2))
+    for q in range(lo, hi):
+        b = idx[q]
+        for i in range(r_all):
+            cs[i, 0] = math.cos(psi[b, i])
+            cs[i, 1] = math.sin(psi[b, i])
+        observe_1(out[b], n, kslots, pos[b], cs, vel[b], cfg[b], obs_kind[b], u_base[b], qf_err[b], qp_err[b],
+                  phi[b], ref[b], obs_pos[b], obs_vel[b], wsf[:nf], wsi)  # fmt: skip
 
 
 def agent_obs_size(n: int, k: int) -> int:
@@ -202,7 +223,11 @@ def _agent_observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base
     ty = np.empty(n)
     tvx = np.empty(n)
     tvy = np.empty(n)
+    cs = np.empty((r_all, 2))
     for b in range(lo, hi):
+        for i in range(r_all):
+            cs[i, 0] = math.cos(psi[b, i])
+            cs[i, 1] = math.sin(psi[b, i])
         cx = 0.0
         cy = 0.0
         for i in range(n):
@@ -217,9 +242,9 @@ def _agent_observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base
             for j in range(n):
                 o[m + 5 + j] = 1.0 if j == i else 0.0
             base = m + 5 + n
-            _write_robot(o, base, i, pos[b], psi[b], vel[b], u_base[b], phi[b], cx, cy, cfg[b, C.U_MAX],
+            _write_robot(o, base, i, pos[b], cs, vel[b], u_base[b], phi[b], cx, cy, cfg[b, C.U_MAX],
                          cfg[b, C.W_MAX])  # fmt: skip
-            cnt = _gather_sources(n, pos[b], psi[b], vel[b], a, obs_kind[b], obs_pos[b], obs_vel[b], sx, sy, svx,
+            cnt = _gather_sources(n, pos[b], cs, vel[b], a, obs_kind[b], obs_pos[b], obs_vel[b], sx, sy, svx,
                                   svy)  # fmt: skip
             px = pos[b, i, 0]
             py = pos[b, i, 1]
@@ -229,7 +254,7 @@ def _agent_observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base
                 if j != i:
                     tx[t] = pos[b, j, 0]
                     ty[t] = pos[b, j, 1]
-                    vx, vy = jr_apply(psi[b, j], vel[b, j, 0], vel[b, j, 1], a)
+                    vx, vy = jr_apply_cs(cs[j, 0], cs[j, 1], vel[b, j, 0], vel[b, j, 1], a)
                     tvx[t] = vx
                     tvy[t] = vy
                     t += 1
@@ -249,49 +274,72 @@ def agent_observe(state, ev, batch, kslots: int, out: np.ndarray | None = None) 
 def _observe_par(n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, out,
                  nchunk):  # fmt: skip
     bsz = pos.shape[0]
+    nf, ni = observe_scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+    idx = np.arange(bsz)
     for c in prange(nchunk):
-        _observe_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, n, kslots, pos, psi, vel, cfg, obs_kind,
-                       u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, out)  # fmt: skip
+        _observe_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, idx, n, kslots, pos, psi, vel, cfg, obs_kind,
+                       u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, out, private_floats(nf),
+                       private_ints(ni))  # fmt: skip
 
 
-def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None, parallel_min: int = 16) -> np.ndarray:
+@njit(cache=True)
+def _observe_ser(idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel,
+                 out):  # fmt: skip
+    nf, ni = observe_scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+    _observe_range(0, idx.shape[0], idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref,
+                   obs_pos, obs_vel, out, np.empty(nf), np.empty(ni, dtype=np.int64))  # fmt: skip
+
+
+def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None, parallel_min: int = 16,
+            idx: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """Observations (B, obs_size(N, kslots)) float32 of every environment (see the module docstring).
 
     Positions, headings, errors and obstacles are the sensed ones (``ev.s_*``); the velocities are the
-    robots' own (odometry)."""
+    robots' own (odometry). With ``idx`` (an index array; ``out`` required), only the rows ``idx`` of ``out``
+    are written."""
     bsz = batch.size
+    if idx is not None and out is None:
+        raise ValueError("observe(idx=...) writes into out: pass out")
     if out is None:
         out = np.empty((bsz, obs_size(batch.n, kslots)), dtype=np.float32)
     # the policy observes what the controller senses (delayed, noisy when the sensing options are on)
     args = (batch.n, kslots, ev.s_pos, ev.s_psi, state.vel, batch.cfg, batch.obs_kind, ev.u_base, ev.s_qf_err,
             ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
-    if bsz >= parallel_min:
+    if idx is not None:
+        _observe_ser(np.ascontiguousarray(idx, dtype=np.int64), *args)
+    elif bsz >= parallel_min:
         _observe_par(*args, n_chunks(bsz))
     else:
-        _observe_range(0, bsz, *args)
+        _observe_ser(np.arange(bsz), *args)
     return out
 
 
 @njit(cache=True)
 def _reward_kernel(n, inputs, cfg, qf_err, qp_err, collision, clearance, weights, terms, reward):
-    m = 2 * n - 3
     for b in range(inputs.shape[0]):
-        sh = 0.0
-        for r in range(m):
-            sh += qf_err[b, r] * qf_err[b, r]
-        po = qp_err[b, 0] ** 2 + qp_err[b, 1] ** 2 + qp_err[b, 2] ** 2
-        ef = 0.0
-        for i in range(n):
-            ef += (inputs[b, i, 0] / cfg[b, C.U_MAX]) ** 2 + (inputs[b, i, 1] / cfg[b, C.W_MAX]) ** 2
-        ef /= n
-        co = 1.0 if collision[b] else 0.0
-        px = max(0.0, 1.0 - clearance[b] / PROXIMITY_MARGIN) if clearance[b] < PROXIMITY_MARGIN else 0.0
-        terms[b, 0] = -weights[0] * sh
-        terms[b, 1] = -weights[1] * po
-        terms[b, 2] = -weights[2] * ef
-        terms[b, 3] = -weights[3] * co
-        terms[b, 4] = -weights[4] * px
-        reward[b] = terms[b, 0] + terms[b, 1] + terms[b, 2] + terms[b, 3] + terms[b, 4]
+        reward_1(b, n, inputs, cfg, qf_err, qp_err, collision, clearance, weights, terms, reward)
+
+
+@njit(cache=True, inline="always")
+def reward_1(b, n, inputs, cfg, qf_err, qp_err, collision, clearance, weights, terms, reward):
+    """Reward and terms of environment ``b`` (the module docstring's formula)."""
+    m = 2 * n - 3
+    sh = 0.0
+    for r in range(m):
+        sh += qf_err[b, r] * qf_err[b, r]
+    po = qp_err[b, 0] ** 2 + qp_err[b, 1] ** 2 + qp_err[b, 2] ** 2
+    ef = 0.0
+    for i in range(n):
+        ef += (inputs[b, i, 0] / cfg[b, C.U_MAX]) ** 2 + (inputs[b, i, 1] / cfg[b, C.W_MAX]) ** 2
+    ef /= n
+    co = 1.0 if collision[b] else 0.0
+    px = max(0.0, 1.0 - clearance[b] / PROXIMITY_MARGIN) if clearance[b] < PROXIMITY_MARGIN else 0.0
+    terms[b, 0] = -weights[0] * sh
+    terms[b, 1] = -weights[1] * po
+    terms[b, 2] = -weights[2] * ef
+    terms[b, 3] = -weights[3] * co
+    terms[b, 4] = -weights[4] * px
+    reward[b] = terms[b, 0] + terms[b, 1] + terms[b, 2] + terms[b, 3] + terms[b, 4]
 
 
 def reward(inputs: np.ndarray, ev, batch, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

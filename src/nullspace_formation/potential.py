@@ -50,7 +50,7 @@ def phi_pair(dx: float, dy: float, r_v: float, l_o: float, p_o: float, r_o: floa
     return val, gx, gy
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def robot_potential_1(
     x: float,
     y: float,

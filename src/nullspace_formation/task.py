@@ -10,16 +10,18 @@ the same generator.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
 from . import config as C
-from .core import Evaluation, batch_from_scenarios, evaluate, step
+from .core import Evaluation, batch_from_scenarios, evaluate
 from .family import N_UNIFORMS, Family, load_any, sample
-from .observation import OBS_CLIP, REWARD_TERMS, obs_size, observe, reward
+from .observation import OBS_CLIP, REWARD_TERMS, obs_size, observe
 from .scenario import Scenario
+from .transition import transition
 
 ACTION_MODES = ("residual", "direct")
 
@@ -40,6 +42,11 @@ class FormationTask:
         w_shape, w_posture, w_effort, w_collision, w_proximity: reward weights (see :mod:`.observation`).
         terminate_on_collision: end the episode (terminated) at the first collision.
         n_nearest_obstacles: K obstacle slots in the observation.
+        fresh_outputs: each :meth:`step` writes into new arrays (state, evaluation, ``obs``, ``reward``,
+            ``terms``, ``terminated``, ``truncated``, ``inputs``), so that arrays and views handed out after
+            earlier steps are never modified and a front end can return them without copying (the native
+            vector env does); otherwise the task reuses its buffers (the single env copies what it returns).
+            Call :meth:`detach` before a :meth:`reset_envs` outside a step in this mode.
     """
 
     def __init__(
@@ -57,6 +64,7 @@ class FormationTask:
         w_proximity: float = 0.0,
         terminate_on_collision: bool = True,
         n_nearest_obstacles: int = 4,
+        fresh_outputs: bool = False,
     ) -> None:
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -95,6 +103,7 @@ class FormationTask:
         self.k_obs = int(n_nearest_obstacles)
         self.horizon = self.batch.horizon.copy()
         self.dt = float(self.batch.cfg[0, C.DT])
+        self.fresh_outputs = bool(fresh_outputs)
         self._next = self.state.copy()
         self.ev = Evaluation.empty(self.batch)
         self.elapsed = np.zeros(self.num_envs, dtype=np.int64)
@@ -149,11 +158,8 @@ class FormationTask:
             self.state.assign(idx, self._template)  # the fixed start, broadcast to every environment in idx
         self.state.noise_seed[idx] = seeds
         self.state.restart_history(idx)
-        sub_state = self.state.take(idx)
-        sub_batch = self.batch.take(idx)
-        sub_ev = evaluate(sub_state, sub_batch)
-        self.ev.assign(idx, sub_ev)
-        self.obs[idx] = observe(sub_state, sub_ev, sub_batch, self.k_obs)
+        evaluate(self.state, self.batch, out=self.ev, idx=idx)  # in place, environments idx only
+        observe(self.state, self.ev, self.batch, self.k_obs, out=self.obs, idx=idx)
         self.elapsed[idx] = 0
         self.inputs[idx] = 0.0
         self.reward[idx] = 0.0
@@ -174,13 +180,20 @@ class FormationTask:
                                  f"got {a.shape}")  # fmt: skip
         if a.dtype.kind not in "biuf":
             raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
-        a = a.astype(np.float64)
-        if not np.isfinite(a).all():
+        # a finite sum means finite entries (the elementwise test runs only when the sum is not finite)
+        if not math.isfinite(a.sum()) and not np.isfinite(a).all():
             first = tuple(int(v) for v in np.argwhere(~np.isfinite(a))[0])
             where = first[1] if self.num_envs == 1 else first
             raise ValueError(f"action has a non-finite value ({a[first]}) at index {where}")
-        np.clip(a, -1.0, 1.0, out=a)
-        return a
+        return np.clip(a, -1.0, 1.0, out=np.empty(a.shape))  # float64, in one pass
+
+    def detach(self) -> None:
+        """Continue on copies of the task's arrays, so that the arrays handed out so far are left as they are
+        (``fresh_outputs`` mode, before a :meth:`reset_envs` that is not part of a step)."""
+        self.state = self.state.copy()
+        self.ev = Evaluation(*(np.copy(getattr(self.ev, f)) for f in self.ev.__dataclass_fields__))
+        for name in ("obs", "inputs", "reward", "terms", "terminated", "truncated"):
+            setattr(self, name, getattr(self, name).copy())
 
     def commands(self, a: np.ndarray) -> np.ndarray:
         """Every robot's command (B, R, 2) for validated actions ``a`` (B, 2N)."""
@@ -194,44 +207,62 @@ class FormationTask:
 
     def step(self, actions: Any) -> None:
         """Step every environment (validated ``actions`` (B, 2N)); results in ``obs``, ``reward``,
-        ``terminated``, ``truncated``, ``terms``, ``ev``."""
+        ``terminated``, ``truncated``, ``terms``, ``inputs``, ``state`` and ``ev``.
+
+        One compiled pass (:func:`~nullspace_formation.transition.transition`): the commands
+        (:meth:`commands`), the core step (advance, then evaluate), the observation and the reward."""
         a = self.check_actions(actions)
-        u = self.commands(a)
-        step(self.state, u, self.batch, out_state=self._next, out_eval=self.ev)  # advance + evaluate, one pass
-        self.state, self._next = self._next, self.state
-        observe(self.state, self.ev, self.batch, self.k_obs, out=self.obs)
-        self.reward, self.terms = reward(u, self.ev, self.batch, self.weights)
-        self.inputs = u
-        self.elapsed += 1
-        self.terminated = self.ev.collision & self.terminate_on_collision
-        # as gymnasium's TimeLimit: a collision on the last step is both terminated and truncated
-        self.truncated = self.elapsed >= self.horizon
+        if self.fresh_outputs:
+            nxt, ev = self.state.empty_like(), Evaluation.empty(self.batch)
+            obs, inputs = np.empty_like(self.obs), np.empty_like(self.inputs)
+            rew, terms = np.empty_like(self.reward), np.empty_like(self.terms)
+            term, trunc = np.empty_like(self.terminated), np.empty_like(self.truncated)
+        else:  # the task's own buffers; the evaluation is updated in place
+            nxt, ev = self._next, self.ev
+            obs, inputs, rew, terms, term, trunc = (self.obs, self.inputs, self.reward, self.terms,
+                                                    self.terminated, self.truncated)  # fmt: skip
+        transition(self.state, self.ev, a, self._scale, self.action_mode == "residual", self.batch, self.k_obs,
+                   self.weights, self.horizon, self.terminate_on_collision, self.elapsed, nxt, ev, inputs, obs,
+                   terms, rew, term, trunc)  # fmt: skip
+        if not self.fresh_outputs:
+            self._next = self.state
+        self.state, self.ev = nxt, ev
+        self.obs, self.inputs, self.reward, self.terms, self.terminated, self.truncated = (
+            obs, inputs, rew, terms, term, trunc)  # fmt: skip
 
     # ---------------------------------------------------------------------------------------------------
     def infos(self, i: int | None = None) -> dict[str, Any]:
-        """The true state and diagnostics (copies): batched over B, or of environment ``i`` alone."""
+        """The true state and diagnostics: batched over B, or of environment ``i`` alone.
+
+        Copies, except the batched arrays in ``fresh_outputs`` mode: those are views of arrays that no later
+        step writes."""
         n = self.n
         st, ev = self.state, self.ev
         s = slice(None) if i is None else int(i)
+        own = np.copy if i is not None or not self.fresh_outputs else _same
         ub = ev.u_base[s, :n]
         out = {
             "time": st.k[s] * self.dt,
-            "positions": st.pos[s, :n].copy(),
-            "headings": st.psi[s, :n].copy(),
-            "obstacle_positions": ev.obs_pos[s].copy(),
-            "obstacle_velocities": ev.obs_vel[s].copy(),
+            "positions": own(st.pos[s, :n]),
+            "headings": own(st.psi[s, :n]),
+            "obstacle_positions": own(ev.obs_pos[s]),
+            "obstacle_velocities": own(ev.obs_vel[s]),
             "obstacle_active": self.batch.obs_kind[s] != 0,
-            "baseline_action": ub.reshape(ub.shape[:-2] + (2 * n,)).copy(),
-            "shape_error": ev.qf_err[s].copy(),
-            "posture_error": ev.qp_err[s].copy(),
-            "phi": ev.phi[s, :n].copy(),
-            "clearance": ev.clearance[s].copy(),
-            "collision": ev.collision[s].copy(),
-            "reward_terms": {name: self.terms[s, j].copy() for j, name in enumerate(REWARD_TERMS)},
+            "baseline_action": own(ub.reshape(ub.shape[:-2] + (2 * n,))),
+            "shape_error": own(ev.qf_err[s]),
+            "posture_error": own(ev.qp_err[s]),
+            "phi": own(ev.phi[s, :n]),
+            "clearance": own(ev.clearance[s]),
+            "collision": own(ev.collision[s]),
+            "reward_terms": {name: own(self.terms[s, j]) for j, name in enumerate(REWARD_TERMS)},
         }
         if self.batch.n_free:
-            out["free_robot_positions"] = st.pos[s, n:].copy()
+            out["free_robot_positions"] = own(st.pos[s, n:])
         return out
+
+
+def _same(x: np.ndarray) -> np.ndarray:
+    return x
 
 
 def info_at(infos: dict[str, Any], i: int) -> dict[str, Any]:
@@ -240,9 +271,16 @@ def info_at(infos: dict[str, Any], i: int) -> dict[str, Any]:
 
 
 def with_masks(infos: dict[str, Any], num_envs: int) -> dict[str, Any]:
-    """Gymnasium's vector ``info`` layout: every key beside a ``_key`` boolean mask (all True here)."""
+    """Gymnasium's vector ``info`` layout: every key beside a ``_key`` boolean mask (all True here; one
+    read-only array shared by the keys)."""
+    mask = np.ones(num_envs, dtype=bool)
+    mask.flags.writeable = False
+    return _with_mask(infos, mask)
+
+
+def _with_mask(infos: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in infos.items():
-        out[k] = with_masks(v, num_envs) if isinstance(v, dict) else v
-        out[f"_{k}"] = np.ones(num_envs, dtype=bool)
+        out[k] = _with_mask(v, mask) if isinstance(v, dict) else v
+        out[f"_{k}"] = mask
     return out

@@ -40,7 +40,7 @@ OBS_KINDS = {"static": 1, "linear": 2, "patrol": 3}
 OBS_PARAMS = 9
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def reference_1(kind: int, par: np.ndarray, wps: np.ndarray, nwp: int, t: float):
     """Reference centroid ``(x, y)`` and its exact time derivative ``(dx, dy)`` at time ``t``."""
     if kind == TRAJ_SINUSOID:
@@ -94,7 +94,7 @@ def reference_1(kind: int, par: np.ndarray, wps: np.ndarray, nwp: int, t: float)
     return wps[nwp - 1, 0], wps[nwp - 1, 1], 0.0, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def obstacle_1(kind: int, par: np.ndarray, t: float):
     """Obstacle position ``(x, y)`` and velocity ``(vx, vy)`` at time ``t``."""
     if kind == OBS_LINEAR:

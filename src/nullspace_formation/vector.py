@@ -36,7 +36,8 @@ class NullSpaceFormationVectorEnv(VectorEnv):
                  scenario: Any = None, **kwargs: Any) -> None:  # fmt: skip
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        self.task = FormationTask(num_envs, scenario, **kwargs)
+        # fresh arrays every step: what step() returns is never written again, so it is returned without copies
+        self.task = FormationTask(num_envs, scenario, fresh_outputs=True, **kwargs)
         if max_episode_steps is not None:
             if int(max_episode_steps) < 1:
                 raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
@@ -66,10 +67,11 @@ class NullSpaceFormationVectorEnv(VectorEnv):
             if mask.shape != (self.num_envs,):
                 raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {mask.shape}")
             idx = idx[mask]
+        self.task.detach()  # leave the arrays returned by earlier calls as they were
         self.task.reset_envs(idx, [self._rngs[i] for i in idx])
         self._autoreset[idx] = False
         self._needs_reset = False
-        return self.task.obs.copy(), with_masks(self.task.infos(), self.num_envs)
+        return self.task.obs, with_masks(self.task.infos(), self.num_envs)
 
     def step(self, actions: Any):
         if self.closed:
@@ -86,7 +88,7 @@ class NullSpaceFormationVectorEnv(VectorEnv):
             # NEXT_STEP autoreset: these sub-environments ended last step; this step starts their new episode
             t.reset_envs(done, [self._rngs[i] for i in done])
         self._autoreset = t.terminated | t.truncated
-        return t.obs.copy(), t.reward.copy(), t.terminated.copy(), t.truncated.copy(), with_masks(t.infos(), self.num_envs)
+        return t.obs, t.reward, t.terminated, t.truncated, with_masks(t.infos(), self.num_envs)
 
     def render(self):
         if self.render_mode is None:

@@ -1,0 +1,163 @@
+"""The whole RL step of B environments in one compiled pass: commands, core step, observation, reward.
+
+:meth:`FormationTask.step <nullspace_formation.task.FormationTask.step>` calls :func:`transition`. Per
+environment it runs the functions that the separate calls run (the residual or direct command, then
+``core._step_range``: advance and evaluate, then ``observation.observe_1`` and ``observation.reward_1``), so
+it gives the same bits as ``commands -> core.step -> observe -> reward`` (``tests/test_transition.py``),
+in one parallel region a step instead of four, with no temporary arrays. The cosine and sine of each
+heading are computed once a step (by the integration) and reused by the controller and the observation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .core import (
+    PARALLEL_MIN_BATCH,
+    Batch,
+    Evaluation,
+    State,
+    _scratch_sizes,
+    _step_range,
+    n_chunks,
+    private_bools,
+    private_floats,
+    private_ints,
+    private_trig,
+)
+from .observation import observe_1, observe_scratch_sizes, reward_1
+
+
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _transition_range(
+    lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d, traj_kind,
+    traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots, weights, horizon,
+    term_on, elapsed, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos,
+    o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs, terms, rew,
+    terminated, truncated, wsf, wsb, cs, osf, osi,
+):  # fmt: skip
+    r_all = pos.shape[1]
+    # the commands: the baseline at the current state (u_prev, eq. 21) plus the residual, or the action alone
+    for q in range(lo, hi):
+        b = idx[q]
+        for i in range(r_all):
+            for j in range(2):
+                if i < n:
+                    v = acts[b, 2 * i + j] * scale[b, j]
+                    u_cmd[b, i, j] = u_prev[b, i, j] + v if residual else v
+                else:  # free robots run their own avoidance
+                    u_cmd[b, i, j] = u_prev[b, i, j]
+    # the integration starts from the cosines and sines of the headings that the evaluation computed (cs_prev)
+    _step_range(
+        lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cs_prev, True, noise_seed, n, cfg, qfd, theta_d,
+        traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos,
+        o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf,
+        o_sqp, o_sopos, o_sovel, o_cs, wsf, wsb, cs,
+    )  # fmt: skip
+    for q in range(lo, hi):
+        b = idx[q]
+        # what the policy observes: what the controller sensed (cs: the sensed headings' cosines and sines)
+        observe_1(obs[b], n, kslots, o_spos[b], cs[q - lo], o_vel[b], cfg[b], obs_kind[b], o_u[b], o_sqf[b],
+                  o_sqp[b], o_phi[b], o_ref[b], o_sopos[b], o_sovel[b], osf, osi)  # fmt: skip
+        reward_1(b, n, u_cmd, cfg, o_qf, o_qp, o_coll, o_clear, weights, terms, rew)
+        e = elapsed[b] + 1
+        elapsed[b] = e
+        terminated[b] = o_coll[b] and term_on
+        truncated[b] = e >= horizon[b]  # as gymnasium's TimeLimit: a collision on the last step is both
+
+
+@njit(cache=True, parallel=True)
+def _transition_par(
+    k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
+    obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots, weights, horizon, term_on, elapsed,
+    o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
+    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs, terms, rew, terminated, truncated, nchunk,
+):  # fmt: skip
+    bsz = pos.shape[0]
+    r_all = pos.shape[1]
+    nf, nb = _scratch_sizes(r_all, obs_kind.shape[1], n)
+    of, oi = observe_scratch_sizes(r_all, obs_kind.shape[1], n)
+    idx = np.arange(bsz)
+    for c in prange(nchunk):
+        lo = c * bsz // nchunk
+        hi = (c + 1) * bsz // nchunk
+        _transition_range(
+            lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d, traj_kind,
+            traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots, weights,
+            horizon, term_on, elapsed, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi,
+            o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs,
+            terms, rew, terminated, truncated, private_floats(nf), private_bools(nb), private_trig(hi - lo, r_all),
+            private_floats(of), private_ints(oi),
+        )  # fmt: skip
+
+
+@njit(cache=True)
+def _transition_ser(
+    k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
+    obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots, weights, horizon, term_on, elapsed,
+    o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
+    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs, terms, rew, terminated, truncated,
+):  # fmt: skip
+    bsz = pos.shape[0]
+    r_all = pos.shape[1]
+    nf, nb = _scratch_sizes(r_all, obs_kind.shape[1], n)
+    of, oi = observe_scratch_sizes(r_all, obs_kind.shape[1], n)
+    _transition_range(
+        0, bsz, np.arange(bsz), k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d,
+        traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots,
+        weights, horizon, term_on, elapsed, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
+        o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs,
+        terms, rew, terminated, truncated, np.empty(nf), np.empty(nb, dtype=np.bool_), np.empty((bsz, r_all, 2)),
+        np.empty(of), np.empty(oi, dtype=np.int64),
+    )  # fmt: skip
+
+
+def transition(
+    state: State,
+    ev: Evaluation,
+    actions: np.ndarray,
+    scale: np.ndarray,
+    residual: bool,
+    batch: Batch,
+    kslots: int,
+    weights: np.ndarray,
+    horizon: np.ndarray,
+    terminate_on_collision: bool,
+    elapsed: np.ndarray,
+    out_state: State,
+    out_ev: Evaluation,
+    inputs: np.ndarray,
+    obs: np.ndarray,
+    terms: np.ndarray,
+    rew: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+) -> None:
+    """One RL step of every environment, written into the ``out_*`` and output arrays.
+
+    Args (shapes; B environments, R robots, N formation robots):
+        state, ev: the state and its evaluation (``ev.u_base`` is the baseline the residual is added to).
+        actions: (B, 2N) float64, finite and within [-1, 1] (the task validates them).
+        scale: (B, 2) the command of an action of 1, per ``(u, omega)``; residual: add to the baseline.
+        batch, kslots, weights (5,): the task's constants; horizon (B,) int; terminate_on_collision.
+        elapsed: (B,) int steps of the episodes so far, incremented in place.
+        out_state: the next state (may not alias ``state``); out_ev: its evaluation (may be ``ev``).
+        inputs (B, R, 2) the commands applied; obs (B, obs_size) float32; terms (B, 5); rew (B,);
+        terminated, truncated (B,) bool.
+    """
+    args = (
+        state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, ev.u_base, ev.cs, state.noise_seed,
+        batch.n, batch.cfg, batch.qfd, batch.theta_d, batch.traj_kind, batch.traj_par, batch.wps, batch.nwp,
+        batch.obs_kind, batch.obs_par, batch.free_vnom, batch.free_psinom, actions, scale, bool(residual),
+        int(kslots), weights, horizon, bool(terminate_on_collision), elapsed, out_state.k, out_state.pos,
+        out_state.psi, out_state.vel, out_state.hist_pos, out_state.hist_psi, out_ev.u_base, out_ev.qf_err,
+        out_ev.qp_err, out_ev.phi, out_ev.dphidt, out_ev.ref, out_ev.obs_pos, out_ev.obs_vel, out_ev.clearance,
+        out_ev.collision, out_ev.s_pos, out_ev.s_psi, out_ev.s_qf_err, out_ev.s_qp_err, out_ev.s_obs_pos,
+        out_ev.s_obs_vel, out_ev.cs, inputs, obs, terms, rew, terminated, truncated,
+    )  # fmt: skip
+    out_state.noise_seed[:] = state.noise_seed
+    if batch.size >= PARALLEL_MIN_BATCH:
+        _transition_par(*args, n_chunks(batch.size))
+    else:
+        _transition_ser(*args)

@@ -1,0 +1,89 @@
+"""The fused RL step (``transition``) against the separate calls it replaces, and the fresh-output mode."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import nullspace_formation  # noqa: F401  (registers the env)
+from nullspace_formation import core
+from nullspace_formation.env import seeded_generators
+from nullspace_formation.observation import observe, reward
+from nullspace_formation.task import FormationTask
+
+CASES = [
+    ("bench_3obs", {}, 20),  # parallel path
+    ("bench_3obs", {}, 3),  # serial path
+    ("realistic", {}, 20),  # sensing (noise, delay), dynamic model, limits
+    ("paper_exp2", {}, 17),  # free robots
+    ("random", {"n_robots": 5, "action_mode": "direct"}, 18),
+]
+
+
+def _reference_step(t: FormationTask, a: np.ndarray):
+    """What ``FormationTask.step`` computed before the fused kernel: four separate calls."""
+    u = t.commands(t.check_actions(a))
+    nxt, ev = core.step(t.state, u, t.batch)
+    obs = observe(nxt, ev, t.batch, t.k_obs)
+    rew, terms = reward(u, ev, t.batch, t.weights)
+    elapsed = t.elapsed + 1
+    return u, nxt, ev, obs, rew, terms, ev.collision & t.terminate_on_collision, elapsed >= t.horizon
+
+
+@pytest.mark.parametrize("name,kw,b", CASES)
+def test_transition_equals_the_separate_calls_bit_for_bit(name, kw, b):
+    t = FormationTask(b, name, **kw)
+    rngs = seeded_generators(11, b)
+    t.reset_envs(np.arange(b), rngs)
+    act = np.random.default_rng(5)
+    checked = 0
+    for _ in range(40):
+        a = act.uniform(-1.3, 1.3, (b, t.action_size))  # some outside the box: clipped
+        u, nxt, ev, obs, rew, terms, term, trunc = _reference_step(t, a)
+        t.step(a)
+        assert np.array_equal(t.inputs, u)
+        for f in ("k", "pos", "psi", "vel", "hist_pos", "hist_psi", "noise_seed"):
+            assert np.array_equal(getattr(t.state, f), getattr(nxt, f)), f
+        for f in ev.__dataclass_fields__:
+            assert np.array_equal(getattr(t.ev, f), getattr(ev, f)), f
+        assert np.array_equal(t.obs, obs)
+        assert np.array_equal(t.reward, rew) and np.array_equal(t.terms, terms)
+        assert np.array_equal(t.terminated, term) and np.array_equal(t.truncated, trunc)
+        checked += 1
+        done = np.flatnonzero(t.terminated | t.truncated)
+        if done.size:
+            t.reset_envs(done, [rngs[i] for i in done])
+    assert checked == 40
+
+
+def test_reset_evaluates_in_place_as_a_full_evaluation():
+    """``reset_envs`` evaluates and observes only the reset rows; they equal a whole-batch evaluation."""
+    t = FormationTask(24, "bench_3obs")
+    rngs = seeded_generators(3, 24)
+    t.reset_envs(np.arange(24), rngs)
+    for _ in range(5):
+        t.step(np.zeros((24, t.action_size)))
+    idx = np.array([1, 7, 8, 23])
+    t.reset_envs(idx, [rngs[i] for i in idx])
+    full = core.evaluate(t.state, t.batch)
+    for f in full.__dataclass_fields__:
+        assert np.array_equal(getattr(t.ev, f), getattr(full, f)), f
+    assert np.array_equal(t.obs, observe(t.state, full, t.batch, t.k_obs))
+
+
+def test_vector_env_returns_arrays_that_later_steps_leave_alone():
+    env = gym.make_vec("NullSpaceFormation-v0", num_envs=8, vectorization_mode="vector_entry_point", scenario="bench_3obs")
+    obs0, info0 = env.reset(seed=1)
+    kept = [(obs0.copy(), {k: np.copy(v) for k, v in info0.items() if isinstance(v, np.ndarray)}, obs0, info0)]
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        obs, rew, term, trunc, info = env.step(rng.uniform(-1, 1, (8, env.single_action_space.shape[0])))
+        kept.append((obs.copy(), {k: np.copy(v) for k, v in info.items() if isinstance(v, np.ndarray)}, obs, info))
+    env.reset(seed=2)  # a reset outside a step must not write into what earlier calls returned
+    env.step(np.zeros((8, env.single_action_space.shape[0])))
+    for obs_copy, info_copy, obs, info in kept:
+        assert np.array_equal(obs, obs_copy)
+        for k, v in info_copy.items():
+            assert np.array_equal(info[k], v), k
+    env.close()
