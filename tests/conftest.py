@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 
+import pytest
 from hypothesis import HealthCheck, settings
 
 settings.register_profile(
@@ -28,3 +29,12 @@ settings.register_profile(
     print_blob=True,
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "nsf"))
+
+
+@pytest.fixture
+def parallel_from_16(monkeypatch):
+    """Run batches of 16 environments and more on the parallel path (the default threshold is set for speed
+    under OMP_WAIT_POLICY=PASSIVE and would send the tests' small batches down the serial path)."""
+    from nullspace_formation import core
+
+    monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", 16)

@@ -309,9 +309,9 @@ def varied_scenarios(count: int, seed: int = 0) -> list[Scenario]:
     return out
 
 
-def test_batch_equals_each_environment_alone_bit_for_bit():
-    """B = 72 (>= 64, the parallel path) rolled out together equal each rolled out alone (B = 1, the serial
-    path), every logged array bit for bit over 200 steps, with obstacles and free robots."""
+def test_batch_equals_each_environment_alone_bit_for_bit(parallel_from_16):
+    """B = 72 (the parallel path) rolled out together equal each rolled out alone (B = 1, the serial path),
+    every logged array bit for bit over 200 steps, with obstacles and free robots."""
     assert 72 >= core.PARALLEL_MIN_BATCH
     scen = varied_scenarios(72)
     batch, state = core.batch_from_scenarios(scen)

@@ -23,8 +23,8 @@ from nullspace_formation.family import Family, load_any
 from nullspace_formation.scenario import Robot, Sensing
 from nullspace_formation.trajectory import TRAJ_KINDS
 
-B = 12  # below the core's parallel threshold (16): the serial path is fastest on 2 busy cores; the kernels
-#        are the same per environment, and the parallel path is covered below and in test_vector.py
+B = 12  # below the core's parallel threshold: the serial path is fastest on 2 busy cores; the kernels are
+#        the same per environment, and the parallel path is covered in test_core.py and test_vector.py
 B_PARALLEL = 64
 STEPS = 60
 HORIZON = 25  # short episodes: the autoreset path runs often
@@ -156,7 +156,7 @@ def test_extreme_configurations_stay_finite():
 
 
 @pytest.mark.parametrize("mode", ["residual", "direct"])
-def test_parallel_path_stays_finite(mode):
+def test_parallel_path_stays_finite(mode, parallel_from_16):
     """The batch above the parallel threshold, over the crowded realistic family with N = 5."""
     fam = load_any("realistic")
     fam = dc.replace(fam, obstacles=dc.replace(fam.obstacles, count=(4, 8), encounter_time_s=(0.0, 3.0)))

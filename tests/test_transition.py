@@ -32,7 +32,7 @@ def _reference_step(t: FormationTask, a: np.ndarray):
 
 
 @pytest.mark.parametrize("name,kw,b", CASES)
-def test_transition_equals_the_separate_calls_bit_for_bit(name, kw, b):
+def test_transition_equals_the_separate_calls_bit_for_bit(name, kw, b, parallel_from_16):
     t = FormationTask(b, name, **kw)
     rngs = seeded_generators(11, b)
     t.reset_envs(np.arange(b), rngs)

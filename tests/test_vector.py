@@ -17,7 +17,8 @@ from gymnasium.vector.utils import batch_space
 from nullspace_formation.observation import REWARD_TERMS
 from nullspace_formation.vector import NullSpaceFormationVectorEnv
 
-B = 16  # the batched core runs its parallel kernels from 16 environments on
+B = 16  # with the parallel_from_16 fixture (every test here), the batched core's parallel path
+pytestmark = pytest.mark.usefixtures("parallel_from_16")
 
 
 def make_vec(num_envs=B, **kw) -> NullSpaceFormationVectorEnv:

@@ -169,10 +169,25 @@ def control_1(
     formation_errors_1(p, n, qfd, qpd, qf, qp, qf_err, qp_err)
     shape_jacobian_1(p, n, ws_jf)
     posture_jacobian_1(p, n, ws_jp)
-    # both damped factorisations now: they do not depend on the right-hand sides, and their chains of
-    # square roots and divisions overlap with each other and with the potentials below
+    # both damped factorisations and the posture solve now: they do not depend on the potentials, and their
+    # chains of square roots and divisions overlap with the potentials below (the same operations, in the
+    # same order for each result, as computing them where they are used)
     damped_factor_1(ws_jp, lam_j, ws_ap)
     damped_factor_1(ws_jf, lam_j, ws_a)
+
+    # ---- z = dX_pc = J_p^+ (dq_pd + K_p tanh q~_p)   (eq. 24)
+    rhs = ws_vec[4]
+    k_p = cfg[C.K_P]
+    for r in range(3):
+        rhs[r] = dqpd[r] + k_p * math.tanh(qp_err[r])
+    z = ws_vec[5]
+    damped_solve_apply_1(ws_jp, ws_ap, rhs[:3], qp[:3], z)
+    # (qp is no longer needed: qp[:3] served as the 3-vector scratch of the solve, qp[3 : 3 + m] keeps
+    # K_f tanh(q~_f) of eq. 22 for below; dq_fd = 0: constant shape reference)
+    k_f = cfg[C.K_F]
+    tf = qp[3 : 3 + m]
+    for r in range(m):
+        tf[r] = k_f * math.tanh(qf_err[r])
 
     # ---- potential of the formation: phi = sum_i phi_i, J_phi (eq. 17), dphi/dt (eq. 16)
     g = ws_vec[2]
@@ -202,21 +217,11 @@ def control_1(
         for k in range(nx):
             xob[k] = 0.0
 
-    # ---- z = dX_pc = J_p^+ (dq_pd + K_p tanh q~_p)   (eq. 24)
-    rhs = ws_vec[4]
-    k_p = cfg[C.K_P]
-    for r in range(3):
-        rhs[r] = dqpd[r] + k_p * math.tanh(qp_err[r])
-    z = ws_vec[5]
-    damped_solve_apply_1(ws_jp, ws_ap, rhs[:3], qp[:3], z)
-    # (qp is no longer needed and serves as the 3-vector scratch of the solve)
-
     # ---- dX = z + J_f^+ (dq_fc + J_f (xob - z))   (eqs. 21-23)
-    k_f = cfg[C.K_F]
     for k in range(nx):
         xob[k] -= z[k]
     for r in range(m):
-        acc = k_f * math.tanh(qf_err[r])  # dq_fd = 0: constant shape reference
+        acc = tf[r]
         for k in range(nx):
             acc += ws_jf[r, k] * xob[k]
         rhs[r] = acc

@@ -40,6 +40,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import config as C
+from . import core
 from .core import n_chunks, private_floats, private_ints
 from .kinematics import jr_apply_cs
 from .trajectory import OBS_OFF
@@ -290,7 +291,7 @@ def _observe_ser(idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, q
                    obs_pos, obs_vel, out, np.empty(nf), np.empty(ni, dtype=np.int64))  # fmt: skip
 
 
-def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None, parallel_min: int = 16,
+def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None, parallel_min: int | None = None,
             idx: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """Observations (B, obs_size(N, kslots)) float32 of every environment (see the module docstring).
 
@@ -307,7 +308,7 @@ def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None, parall
             ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
     if idx is not None:
         _observe_ser(np.ascontiguousarray(idx, dtype=np.int64), *args)
-    elif bsz >= parallel_min:
+    elif bsz >= (core.PARALLEL_MIN_BATCH if parallel_min is None else parallel_min):
         _observe_par(*args, n_chunks(bsz))
     else:
         _observe_ser(np.arange(bsz), *args)

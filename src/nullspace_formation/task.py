@@ -180,8 +180,11 @@ class FormationTask:
                                  f"got {a.shape}")  # fmt: skip
         if a.dtype.kind not in "biuf":
             raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
-        # a finite sum means finite entries (the elementwise test runs only when the sum is not finite)
-        if not math.isfinite(a.sum()) and not np.isfinite(a).all():
+        # a finite sum means finite entries (the elementwise test runs only when the sum is not finite, which
+        # huge finite entries can also make it)
+        with np.errstate(over="ignore", invalid="ignore"):
+            total = a.sum()
+        if not math.isfinite(total) and not np.isfinite(a).all():
             first = tuple(int(v) for v in np.argwhere(~np.isfinite(a))[0])
             where = first[1] if self.num_envs == 1 else first
             raise ValueError(f"action has a non-finite value ({a[first]}) at index {where}")

@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from . import core
 from .core import (
-    PARALLEL_MIN_BATCH,
     Batch,
     Evaluation,
     State,
@@ -157,7 +157,7 @@ def transition(
         out_ev.s_obs_vel, out_ev.cs, inputs, obs, terms, rew, terminated, truncated,
     )  # fmt: skip
     out_state.noise_seed[:] = state.noise_seed
-    if batch.size >= PARALLEL_MIN_BATCH:
+    if batch.size >= core.PARALLEL_MIN_BATCH:
         _transition_par(*args, n_chunks(batch.size))
     else:
         _transition_ser(*args)
