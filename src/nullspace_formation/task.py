@@ -10,18 +10,17 @@ the same generator.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
 from . import config as C
-from .core import Evaluation, batch_from_scenarios, evaluate
+from .core import Evaluation, batch_from_scenarios
 from .family import N_UNIFORMS, Family, load_any, sample
-from .observation import OBS_CLIP, REWARD_TERMS, obs_size, observe
+from .observation import OBS_CLIP, REWARD_TERMS, obs_size
 from .scenario import Scenario
-from .transition import transition
+from .transition import restart, transition
 
 ACTION_MODES = ("residual", "direct")
 
@@ -156,16 +155,9 @@ class FormationTask:
             sample(self.family, self.batch, self.state, idx, u)
         else:
             self.state.assign(idx, self._template)  # the fixed start, broadcast to every environment in idx
-        self.state.noise_seed[idx] = seeds
-        self.state.restart_history(idx)
-        evaluate(self.state, self.batch, out=self.ev, idx=idx)  # in place, environments idx only
-        observe(self.state, self.ev, self.batch, self.k_obs, out=self.obs, idx=idx)
-        self.elapsed[idx] = 0
-        self.inputs[idx] = 0.0
-        self.reward[idx] = 0.0
-        self.terms[idx] = 0.0
-        self.terminated[idx] = False
-        self.truncated[idx] = False
+        # seeds, pose history, evaluation and observation of environments idx, in place, in one compiled call
+        restart(self.state, self.batch, self.ev, idx, seeds, self.k_obs, self.obs, self.elapsed, self.inputs,
+                self.reward, self.terms, self.terminated, self.truncated)  # fmt: skip
 
     def check_actions(self, actions: Any) -> np.ndarray:
         """Validate ``actions`` (B, 2N): ValueError naming the expected shape, or the index of a NaN / inf;
@@ -180,15 +172,15 @@ class FormationTask:
                                  f"got {a.shape}")  # fmt: skip
         if a.dtype.kind not in "biuf":
             raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
-        # a finite sum means finite entries (the elementwise test runs only when the sum is not finite, which
-        # huge finite entries can also make it)
-        with np.errstate(over="ignore", invalid="ignore"):
-            total = a.sum()
-        if not math.isfinite(total) and not np.isfinite(a).all():
+        if not np.isfinite(a).all():
             first = tuple(int(v) for v in np.argwhere(~np.isfinite(a))[0])
             where = first[1] if self.num_envs == 1 else first
             raise ValueError(f"action has a non-finite value ({a[first]}) at index {where}")
-        return np.clip(a, -1.0, 1.0, out=np.empty(a.shape))  # float64, in one pass
+        out = a.astype(np.float64)
+        if out.size > 256:
+            return np.clip(out, -1.0, 1.0, out=out)
+        # the same numbers without np.clip's fixed cost, which dominates for one environment
+        return np.minimum(np.maximum(out, -1.0, out=out), 1.0, out=out)
 
     def detach(self) -> None:
         """Continue on copies of the task's arrays, so that the arrays handed out so far are left as they are

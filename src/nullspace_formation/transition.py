@@ -18,6 +18,7 @@ from .core import (
     Batch,
     Evaluation,
     State,
+    _eval_range,
     _scratch_sizes,
     _step_range,
     n_chunks,
@@ -161,3 +162,92 @@ def transition(
         _transition_par(*args, n_chunks(batch.size))
     else:
         _transition_ser(*args)
+
+
+# --------------------------------------------------------------------------------------------------------
+# the first state of an episode
+# --------------------------------------------------------------------------------------------------------
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _restart_range(
+    idx, seeds, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
+    nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
+    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed, inputs, rew, terms,
+    terminated, truncated, wsf, wsb, cs, osf, osi,
+):  # fmt: skip
+    rows = idx.shape[0]
+    r_all = pos.shape[1]
+    for q in range(rows):
+        b = idx[q]
+        noise_seed[b] = seeds[q]
+        for j in range(hist_pos.shape[1]):  # at rest before t = 0 (the measurement delay's history)
+            for i in range(r_all):
+                hist_pos[b, j, i, 0] = pos[b, i, 0]
+                hist_pos[b, j, i, 1] = pos[b, i, 1]
+                hist_psi[b, j, i] = psi[b, i]
+    _eval_range(
+        0, rows, idx, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
+        wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel,
+        o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, wsf, wsb, cs, False,
+    )  # fmt: skip
+    for q in range(rows):
+        b = idx[q]
+        observe_1(obs[b], n, kslots, o_spos[b], cs[q], vel[b], cfg[b], obs_kind[b], o_u[b], o_sqf[b], o_sqp[b],
+                  o_phi[b], o_ref[b], o_sopos[b], o_sovel[b], osf, osi)  # fmt: skip
+        elapsed[b] = 0
+        for i in range(inputs.shape[1]):
+            inputs[b, i, 0] = 0.0
+            inputs[b, i, 1] = 0.0
+        rew[b] = 0.0
+        for j in range(terms.shape[1]):
+            terms[b, j] = 0.0
+        terminated[b] = False
+        truncated[b] = False
+
+
+@njit(cache=True)
+def _restart(
+    idx, seeds, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
+    nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
+    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed, inputs, rew, terms,
+    terminated, truncated,
+):  # fmt: skip
+    r_all = pos.shape[1]
+    nf, nb = _scratch_sizes(r_all, obs_kind.shape[1], n)
+    of, oi = observe_scratch_sizes(r_all, obs_kind.shape[1], n)
+    _restart_range(
+        idx, seeds, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
+        wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel,
+        o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed, inputs, rew,
+        terms, terminated, truncated, np.empty(nf), np.empty(nb, dtype=np.bool_), np.empty((idx.shape[0], r_all, 2)),
+        np.empty(of), np.empty(oi, dtype=np.int64),
+    )  # fmt: skip
+
+
+def restart(
+    state: State,
+    batch: Batch,
+    ev: Evaluation,
+    idx: np.ndarray,
+    seeds: np.ndarray,
+    kslots: int,
+    obs: np.ndarray,
+    elapsed: np.ndarray,
+    inputs: np.ndarray,
+    rew: np.ndarray,
+    terms: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+) -> None:
+    """Finish the start of new episodes in environments ``idx`` (int64), in place, in one compiled call: their
+    sensor-noise ``seeds``, their pose history (at rest), their evaluation and observation (the same functions
+    as :func:`~nullspace_formation.core.evaluate` and :func:`~nullspace_formation.observation.observe`), and
+    zeros for their step counters, last inputs, rewards and flags. The start poses and the episode's constants
+    must already be in ``state`` and ``batch``."""
+    _restart(
+        idx, seeds, state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, state.noise_seed,
+        batch.n, batch.cfg, batch.qfd, batch.theta_d, batch.traj_kind, batch.traj_par, batch.wps, batch.nwp,
+        batch.obs_kind, batch.obs_par, batch.free_vnom, batch.free_psinom, ev.u_base, ev.qf_err, ev.qp_err, ev.phi,
+        ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel, ev.clearance, ev.collision, ev.s_pos, ev.s_psi, ev.s_qf_err,
+        ev.s_qp_err, ev.s_obs_pos, ev.s_obs_vel, ev.cs, int(kslots), obs, elapsed, inputs, rew, terms, terminated,
+        truncated,
+    )  # fmt: skip
