@@ -570,3 +570,23 @@ def test_batch_assign_roundtrip():
     np.testing.assert_array_equal(batch.cfg[0], other_b.cfg[0])
     np.testing.assert_array_equal(state.pos[0], other_s.pos[0])
     np.testing.assert_array_equal(batch.cfg[5], other_b.cfg[0])  # scen[5] is other's first
+
+
+def test_old_numba_cache_directories_are_pruned(tmp_path):
+    """Each edit of the package's sources starts a new numba cache directory; all but the most recent few of
+    the earlier ones are deleted at import, never the current one."""
+    import os
+
+    from nullspace_formation import _prune_caches
+
+    dirs = [tmp_path / f"numba-{i:012d}" for i in range(5)]
+    for age, d in enumerate(dirs):
+        d.mkdir()
+        (d / "kernel.nbc").write_bytes(b"x")
+        os.utime(d, (1_000_000 + age, 1_000_000 + age))  # dirs[4] the most recent
+    current = tmp_path / "numba-current00"
+    current.mkdir()
+    _prune_caches(current, keep=3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([current.name, dirs[4].name, dirs[3].name])
+    _prune_caches(current, keep=1)
+    assert [p.name for p in tmp_path.iterdir()] == [current.name]

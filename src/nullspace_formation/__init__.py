@@ -28,10 +28,25 @@ def _numba_cache_dir() -> None:
         h.update(f.name.encode())
         h.update(f.read_bytes())
     path = here / "__pycache__" / f"numba-{h.hexdigest()[:12]}"
+    _prune_caches(path, keep=3)
     os.environ["NUMBA_CACHE_DIR"] = str(path)
     import numba.core.config
 
     numba.core.config.CACHE_DIR = str(path)
+
+
+def _prune_caches(current, keep: int) -> None:
+    """Delete all but the ``keep`` most recently used cache directories of earlier sources (each edit of the
+    package leaves one of about 5 MB behind); best effort, and never the current one."""
+    import shutil
+
+    try:
+        old = [d for d in current.parent.glob("numba-*") if d.is_dir() and d != current]
+        old.sort(key=lambda d: d.stat().st_mtime, reverse=True)
+    except OSError:
+        return
+    for d in old[max(0, keep - 1) :]:
+        shutil.rmtree(d, ignore_errors=True)
 
 
 _numba_cache_dir()

@@ -118,15 +118,20 @@ def shape_jacobian_1(p: np.ndarray, n: int, jf: np.ndarray) -> None:
 
 
 @njit(cache=True, inline="always")
-def posture_1(p: np.ndarray, n: int, qp: np.ndarray) -> None:
-    """Posture variables ``q_p = [x_c, y_c, theta]`` (eq. 6) into ``qp`` (3,)."""
+def centroid_1(p: np.ndarray, n: int):
+    """Centroid ``(x_c, y_c)`` of the first ``n`` points of ``p`` (R, 2) (eq. 6)."""
     cx = 0.0
     cy = 0.0
     for k in range(n):
         cx += p[k, 0]
         cy += p[k, 1]
-    cx /= n
-    cy /= n
+    return cx / n, cy / n
+
+
+@njit(cache=True, inline="always")
+def posture_1(p: np.ndarray, n: int, qp: np.ndarray) -> None:
+    """Posture variables ``q_p = [x_c, y_c, theta]`` (eq. 6) into ``qp`` (3,)."""
+    cx, cy = centroid_1(p, n)
     qp[0] = cx
     qp[1] = cy
     qp[2] = math.atan2(p[0, 0] - cx, p[0, 1] - cy)
@@ -135,13 +140,7 @@ def posture_1(p: np.ndarray, n: int, qp: np.ndarray) -> None:
 @njit(cache=True, inline="always")
 def posture_jacobian_1(p: np.ndarray, n: int, jp: np.ndarray) -> None:
     """Closed-form ``J_p = d q_p / d X`` (eq. 14) into ``jp`` (3, 2n)."""
-    cx = 0.0
-    cy = 0.0
-    for k in range(n):
-        cx += p[k, 0]
-        cy += p[k, 1]
-    cx /= n
-    cy /= n
+    cx, cy = centroid_1(p, n)
     dx = p[0, 0] - cx
     dy = p[0, 1] - cy
     s = dx * dx + dy * dy + DELTA2

@@ -42,6 +42,7 @@ from numba import njit, prange
 from . import config as C
 from . import core
 from .core import n_chunks, private_floats, private_ints
+from .geometry import centroid_1
 from .kinematics import jr_apply_cs
 from .trajectory import OBS_OFF
 
@@ -171,13 +172,7 @@ def observe_1(o, n, kslots, pos, cs, vel, cfg, obs_kind, u_base, qf_err, qp_err,
     svy = wsf[3 * ns : 4 * ns]
     dist = wsf[4 * ns : 5 * ns]
     _write_shared(o, n, qf_err, qp_err, ref)
-    cx = 0.0
-    cy = 0.0
-    for i in range(n):
-        cx += pos[i, 0]
-        cy += pos[i, 1]
-    cx /= n
-    cy /= n
+    cx, cy = centroid_1(pos, n)
     for i in range(n):
         _write_robot(o, m + 5 + 9 * i, i, pos, cs, vel, u_base, phi, cx, cy, cfg[C.U_MAX], cfg[C.W_MAX])
     cnt = _gather_sources(n, pos, cs, vel, cfg[C.A], obs_kind, obs_pos, obs_vel, sx, sy, svx, svy)
@@ -229,13 +224,7 @@ def _agent_observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base
         for i in range(r_all):
             cs[i, 0] = math.cos(psi[b, i])
             cs[i, 1] = math.sin(psi[b, i])
-        cx = 0.0
-        cy = 0.0
-        for i in range(n):
-            cx += pos[b, i, 0]
-            cy += pos[b, i, 1]
-        cx /= n
-        cy /= n
+        cx, cy = centroid_1(pos[b], n)
         a = cfg[b, C.A]
         for i in range(n):
             o = out[b, i]
