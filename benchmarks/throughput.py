@@ -314,8 +314,11 @@ def main(argv: list[str] | None = None) -> int:
     common = {"seconds": args.seconds, "repeats": args.repeats, "scenario": args.scenario}
     plan = [{"kind": "single", "B": 1}] + [{"kind": "native", "B": b} for b in args.batch_sizes]
     if args.spin_rows:  # GNU OpenMP threads spin instead of sleeping between parallel regions
+        sys.path.insert(0, str(ROOT / "src"))
+        from nullspace_formation.core import PARALLEL_MIN_BATCH  # smaller batches run no parallel region
+
         plan += [{"kind": "native", "B": b, "environ": {"OMP_WAIT_POLICY": "ACTIVE"}} for b in args.batch_sizes
-                 if b >= 16]  # fmt: skip
+                 if b >= PARALLEL_MIN_BATCH]  # fmt: skip
     if args.sync_batch:
         plan.append({"kind": "sync", "B": args.sync_batch})
     vmas_version = None if args.no_vmas else vmas_available()

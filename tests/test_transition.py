@@ -87,3 +87,34 @@ def test_vector_env_returns_arrays_that_later_steps_leave_alone():
         for k, v in info_copy.items():
             assert np.array_equal(info[k], v), k
     env.close()
+
+
+def test_vector_info_arrays_are_read_only_and_writing_them_cannot_change_the_run():
+    env = gym.make_vec("NullSpaceFormation-v0", num_envs=4, vectorization_mode="vector_entry_point", scenario="bench_3obs")
+    env.reset(seed=3)
+    obs, _, _, _, info = env.step(np.zeros((4, env.single_action_space.shape[0])))
+    for key in ("positions", "headings", "baseline_action", "phi", "shape_error", "reward_terms"):
+        arrays = info[key].values() if isinstance(info[key], dict) else [info[key]]
+        for v in arrays:
+            with pytest.raises(ValueError, match="read-only"):
+                v[...] = 0.0
+    obs[...] = 0.0  # the observation is the caller's: the next step does not read it
+    twin = gym.make_vec("NullSpaceFormation-v0", num_envs=4, vectorization_mode="vector_entry_point",
+                        scenario="bench_3obs")  # fmt: skip
+    twin.reset(seed=3)
+    twin.step(np.zeros((4, env.single_action_space.shape[0])))
+    a = np.full((4, env.single_action_space.shape[0]), 0.3)
+    assert np.array_equal(env.step(a)[0], twin.step(a)[0])
+
+
+def test_action_layout_and_long_double_range():
+    t = FormationTask(3, "bench_3obs")
+    t.reset_envs(np.arange(3), seeded_generators(0, 3))
+    a = np.random.default_rng(0).uniform(-1.5, 1.5, (t.action_size, 3)).T  # Fortran order
+    checked = t.check_actions(a)
+    assert checked.flags.c_contiguous and np.array_equal(checked, np.clip(np.ascontiguousarray(a), -1, 1))
+    if np.finfo(np.longdouble).max > 1e400:  # x86-64: 80-bit long double
+        big = np.zeros((3, t.action_size), dtype=np.longdouble)
+        big[1, 2] = np.longdouble("1e400")  # finite as a long double, inf as the float64 the core uses
+        with pytest.raises(ValueError, match=r"non-finite value \(inf\) at index \(1, 2\)"):
+            t.check_actions(big)

@@ -28,6 +28,10 @@ def _numba_cache_dir() -> None:
         h.update(f.name.encode())
         h.update(f.read_bytes())
     path = here / "__pycache__" / f"numba-{h.hexdigest()[:12]}"
+    try:  # mark the current cache as the most recently used one
+        os.utime(path)
+    except OSError:
+        pass
     _prune_caches(path, keep=3)
     os.environ["NUMBA_CACHE_DIR"] = str(path)
     import numba.core.config
@@ -36,8 +40,9 @@ def _numba_cache_dir() -> None:
 
 
 def _prune_caches(current, keep: int) -> None:
-    """Delete all but the ``keep`` most recently used cache directories of earlier sources (each edit of the
-    package leaves one of about 5 MB behind); best effort, and never the current one."""
+    """Delete all but the ``keep`` most recently used cache directories (by modification time, which each
+    import of their sources refreshes); each edit of the package leaves one of about 5 MB behind. Best
+    effort, and never the current one."""
     import shutil
 
     try:

@@ -172,11 +172,11 @@ class FormationTask:
                                  f"got {a.shape}")  # fmt: skip
         if a.dtype.kind not in "biuf":
             raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
-        if not np.isfinite(a).all():
-            first = tuple(int(v) for v in np.argwhere(~np.isfinite(a))[0])
+        out = np.array(a, dtype=np.float64, order="C")  # a C-ordered copy: the layout the compiled step takes
+        if not np.isfinite(out).all():  # after the cast: a long double beyond float64's range is inf too
+            first = tuple(int(v) for v in np.argwhere(~np.isfinite(out))[0])
             where = first[1] if self.num_envs == 1 else first
-            raise ValueError(f"action has a non-finite value ({a[first]}) at index {where}")
-        out = a.astype(np.float64)
+            raise ValueError(f"action has a non-finite value ({out[first]}) at index {where}")
         if out.size > 256:
             return np.clip(out, -1.0, 1.0, out=out)
         # the same numbers without np.clip's fixed cost, which dominates for one environment
@@ -229,12 +229,12 @@ class FormationTask:
     def infos(self, i: int | None = None) -> dict[str, Any]:
         """The true state and diagnostics: batched over B, or of environment ``i`` alone.
 
-        Copies, except the batched arrays in ``fresh_outputs`` mode: those are views of arrays that no later
-        step writes."""
+        Copies, except the batched arrays in ``fresh_outputs`` mode: read-only views of arrays that no later
+        step writes (some of them are the state the next step starts from)."""
         n = self.n
         st, ev = self.state, self.ev
         s = slice(None) if i is None else int(i)
-        own = np.copy if i is not None or not self.fresh_outputs else _same
+        own = np.copy if i is not None or not self.fresh_outputs else _read_only
         ub = ev.u_base[s, :n]
         out = {
             "time": st.k[s] * self.dt,
@@ -256,8 +256,11 @@ class FormationTask:
         return out
 
 
-def _same(x: np.ndarray) -> np.ndarray:
-    return x
+def _read_only(x: np.ndarray) -> np.ndarray:
+    """A read-only view: some batched infos are views of the state the next step starts from."""
+    v = x.view()
+    v.flags.writeable = False
+    return v
 
 
 def info_at(infos: dict[str, Any], i: int) -> dict[str, Any]:
