@@ -116,7 +116,9 @@ class NullSpaceFormationEnv(gym.Env):
 
     ## Version History
 
-    - v0: initial version (core: DESIGN §1-§6; interface: DESIGN §7).
+    - v0: initial version (core: DESIGN §1-§6; interface: DESIGN §7). Later in v0, without changing a
+      number: the native vector env returns its arrays without copying, and its ``info`` arrays are
+      read-only views.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
