@@ -21,9 +21,22 @@ CASES = [
 ]
 
 
+def _commands(t: FormationTask, a: np.ndarray) -> np.ndarray:
+    """DESIGN §7 in numpy: ``U = U_c + a * residual_scale * U_max`` (residual) or ``a * U_max`` (direct), for
+    the formation; free robots keep their own avoidance."""
+    u = t.ev.u_base.copy()
+    scale = t.u_max * (t.residual_scale if t.action_mode == "residual" else 1.0)
+    a3 = a.reshape(t.num_envs, t.n, 2) * scale[:, None, :]
+    if t.action_mode == "residual":
+        u[:, : t.n] += a3
+    else:
+        u[:, : t.n] = a3
+    return u
+
+
 def _reference_step(t: FormationTask, a: np.ndarray):
-    """What ``FormationTask.step`` computed before the fused kernel: four separate calls."""
-    u = t.commands(t.check_actions(a))
+    """What ``FormationTask.step`` computed before the fused kernel: numpy commands, then three kernels."""
+    u = _commands(t, t.check_actions(a))
     nxt, ev = core.step(t.state, u, t.batch)
     obs = observe(nxt, ev, t.batch, t.k_obs)
     rew, terms = reward(u, ev, t.batch, t.weights)

@@ -190,22 +190,13 @@ class FormationTask:
         for name in ("obs", "inputs", "reward", "terms", "terminated", "truncated"):
             setattr(self, name, getattr(self, name).copy())
 
-    def commands(self, a: np.ndarray) -> np.ndarray:
-        """Every robot's command (B, R, 2) for validated actions ``a`` (B, 2N)."""
-        u = self.ev.u_base.copy()
-        a3 = a.reshape(self.num_envs, self.n, 2) * self._scale[:, None, :]
-        if self.action_mode == "residual":
-            u[:, : self.n] += a3
-        else:
-            u[:, : self.n] = a3
-        return u
-
     def step(self, actions: Any) -> None:
         """Step every environment (validated ``actions`` (B, 2N)); results in ``obs``, ``reward``,
         ``terminated``, ``truncated``, ``terms``, ``inputs``, ``state`` and ``ev``.
 
-        One compiled pass (:func:`~nullspace_formation.transition.transition`): the commands
-        (:meth:`commands`), the core step (advance, then evaluate), the observation and the reward."""
+        One compiled pass (:func:`~nullspace_formation.transition.transition`): the commands (the baseline
+        ``ev.u_base`` plus ``a * residual_scale * U_max``, or ``a * U_max`` in direct mode; free robots keep
+        their own), the core step (advance, then evaluate), the observation and the reward."""
         a = self.check_actions(actions)
         if self.fresh_outputs:
             nxt, ev = self.state.empty_like(), Evaluation.empty(self.batch)
