@@ -8,6 +8,7 @@ The parts are timed by wrapping the package's own functions (no copy of their co
 the action check (``FormationTask.check_actions``), the resets of finished episodes
 (``FormationTask.reset_envs``, NEXT_STEP autoreset), the batched ``info`` (``FormationTask.infos`` and
 ``with_masks``); "rest" is what remains of ``env.step`` (allocating the step's new arrays, Python glue).
+Last, the cost of an empty parallel region (waking the worker threads) under the current wait policy.
 Parts are timed in the loop, where the compiled step has just streamed the batch through the caches: the
 same Python calls cost several times what they cost alone. Workload: ``envs/bench_3obs.toml`` as
 ``benchmarks/throughput.py``, random actions. The best of ``--repeats`` repeats (by whole-step time) is
@@ -17,6 +18,7 @@ reported, for 2 numba threads and for 1.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from collections import defaultdict
 
@@ -83,6 +85,28 @@ def profile(batch: int, steps: int, repeats: int, threads: int) -> dict[str, flo
     return best
 
 
+@numba.njit(parallel=True)
+def _empty_region(x):
+    for c in numba.prange(x.shape[0]):
+        x[c] += 1.0
+
+
+def empty_region_us(calls: int = 300) -> float:
+    """Median µs of a parallel region that does (almost) nothing: the cost of waking the worker threads."""
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    x = np.zeros(16)
+    _empty_region(x)
+    times = []
+    for _ in range(calls):
+        t_end = time.perf_counter() + 0.0002  # 0.2 ms of work on the calling thread, as between two steps
+        while time.perf_counter() < t_end:
+            pass
+        t0 = time.perf_counter()
+        _empty_region(x)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) * 1e6
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=4096)
@@ -100,6 +124,8 @@ def main() -> None:
     print("|---|---:|---:|")
     for p in parts:
         print(f"| {p} | {rows[2][p] * 1e6:,.0f} | {rows[1][p] * 1e6:,.0f} |")
+    print(f"\nAn empty parallel region on {numba.config.NUMBA_NUM_THREADS} threads: {empty_region_us():,.0f} µs "
+          f"(median of 300, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')})")  # fmt: skip
     for t in (2, 1):
         r = rows[t]
         print(f"\n{t} thread(s): {args.batch / r['whole step']:,.0f} env-steps/s; the compiled step costs "

@@ -611,24 +611,15 @@ def _batch_args(batch: Batch) -> tuple:
     )  # fmt: skip
 
 
-def evaluate(state: State, batch: Batch, out: Evaluation | None = None, idx: np.ndarray | None = None) -> Evaluation:
+def evaluate(state: State, batch: Batch, out: Evaluation | None = None) -> Evaluation:
     """Run the analytical controller and the sensors at ``state``: references, obstacles, potentials,
-    errors, baseline commands, clearance. Pure: ``state`` and ``batch`` are not modified.
-
-    With ``idx`` (an index array), only environments ``idx`` are evaluated, into their rows of ``out``
-    (required then; the other rows are left as they are), on the calling thread."""
-    if idx is not None:
-        if out is None:
-            raise ValueError("evaluate(idx=...) writes into out: pass out")
-        idx = np.ascontiguousarray(idx, dtype=np.int64)
+    errors, baseline commands, clearance. Pure: ``state`` and ``batch`` are not modified."""
     ev = Evaluation.empty(batch) if out is None else out
     args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, state.noise_seed,
             *_batch_args(batch), ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.dphidt, ev.ref, ev.obs_pos,
             ev.obs_vel, ev.clearance, ev.collision, ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos,
             ev.s_obs_vel, ev.cs)  # fmt: skip
-    if idx is not None:
-        _eval_ser(idx, *args)
-    elif batch.size >= PARALLEL_MIN_BATCH:
+    if batch.size >= PARALLEL_MIN_BATCH:
         _eval_par(*args, n_chunks(batch.size))
     else:
         _eval_ser(np.arange(batch.size), *args)

@@ -280,24 +280,19 @@ def _observe_ser(idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, q
                    obs_pos, obs_vel, out, np.empty(nf), np.empty(ni, dtype=np.int64))  # fmt: skip
 
 
-def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None, parallel_min: int | None = None,
-            idx: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
+            parallel_min: int | None = None) -> np.ndarray:  # fmt: skip
     """Observations (B, obs_size(N, kslots)) float32 of every environment (see the module docstring).
 
     Positions, headings, errors and obstacles are the sensed ones (``ev.s_*``); the velocities are the
-    robots' own (odometry). With ``idx`` (an index array; ``out`` required), only the rows ``idx`` of ``out``
-    are written."""
+    robots' own (odometry)."""
     bsz = batch.size
-    if idx is not None and out is None:
-        raise ValueError("observe(idx=...) writes into out: pass out")
     if out is None:
         out = np.empty((bsz, obs_size(batch.n, kslots)), dtype=np.float32)
     # the policy observes what the controller senses (delayed, noisy when the sensing options are on)
     args = (batch.n, kslots, ev.s_pos, ev.s_psi, state.vel, batch.cfg, batch.obs_kind, ev.u_base, ev.s_qf_err,
             ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
-    if idx is not None:
-        _observe_ser(np.ascontiguousarray(idx, dtype=np.int64), *args)
-    elif bsz >= (core.PARALLEL_MIN_BATCH if parallel_min is None else parallel_min):
+    if bsz >= (core.PARALLEL_MIN_BATCH if parallel_min is None else parallel_min):
         _observe_par(*args, n_chunks(bsz))
     else:
         _observe_ser(np.arange(bsz), *args)
