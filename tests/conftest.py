@@ -38,3 +38,10 @@ def parallel_from_16(monkeypatch):
     from nullspace_formation import core
 
     monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", 16)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _sb3_logs_in_tmp(tmp_path_factory):
+    """Stable-Baselines3 creates a log directory for every ``learn()`` without ``tensorboard_log``, by default
+    a new ``SB3-<date>`` directory in the system's temporary directory; keep the tests' ones in pytest's."""
+    os.environ.setdefault("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3_logs")))

@@ -227,6 +227,45 @@ def test_damped_pinv_matches_formula():
                 np.testing.assert_allclose(got[b], want, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize("m, ncol", [(3, 6), (3, 8), (5, 8), (7, 10)])
+def test_sized_solves_give_the_general_loops_bits(m, ncol):
+    """The sizes of N = 3 and 4 have copies with compile-time sizes (unrolled); they must give the general
+    loop's bits, in regular configurations and where the damping floors act (rank-deficient, large entries)."""
+    from numba import njit
+
+    from nullspace_formation import geometry as g
+
+    @njit
+    def general(j, lam, y, m, ncol):  # m, ncol: run-time values, so the loops are not unrolled
+        a = np.zeros((m, m))
+        z = np.zeros(m)
+        out = np.zeros(ncol)
+        g._factor_sized(j, lam, a, m, ncol)
+        g._solve_sized(j, a, y, z, out, m, ncol)
+        return a, out
+
+    @njit
+    def dispatched(j, lam, y):
+        a = np.zeros((j.shape[0], j.shape[0]))
+        z = np.zeros(j.shape[0])
+        out = np.zeros(j.shape[1])
+        g.damped_factor_1(j, lam, a)
+        g.damped_solve_apply_1(j, a, y, z, out)
+        return a, out
+
+    rng = np.random.default_rng(m * 100 + ncol)
+    for trial in range(50):
+        j = rng.normal(size=(m, ncol)) * 10.0 ** rng.uniform(-3, 3)
+        if trial % 5 == 0:
+            j[-1] = j[0] * 1e6  # rank-deficient with large entries: the floors of damped_factor_1 act
+        y = rng.normal(size=m)
+        for lam in (1e-6, 0.05):
+            a1, o1 = general(j, lam, y, m, ncol)
+            a2, o2 = dispatched(j, lam, y)
+            assert np.array_equal(np.tril(a1), np.tril(a2)) and np.array_equal(o1, o2)
+            assert np.isfinite(o2).all()
+
+
 def test_damped_pinv_of_zero_and_rank_deficient_is_finite():
     z = damped_pinv(np.zeros((1, 3, 6)), 1e-6)
     np.testing.assert_array_equal(z, 0.0)

@@ -184,8 +184,45 @@ def damped_factor_1(j: np.ndarray, lam: float, a: np.ndarray) -> None:
     break down (NaN, or gains of 1e12). So the damping is floored at ``1e-14 max diag(J J^T)`` (a few tens of
     ulps) and every pivot at the damping (exact pivots of ``J J^T + lam^2 I`` are ``>= lam^2``). In regular
     configurations ``lam^2`` dominates and neither floor changes a bit.
+
+    The shapes of ``J_p`` and ``J_f`` for N = 3 and 4 robots ((3, 6), (3, 8), (5, 8)) go to compiled copies
+    whose sizes are compile-time constants (the lengths of the tuple types ``_T3`` .. ``_T8``): fully unrolled,
+    twice as fast. Every copy does the same operations in the same order, so all give the general loop's
+    bits (tested). The copies are numba functions of their own, compiled once: inlined by numba at each call
+    site, seven copies made the package's first compilation 4x slower and 5x larger in memory. N = 5 and 6
+    keep the general loop: their unrolled copies, even as functions, made that compilation 30 s longer.
     """
     m, ncol = j.shape
+    if m == 3 and ncol == 6:
+        _factor_t(j, lam, a, _T3, _T6)
+    elif m == 3 and ncol == 8:
+        _factor_t(j, lam, a, _T3, _T8)
+    elif m == 5 and ncol == 8:
+        _factor_t(j, lam, a, _T5, _T8)
+    else:
+        _factor_sized(j, lam, a, m, ncol)
+
+
+#: Tuples whose lengths (part of their numba types) are the sizes of the sized copies below.
+_T3, _T5, _T6, _T8 = (0,) * 3, (0,) * 5, (0,) * 6, (0,) * 8
+
+
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _factor_t(j: np.ndarray, lam: float, a: np.ndarray, mt: tuple, nt: tuple) -> None:
+    """:func:`_factor_sized` with the sizes ``len(mt)`` x ``len(nt)`` known when compiling."""
+    _factor_sized(j, lam, a, len(mt), len(nt))
+
+
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _solve_t(j: np.ndarray, a: np.ndarray, y: np.ndarray, z: np.ndarray, out: np.ndarray, mt: tuple,
+             nt: tuple) -> None:  # fmt: skip
+    """:func:`_solve_sized` with the sizes ``len(mt)`` x ``len(nt)`` known when compiling."""
+    _solve_sized(j, a, y, z, out, len(mt), len(nt))
+
+
+@njit(cache=True, inline="always")
+def _factor_sized(j: np.ndarray, lam: float, a: np.ndarray, m: int, ncol: int) -> None:
+    """:func:`damped_factor_1` for ``j`` of shape ``(m, ncol)`` (constants where the caller passes literals)."""
     dmax = 0.0
     for r in range(m):
         for c in range(r + 1):
@@ -213,8 +250,23 @@ def damped_factor_1(j: np.ndarray, lam: float, a: np.ndarray) -> None:
 
 @njit(cache=True, inline="always")
 def damped_solve_apply_1(j: np.ndarray, a: np.ndarray, y: np.ndarray, z: np.ndarray, out: np.ndarray) -> None:
-    """``out = J^T (L L^T)^-1 y`` with ``L`` from :func:`damped_factor_1` in ``a``; ``z`` (m,) is scratch."""
+    """``out = J^T (L L^T)^-1 y`` with ``L`` from :func:`damped_factor_1` in ``a``; ``z`` (m,) is scratch.
+    Dispatched on the shape of ``j`` as :func:`damped_factor_1`."""
     m, ncol = j.shape
+    if m == 3 and ncol == 6:
+        _solve_t(j, a, y, z, out, _T3, _T6)
+    elif m == 3 and ncol == 8:
+        _solve_t(j, a, y, z, out, _T3, _T8)
+    elif m == 5 and ncol == 8:
+        _solve_t(j, a, y, z, out, _T5, _T8)
+    else:
+        _solve_sized(j, a, y, z, out, m, ncol)
+
+
+@njit(cache=True, inline="always")
+def _solve_sized(j: np.ndarray, a: np.ndarray, y: np.ndarray, z: np.ndarray, out: np.ndarray, m: int,
+                 ncol: int) -> None:  # fmt: skip
+    """:func:`damped_solve_apply_1` for ``j`` of shape ``(m, ncol)``."""
     # forward then backward substitution: A z = y
     for r in range(m):
         acc = y[r]
