@@ -5,6 +5,9 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 import nullspace_formation  # noqa: F401  (registers the env)
 from nullspace_formation import core
@@ -131,3 +134,34 @@ def test_action_layout_and_long_double_range():
         big[1, 2] = np.longdouble("1e400")  # finite as a long double, inf as the float64 the core uses
         with pytest.raises(ValueError, match=r"non-finite value \(inf\) at index \(1, 2\)"):
             t.check_actions(big)
+
+
+_TASK3: list = []
+
+
+@given(
+    hnp.arrays(
+        st.sampled_from([np.float32, np.float64, np.float16, np.int64]),
+        (3, 6),
+        elements={"allow_nan": True, "allow_infinity": True},
+    )
+    | hnp.arrays(np.float64, (3, 6), elements=st.sampled_from([-0.0, 0.0, -1.0, 1.0, -2.5, 7.0, np.nan, -np.inf]))
+)
+def test_action_check_is_numpys_clip_or_names_the_first_non_finite(a):
+    """The compiled check gives ``np.clip(a as float64, -1, 1)`` bit for bit (signs of zero included) or a
+    ValueError naming the first non-finite value in C order, whatever the dtype."""
+    if not _TASK3:
+        t = FormationTask(3, "bench_3obs")
+        t.reset_envs(np.arange(3), seeded_generators(0, 3))
+        _TASK3.append(t)
+    t = _TASK3[0]
+    ref = np.clip(a.astype(np.float64), -1.0, 1.0)
+    bad = np.argwhere(~np.isfinite(a.astype(np.float64)))
+    if len(bad):
+        with pytest.raises(ValueError, match=rf"non-finite value .* at index \({bad[0][0]}, {bad[0][1]}\)"):
+            t.check_actions(a)
+    else:
+        got = t.check_actions(a)
+        assert got.dtype == np.float64 and got.flags.c_contiguous
+        assert np.array_equal(got.view(np.int64), ref.view(np.int64))  # the same bits, -0.0 included
+        assert got is not a  # never the caller's array

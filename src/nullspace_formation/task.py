@@ -20,7 +20,7 @@ from .core import Evaluation, batch_from_scenarios
 from .family import N_UNIFORMS, Family, load_any, sample
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size
 from .scenario import Scenario
-from .transition import restart, transition
+from .transition import clip_actions, restart, transition
 
 ACTION_MODES = ("residual", "direct")
 
@@ -172,15 +172,16 @@ class FormationTask:
                                  f"got {a.shape}")  # fmt: skip
         if a.dtype.kind not in "biuf":
             raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
-        out = np.array(a, dtype=np.float64, order="C")  # a C-ordered copy: the layout the compiled step takes
-        if not np.isfinite(out).all():  # after the cast: a long double beyond float64's range is inf too
-            first = tuple(int(v) for v in np.argwhere(~np.isfinite(out))[0])
+        if a.dtype != np.float32 and a.dtype != np.float64:  # ints, float16, long double: to float64 first
+            a = np.asarray(a, dtype=np.float64)  # (a long double beyond float64's range becomes inf here)
+        a = np.ascontiguousarray(a)  # (copies only if not C-ordered: one compiled layout)
+        out = np.empty(want)
+        bad = clip_actions(a, out)  # one compiled pass: the numbers of np.clip(a as float64, -1, 1)
+        if bad >= 0:
+            first = divmod(bad, self.action_size)
             where = first[1] if self.num_envs == 1 else first
-            raise ValueError(f"action has a non-finite value ({out[first]}) at index {where}")
-        if out.size > 256:
-            return np.clip(out, -1.0, 1.0, out=out)
-        # the same numbers without np.clip's fixed cost, which dominates for one environment
-        return np.minimum(np.maximum(out, -1.0, out=out), 1.0, out=out)
+            raise ValueError(f"action has a non-finite value ({a[first]}) at index {where}")
+        return out
 
     def detach(self) -> None:
         """Continue on copies of the task's arrays, so that the arrays handed out so far are left as they are

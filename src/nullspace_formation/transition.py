@@ -251,3 +251,29 @@ def restart(
         ev.s_qp_err, ev.s_obs_pos, ev.s_obs_vel, ev.cs, int(kslots), obs, elapsed, inputs, rew, terms, terminated,
         truncated,
     )  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------------------
+# the action check
+# --------------------------------------------------------------------------------------------------------
+@njit(cache=True, _nrt=False, error_model="numpy")
+def clip_actions(a: np.ndarray, out: np.ndarray) -> int:
+    """``out = clip(a, -1, 1)`` as float64 for ``a`` (B, K) float32 or float64, C-ordered.
+
+    Returns -1, or the flat index of the first non-finite value. The same numbers as
+    ``np.clip(a.astype(np.float64), -1, 1)``: the cast is exact, -0.0 stays -0.0. One branch-free pass (the
+    compiler vectorises it), then a search for the index only when something was not finite."""
+    src = a.reshape(a.size)
+    dst = out.reshape(out.size)
+    bad = False
+    for i in range(src.size):
+        v = np.float64(src[i])
+        bad |= (v - v) != 0.0  # NaN and +-inf (inf - inf is NaN)
+        v = -1.0 if v < -1.0 else v
+        dst[i] = 1.0 if v > 1.0 else v
+    if bad:
+        for i in range(src.size):
+            v = np.float64(src[i])
+            if (v - v) != 0.0:
+                return i
+    return -1
