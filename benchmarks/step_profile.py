@@ -124,8 +124,11 @@ def main() -> None:
     print("|---|---:|---:|")
     for p in parts:
         print(f"| {p} | {rows[2][p] * 1e6:,.0f} | {rows[1][p] * 1e6:,.0f} |")
-    print(f"\nAn empty parallel region on {numba.config.NUMBA_NUM_THREADS} threads: {empty_region_us():,.0f} µs "
-          f"(median of 300, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')})")  # fmt: skip
+    wake = empty_region_us()
+    layer = numba.threading_layer()
+    policy = f", OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}" if layer == "omp" else ""
+    print(f"\nAn empty parallel region on {numba.config.NUMBA_NUM_THREADS} threads: {wake:,.0f} µs "
+          f"(median of 300; threading layer {layer}{policy})")  # fmt: skip
     for t in (2, 1):
         r = rows[t]
         print(f"\n{t} thread(s): {args.batch / r['whole step']:,.0f} env-steps/s; the compiled step costs "

@@ -6,6 +6,8 @@ gymnasium front end is present). The physics lives in one batched core: :mod:`nu
 
 from __future__ import annotations
 
+import os
+
 __version__ = "0.1.0"
 
 
@@ -17,7 +19,6 @@ def _numba_cache_dir() -> None:
     source hash makes every edit start from a fresh cache. ``NUMBA_CACHE_DIR`` set by the user wins.
     """
     import hashlib
-    import os
     from pathlib import Path
 
     if os.environ.get("NUMBA_CACHE_DIR"):
@@ -56,10 +57,40 @@ def _prune_caches(current, keep: int) -> None:
 
 _numba_cache_dir()
 
-# numba's parallel kernels run on OpenMP here; its default of spinning while waiting makes them 4-100x
-# slower whenever another process shares the cores (measured in docs/benchmarks.md). Set before the first
-# parallel region starts the runtime; an explicit OMP_WAIT_POLICY wins.
-__import__("os").environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+def _preload_tbb() -> None:
+    """Let numba's parallel kernels run on Intel TBB (the ``tbb`` wheel, a dependency on x86-64).
+
+    numba's TBB threading layer links ``libtbb.so.12`` without a search path, and pip installs it in
+    ``<prefix>/lib``, which the dynamic loader does not search in a virtual environment: numba would then
+    fall back to GNU OpenMP. Loading the library by its path first (before the first parallel region loads
+    the threading layer) lets numba find it. TBB is numba's first choice when it loads, and the only layer
+    numba documents as both thread- and fork-safe. On this project's machines it is also the fastest
+    whether or not other processes share the cores (docs/benchmarks.md, "Threads"). Nothing happens when
+    the library is absent; ``NUMBA_THREADING_LAYER`` still chooses.
+    """
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    for prefix in dict.fromkeys((sys.prefix, sys.base_prefix)):
+        path = os.path.join(prefix, "lib", "libtbb.so.12")
+        if os.path.exists(path):
+            try:
+                ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+            except OSError:  # a broken install: numba falls back to OpenMP, as without the wheel
+                pass
+            return
+
+
+_preload_tbb()
+
+# Without TBB, numba's parallel kernels run on GNU OpenMP; its default of spinning while waiting makes them
+# 4-100x slower whenever another process shares the cores (measured in docs/benchmarks.md). Set before the
+# first parallel region starts the runtime; an explicit OMP_WAIT_POLICY wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from .core import Batch, Evaluation, Log, State, advance, batch_from_scenarios, evaluate, rollout  # noqa: E402
 from .scenario import Scenario, ScenarioError, load  # noqa: E402
