@@ -16,9 +16,9 @@ Front ends:
 - ``gym.make`` single env with its default wrappers (TimeLimit, OrderEnforcing, PassiveEnvChecker);
 - the native vector env ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` at each B;
 - gymnasium's ``SyncVectorEnv`` over B ``gym.make`` envs (``vectorization_mode="sync"``) at B = 64;
-- the native vector env again with ``OMP_WAIT_POLICY=ACTIVE`` (B >= 16; ``--no-spin-rows`` skips them):
-  numba's ``omp`` threading layer with idle workers that spin instead of sleeping (the package sets
-  ``PASSIVE`` unless the environment says otherwise; these rows show what that default costs or saves);
+- the native vector env again on numba's ``omp`` threading layer (GNU OpenMP, the fallback when TBB cannot be
+  loaded; B >= ``core.PARALLEL_MIN_BATCH``; ``--no-spin-rows`` skips them), with ``OMP_WAIT_POLICY=PASSIVE``
+  (idle workers sleep: what the package sets for that layer) and ``ACTIVE`` (idle workers spin);
 - VMAS (when importable): ``simple_spread`` and ``navigation`` with 3 agents on the CPU at the same B values,
   random continuous actions, ``env.step`` only (its episodes do not end within the timed steps: no resets).
 
@@ -224,13 +224,12 @@ def markdown(
                      f"{fmt_rate(float(np.median(res['rates'])))} | {res['rss_mib']:.0f} |")  # fmt: skip
     lines.append("")
     if any(c.get("environ") for c, _ in results):
-        lines.append("The rows with `OMP_WAIT_POLICY=ACTIVE` run the same native env with GNU OpenMP's idle worker "
-                     "threads spinning between parallel regions; the other rows use the package's default, "
-                     "`OMP_WAIT_POLICY=PASSIVE` (idle workers sleep). Spinning saves the wake-up of a sleeping "
-                     "worker at every parallel region, but when another thread or process shares the cores (the "
-                     "Python thread between steps, a learner, other jobs) a spinning worker takes the CPU from the "
-                     "thread that has work and every parallel region waits for it. The targets below use the "
-                     "default rows.")  # fmt: skip
+        lines.append("The rows with `NUMBA_THREADING_LAYER=omp` run the same native env on GNU OpenMP, the layer numba "
+                     "falls back to when TBB cannot be loaded: with `OMP_WAIT_POLICY=PASSIVE` (idle workers sleep; "
+                     "the package sets it for that layer) and `ACTIVE` (idle workers spin between parallel regions, "
+                     "which saves the wake-up of a sleeping worker, but takes the CPU from the thread that has work "
+                     "as soon as another thread or process shares the cores). The other rows use the package's "
+                     "default, the threading layer named above; the targets below use them.")  # fmt: skip
         lines.append("")
     # targets
     best = {(c["kind"], c["B"]): max(r["rates"]) for c, r in results if not c.get("environ")}
@@ -302,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-vmas", action="store_true", help="skip VMAS even when it is importable")
     ap.add_argument("--threads", type=int, default=None, help="numba (and torch) threads (default: theirs)")
     ap.add_argument("--no-spin-rows", dest="spin_rows", action="store_false",
-                    help="skip the native env rows with OMP_WAIT_POLICY=ACTIVE")  # fmt: skip
+                    help="skip the native env rows on GNU OpenMP (PASSIVE and ACTIVE)")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.md"), help="markdown file to update")
     ap.add_argument("--no-write", action="store_true", help="print only")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
@@ -313,12 +312,12 @@ def main(argv: list[str] | None = None) -> int:
     args.batch_sizes = [int(b) for b in args.batch_sizes.split(",") if b]
     common = {"seconds": args.seconds, "repeats": args.repeats, "scenario": args.scenario}
     plan = [{"kind": "single", "B": 1}] + [{"kind": "native", "B": b} for b in args.batch_sizes]
-    if args.spin_rows:  # GNU OpenMP threads spin instead of sleeping between parallel regions
+    if args.spin_rows:  # the same env on GNU OpenMP, the fallback layer, with sleeping and with spinning workers
         sys.path.insert(0, str(ROOT / "src"))
         from nullspace_formation.core import PARALLEL_MIN_BATCH  # smaller batches run no parallel region
 
-        plan += [{"kind": "native", "B": b, "environ": {"OMP_WAIT_POLICY": "ACTIVE"}} for b in args.batch_sizes
-                 if b >= PARALLEL_MIN_BATCH]  # fmt: skip
+        plan += [{"kind": "native", "B": b, "environ": {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": pol}}
+                 for pol in ("PASSIVE", "ACTIVE") for b in args.batch_sizes if b >= PARALLEL_MIN_BATCH]  # fmt: skip
     if args.sync_batch:
         plan.append({"kind": "sync", "B": args.sync_batch})
     vmas_version = None if args.no_vmas else vmas_available()

@@ -590,3 +590,28 @@ def test_old_numba_cache_directories_are_pruned(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([current.name, dirs[4].name, dirs[3].name])
     _prune_caches(current, keep=1)
     assert [p.name for p in tmp_path.iterdir()] == [current.name]
+
+
+def test_parallel_kernels_run_on_tbb_when_the_wheel_is_installed():
+    """``import nullspace_formation`` loads the ``tbb`` wheel's library so that numba's TBB layer is found in a
+    virtual environment (without it numba falls back to OpenMP, 30 % slower at B = 4,096; docs/benchmarks.md).
+    Run in a fresh interpreter: the threading layer is chosen once per process."""
+    import os
+    import subprocess
+    import sys
+
+    lib = os.path.join(sys.prefix, "lib", "libtbb.so.12")
+    if not (sys.platform.startswith("linux") and os.path.exists(lib)):
+        pytest.skip("the tbb wheel is a dependency on Linux x86-64 only")
+    code = (
+        "import nullspace_formation, numpy as np, numba\n"
+        "from nullspace_formation.scenario import load\n"
+        "from nullspace_formation import core\n"
+        "b, s = core.batch_from_scenarios([load('paper_exp1')] * core.PARALLEL_MIN_BATCH)\n"
+        "core.evaluate(s, b)\n"
+        "print(numba.threading_layer())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-1] == "tbb"
