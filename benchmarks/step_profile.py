@@ -8,7 +8,7 @@ The parts are timed by wrapping the package's own functions (no copy of their co
 the action check (``FormationTask.check_actions``), the resets of finished episodes
 (``FormationTask.reset_envs``, NEXT_STEP autoreset), the batched ``info`` (``FormationTask.infos`` and
 ``with_masks``); "rest" is what remains of ``env.step`` (allocating the step's new arrays, Python glue).
-Last, the cost of an empty parallel region (waking the worker threads) under the current wait policy.
+Last, the cost of an empty parallel region (waking the worker threads) on the current threading layer.
 Parts are timed in the loop, where the compiled step has just streamed the batch through the caches: the
 same Python calls cost several times what they cost alone. Workload: ``envs/bench_3obs.toml`` as
 ``benchmarks/throughput.py``, random actions. The best of ``--repeats`` repeats (by whole-step time) is

@@ -17,8 +17,8 @@ Front ends:
 - the native vector env ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` at each B;
 - gymnasium's ``SyncVectorEnv`` over B ``gym.make`` envs (``vectorization_mode="sync"``) at B = 64;
 - the native vector env again on numba's ``omp`` threading layer (GNU OpenMP, the fallback when TBB cannot be
-  loaded; B >= ``core.PARALLEL_MIN_BATCH``; ``--no-spin-rows`` skips them), with ``OMP_WAIT_POLICY=PASSIVE``
-  (idle workers sleep: what the package sets for that layer) and ``ACTIVE`` (idle workers spin);
+  loaded; B >= ``core.PARALLEL_MIN_BATCH``; ``--no-omp-rows`` skips them), with ``OMP_WAIT_POLICY=PASSIVE``
+  (idle workers sleep: what the package sets) and ``ACTIVE`` (idle workers spin);
 - VMAS (when importable): ``simple_spread`` and ``navigation`` with 3 agents on the CPU at the same B values,
   random continuous actions, ``env.step`` only (its episodes do not end within the timed steps: no resets).
 
@@ -226,7 +226,7 @@ def markdown(
     if any(c.get("environ") for c, _ in results):
         lines.append("The rows with `NUMBA_THREADING_LAYER=omp` run the same native env on GNU OpenMP, the layer numba "
                      "falls back to when TBB cannot be loaded: with `OMP_WAIT_POLICY=PASSIVE` (idle workers sleep; "
-                     "the package sets it for that layer) and `ACTIVE` (idle workers spin between parallel regions, "
+                     "what the package sets) and `ACTIVE` (idle workers spin between parallel regions, "
                      "which saves the wake-up of a sleeping worker, but takes the CPU from the thread that has work "
                      "as soon as another thread or process shares the cores). The other rows use the package's "
                      "default, the threading layer named above; the targets below use them.")  # fmt: skip
@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="bench_3obs", help="scenario or family under envs/")
     ap.add_argument("--no-vmas", action="store_true", help="skip VMAS even when it is importable")
     ap.add_argument("--threads", type=int, default=None, help="numba (and torch) threads (default: theirs)")
-    ap.add_argument("--no-spin-rows", dest="spin_rows", action="store_false",
+    ap.add_argument("--no-omp-rows", "--no-spin-rows", dest="spin_rows", action="store_false",
                     help="skip the native env rows on GNU OpenMP (PASSIVE and ACTIVE)")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.md"), help="markdown file to update")
     ap.add_argument("--no-write", action="store_true", help="print only")
@@ -311,13 +311,17 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     args.batch_sizes = [int(b) for b in args.batch_sizes.split(",") if b]
     common = {"seconds": args.seconds, "repeats": args.repeats, "scenario": args.scenario}
-    plan = [{"kind": "single", "B": 1}] + [{"kind": "native", "B": b} for b in args.batch_sizes]
-    if args.spin_rows:  # the same env on GNU OpenMP, the fallback layer, with sleeping and with spinning workers
-        sys.path.insert(0, str(ROOT / "src"))
-        from nullspace_formation.core import PARALLEL_MIN_BATCH  # smaller batches run no parallel region
+    sys.path.insert(0, str(ROOT / "src"))
+    from nullspace_formation.core import PARALLEL_MIN_BATCH  # smaller batches run no parallel region
 
-        plan += [{"kind": "native", "B": b, "environ": {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": pol}}
-                 for pol in ("PASSIVE", "ACTIVE") for b in args.batch_sizes if b >= PARALLEL_MIN_BATCH]  # fmt: skip
+    # the package's default and, interleaved with it at each B (the machine's speed drifts), the same env on
+    # GNU OpenMP, the fallback layer, with sleeping and with spinning workers
+    plan = [{"kind": "single", "B": 1}]
+    for b in args.batch_sizes:
+        plan.append({"kind": "native", "B": b})
+        if args.spin_rows and b >= PARALLEL_MIN_BATCH:
+            plan += [{"kind": "native", "B": b, "environ": {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": pol}}
+                     for pol in ("PASSIVE", "ACTIVE")]  # fmt: skip
     if args.sync_batch:
         plan.append({"kind": "sync", "B": args.sync_batch})
     vmas_version = None if args.no_vmas else vmas_available()

@@ -34,7 +34,7 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "nsf"))
 @pytest.fixture
 def parallel_from_16(monkeypatch):
     """Run batches of 16 environments and more on the parallel path (the default threshold is set for speed
-    under OMP_WAIT_POLICY=PASSIVE and would send the tests' small batches down the serial path)."""
+    and would send the tests' small batches down the serial path)."""
     from nullspace_formation import core
 
     monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", 16)
@@ -44,4 +44,7 @@ def parallel_from_16(monkeypatch):
 def _sb3_logs_in_tmp(tmp_path_factory):
     """Stable-Baselines3 creates a log directory for every ``learn()`` without ``tensorboard_log``, by default
     a new ``SB3-<date>`` directory in the system's temporary directory; keep the tests' ones in pytest's."""
-    os.environ.setdefault("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3_logs")))
+    with pytest.MonkeyPatch.context() as mp:
+        if "SB3_LOGDIR" not in os.environ:
+            mp.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3_logs")))
+        yield

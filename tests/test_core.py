@@ -594,14 +594,15 @@ def test_old_numba_cache_directories_are_pruned(tmp_path):
 
 def test_parallel_kernels_run_on_tbb_when_the_wheel_is_installed():
     """``import nullspace_formation`` loads the ``tbb`` wheel's library so that numba's TBB layer is found in a
-    virtual environment (without it numba falls back to OpenMP, 30 % slower at B = 4,096; docs/benchmarks.md).
+    virtual environment (without it numba falls back to OpenMP, slower at B = 4,096; docs/benchmarks.md).
     Run in a fresh interpreter: the threading layer is chosen once per process."""
     import os
     import subprocess
     import sys
 
-    lib = os.path.join(sys.prefix, "lib", "libtbb.so.12")
-    if not (sys.platform.startswith("linux") and os.path.exists(lib)):
+    from nullspace_formation import _tbb_library
+
+    if not (sys.platform.startswith("linux") and _tbb_library()):
         pytest.skip("the tbb wheel is a dependency on Linux x86-64 only")
     code = (
         "import nullspace_formation, numpy as np, numba\n"
@@ -611,7 +612,7 @@ def test_parallel_kernels_run_on_tbb_when_the_wheel_is_installed():
         "core.evaluate(s, b)\n"
         "print(numba.threading_layer())\n"
     )
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_THREADING_LAYER")}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split()[-1] == "tbb"

@@ -230,7 +230,8 @@ def test_damped_pinv_matches_formula():
 @pytest.mark.parametrize("m, ncol", [(3, 6), (3, 8), (5, 8), (7, 10)])
 def test_sized_solves_give_the_general_loops_bits(m, ncol):
     """The sizes of N = 3 and 4 have copies with compile-time sizes (unrolled); they must give the general
-    loop's bits, in regular configurations and where the damping floors act (rank-deficient, large entries)."""
+    loop's bits, in regular configurations and where the damping floors act (rank-deficient, large entries).
+    (7, 10), a shape of N = 5, goes down the general loop itself: that case guards the dispatch's fallback."""
     from numba import njit
 
     from nullspace_formation import geometry as g

@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from numba import types as numba_types
 
 import nullspace_formation  # noqa: F401  (registers the env)
 from nullspace_formation import core
@@ -141,20 +142,28 @@ _TASK3: list = []
 
 @given(
     hnp.arrays(
-        st.sampled_from([np.float32, np.float64, np.float16, np.int64]),
+        st.sampled_from([np.float32, np.float64, np.float16, np.int64, np.uint8, np.bool_, ">f4", ">f8"]),
         (3, 6),
         elements={"allow_nan": True, "allow_infinity": True},
     )
-    | hnp.arrays(np.float64, (3, 6), elements=st.sampled_from([-0.0, 0.0, -1.0, 1.0, -2.5, 7.0, np.nan, -np.inf]))
+    | hnp.arrays(np.float64, (3, 6), elements=st.sampled_from([-0.0, 0.0, -1.0, 1.0, -2.5, 7.0, np.nan, -np.inf])),
+    st.sampled_from(["C", "F", "strided", "read-only"]),
 )
-def test_action_check_is_numpys_clip_or_names_the_first_non_finite(a):
+def test_action_check_is_numpys_clip_or_names_the_first_non_finite(a, layout):
     """The compiled check gives ``np.clip(a as float64, -1, 1)`` bit for bit (signs of zero included) or a
-    ValueError naming the first non-finite value in C order, whatever the dtype."""
+    ValueError naming the first non-finite value in C order, whatever the dtype and the memory layout."""
     if not _TASK3:
         t = FormationTask(3, "bench_3obs")
         t.reset_envs(np.arange(3), seeded_generators(0, 3))
         _TASK3.append(t)
     t = _TASK3[0]
+    if layout == "F":
+        a = np.asfortranarray(a)
+    elif layout == "strided":
+        a = np.repeat(a, 2, axis=1)[:, ::2]
+    elif layout == "read-only":
+        a = a.copy()
+        a.flags.writeable = False
     ref = np.clip(a.astype(np.float64), -1.0, 1.0)
     bad = np.argwhere(~np.isfinite(a.astype(np.float64)))
     if len(bad):
@@ -164,4 +173,19 @@ def test_action_check_is_numpys_clip_or_names_the_first_non_finite(a):
         got = t.check_actions(a)
         assert got.dtype == np.float64 and got.flags.c_contiguous
         assert np.array_equal(got.view(np.int64), ref.view(np.int64))  # the same bits, -0.0 included
-        assert got is not a  # never the caller's array
+        assert not np.shares_memory(got, a)  # never the caller's memory
+
+
+def test_action_check_compiles_one_kernel_per_dtype():
+    """Layouts, byte orders and read-only arrays are copied to C-ordered, aligned, writeable arrays first, so
+    the compiled check sees two array types only (float32 and float64): no recompilation mid-run."""
+    from nullspace_formation.transition import clip_actions
+
+    t = FormationTask(2, "bench_3obs")
+    t.reset_envs(np.arange(2), seeded_generators(0, 2))
+    ro = np.zeros((2, t.action_size), dtype=np.float32)
+    ro.flags.writeable = False
+    for a in (ro, np.zeros((t.action_size, 2)).T, np.zeros((2, t.action_size), dtype=">f8"), np.ones((2, 6), int)):
+        t.check_actions(a)
+    kinds = {(sig[0].dtype, sig[0].layout, sig[0].mutable, sig[0].aligned) for sig in clip_actions.signatures}
+    assert kinds <= {(d, "C", True, True) for d in (numba_types.float32, numba_types.float64)}

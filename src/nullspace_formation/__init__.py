@@ -58,38 +58,62 @@ def _prune_caches(current, keep: int) -> None:
 _numba_cache_dir()
 
 
+def _tbb_library() -> str | None:
+    """Path of the ``tbb`` wheel's ``libtbb.so.12``: under the environment's prefix, the user base
+    (``pip install --user``), or wherever the installed distribution's file list puts it."""
+    import site
+    import sys
+
+    for base in dict.fromkeys((sys.prefix, sys.base_prefix, site.getuserbase())):
+        path = os.path.join(base, "lib", "libtbb.so.12")
+        if os.path.exists(path):
+            return path
+    try:
+        from importlib.metadata import PackageNotFoundError, distribution
+
+        files = distribution("tbb").files or []
+    except (ImportError, PackageNotFoundError):
+        return None
+    for f in files:
+        if f.name == "libtbb.so.12":
+            path = str(f.locate())
+            return path if os.path.exists(path) else None
+    return None
+
 
 def _preload_tbb() -> None:
-    """Let numba's parallel kernels run on Intel TBB (the ``tbb`` wheel, a dependency on x86-64).
+    """Let numba's parallel kernels run on Intel TBB (the ``tbb`` wheel, a dependency on Linux x86-64).
 
     numba's TBB threading layer links ``libtbb.so.12`` without a search path, and pip installs it in
     ``<prefix>/lib``, which the dynamic loader does not search in a virtual environment: numba would then
-    fall back to GNU OpenMP. Loading the library by its path first (before the first parallel region loads
-    the threading layer) lets numba find it. TBB is numba's first choice when it loads, and the only layer
-    numba documents as both thread- and fork-safe. On this project's machines it is also the fastest
-    whether or not other processes share the cores (docs/benchmarks.md, "Threads"). Nothing happens when
-    the library is absent; ``NUMBA_THREADING_LAYER`` still chooses.
+    fall back to GNU OpenMP. Loading the library by its path first lets numba find it, provided no numba
+    parallel region has run yet in the process (numba picks its layer once). TBB is numba's first choice when
+    it loads, and the only layer numba documents as both thread- and fork-safe. On this project's machines it
+    is 25-70 % faster than OpenMP with sleeping workers at B = 1,024-4,096, within 5 % of spinning ones, and
+    as fast as sleeping ones when other processes share the cores (docs/benchmarks.md, "Threads"). Nothing happens when the library is absent, or when
+    ``NUMBA_THREADING_LAYER`` names another layer.
     """
     import ctypes
     import sys
 
     if not sys.platform.startswith("linux"):
         return
-    for prefix in dict.fromkeys((sys.prefix, sys.base_prefix)):
-        path = os.path.join(prefix, "lib", "libtbb.so.12")
-        if os.path.exists(path):
-            try:
-                ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
-            except OSError:  # a broken install: numba falls back to OpenMP, as without the wheel
-                pass
-            return
+    if os.environ.get("NUMBA_THREADING_LAYER", "default").lower() in ("omp", "workqueue"):
+        return
+    path = _tbb_library()
+    if path is not None:
+        try:
+            ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+        except OSError:  # a broken install: numba falls back to OpenMP, as without the wheel
+            pass
 
 
 _preload_tbb()
 
-# Without TBB, numba's parallel kernels run on GNU OpenMP; its default of spinning while waiting makes them
-# 4-100x slower whenever another process shares the cores (measured in docs/benchmarks.md). Set before the
-# first parallel region starts the runtime; an explicit OMP_WAIT_POLICY wins.
+# Every GNU OpenMP runtime in the process (numba's fallback layer, torch's threads) spins while it waits by
+# default, which made numba's kernels 4-100x slower whenever another process shared the cores (measured in
+# docs/benchmarks.md). So idle OpenMP threads sleep, whichever layer numba uses. Set before the first
+# parallel region starts a runtime; an explicit OMP_WAIT_POLICY wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from .core import Batch, Evaluation, Log, State, advance, batch_from_scenarios, evaluate, rollout  # noqa: E402

@@ -169,9 +169,10 @@ def control_1(
     formation_errors_1(p, n, qfd, qpd, qf, qp, qf_err, qp_err)
     shape_jacobian_1(p, n, ws_jf)
     posture_jacobian_1(p, n, ws_jp)
-    # both damped factorisations and the posture solve now: they do not depend on the potentials, and their
-    # chains of square roots and divisions overlap with the potentials below (the same operations, in the
-    # same order for each result, as computing them where they are used)
+    # both damped factorisations and the posture solve now: they do not depend on the potentials, so their
+    # chains of square roots and divisions may overlap with the potentials below (for N = 3 and 4 they are
+    # calls of their own, see geometry.damped_factor_1; the same operations, in the same order for each
+    # result, as computing them where they are used)
     damped_factor_1(ws_jp, lam_j, ws_ap)
     damped_factor_1(ws_jf, lam_j, ws_a)
 

@@ -27,10 +27,10 @@ from .scenario import TRAJ_FIELDS, Obstacle, Scenario
 from .sensing import gauss
 from .trajectory import OBS_KINDS, OBS_OFF, OBS_PARAMS, TRAJ_KINDS, TRAJ_PARAMS, obstacle_1, reference_1
 
-#: Batches at least this large run on all threads; smaller ones on the calling thread. Under the package's
-#: default ``OMP_WAIT_POLICY=PASSIVE`` every parallel region wakes a sleeping worker (about 0.1-0.5 ms on these
-#: VMs), so one thread is faster below a few hundred environments (docs/benchmarks.md). Read at call time:
-#: tests set it lower to cover the parallel path with small batches.
+#: Batches at least this large run on all threads; smaller ones on the calling thread, which is faster below a
+#: few hundred environments on these 2-core VMs (the whole step at B = 256: 0.94 million env-steps/s on one
+#: thread, 0.74 on two TBB threads; at B = 512: 0.91 and 1.34; docs/benchmarks.md). Read at call time: tests
+#: set it lower to cover the parallel path with small batches.
 PARALLEL_MIN_BATCH = 512
 
 

@@ -168,7 +168,7 @@ def damped_pinv_apply_1(
     The m x m system is symmetric positive definite (positive semi-definite plus ``lam^2 I``) and is solved
     by a Cholesky factorisation in place (m <= 9 here, so a hand-written factorisation beats a LAPACK call):
     :func:`damped_factor_1` then :func:`damped_solve_apply_1`, which the controller calls apart so that the
-    two factorisations of a step (``J_p`` and ``J_f``) run side by side. A zero row of ``J`` gives a zero
+    two factorisations of a step (``J_p`` and ``J_f``) come before the potentials. A zero row of ``J`` gives a zero
     column of ``J^+``, never an inf.
     """
     damped_factor_1(j, lam, a)
@@ -189,8 +189,9 @@ def damped_factor_1(j: np.ndarray, lam: float, a: np.ndarray) -> None:
     whose sizes are compile-time constants (the lengths of the tuple types ``_T3`` .. ``_T8``): fully unrolled,
     twice as fast. Every copy does the same operations in the same order, so all give the general loop's
     bits (tested). The copies are numba functions of their own, compiled once: inlined by numba at each call
-    site, seven copies made the package's first compilation 4x slower and 5x larger in memory. N = 5 and 6
-    keep the general loop: their unrolled copies, even as functions, made that compilation 30 s longer.
+    site, the copies for all seven shapes of N = 3-6 made the package's first compilation 4x slower and 5x
+    larger in memory. N = 5 and 6 keep the general loop: their unrolled copies, even as functions, made that
+    compilation 30 s longer.
     """
     m, ncol = j.shape
     if m == 3 and ncol == 6:

@@ -174,7 +174,9 @@ class FormationTask:
             raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
         if a.dtype != np.float32 and a.dtype != np.float64:  # ints, float16, long double: to float64 first
             a = np.asarray(a, dtype=np.float64)  # (a long double beyond float64's range becomes inf here)
-        a = np.ascontiguousarray(a)  # (copies only if not C-ordered: one compiled layout)
+        # C-ordered, aligned and writeable (copies only when not): numba compiles one kernel per array type, and
+        # read-only or unaligned arrays are types of their own
+        a = np.require(a, requirements=("C", "A", "W"))
         out = np.empty(want)
         bad = clip_actions(a, out)  # one compiled pass: the numbers of np.clip(a as float64, -1, 1)
         if bad >= 0:
