@@ -90,8 +90,8 @@ def _preload_tbb() -> None:
     parallel region has run yet in the process (numba picks its layer once). TBB is numba's first choice when
     it loads, and the only layer numba documents as both thread- and fork-safe. On this project's machines it
     is 25-70 % faster than OpenMP with sleeping workers at B = 1,024-4,096, within 5 % of spinning ones, and
-    as fast as sleeping ones when other processes share the cores (docs/benchmarks.md, "Threads"). Nothing happens when the library is absent, or when
-    ``NUMBA_THREADING_LAYER`` names another layer.
+    as fast as sleeping ones when other processes share the cores (docs/benchmarks.md, "Threads"). Nothing
+    happens when the library is absent, or when ``NUMBA_THREADING_LAYER`` names another layer.
     """
     import ctypes
     import sys

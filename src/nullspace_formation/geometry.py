@@ -168,8 +168,8 @@ def damped_pinv_apply_1(
     The m x m system is symmetric positive definite (positive semi-definite plus ``lam^2 I``) and is solved
     by a Cholesky factorisation in place (m <= 9 here, so a hand-written factorisation beats a LAPACK call):
     :func:`damped_factor_1` then :func:`damped_solve_apply_1`, which the controller calls apart so that the
-    two factorisations of a step (``J_p`` and ``J_f``) come before the potentials. A zero row of ``J`` gives a zero
-    column of ``J^+``, never an inf.
+    two factorisations of a step (``J_p`` and ``J_f``) come before the potentials. A zero row of ``J`` gives a
+    zero column of ``J^+``, never an inf.
     """
     damped_factor_1(j, lam, a)
     damped_solve_apply_1(j, a, y, z, out)
