@@ -14,6 +14,7 @@ import nullspace_formation  # noqa: F401  (registers the env)
 from nullspace_formation import core
 from nullspace_formation.env import seeded_generators
 from nullspace_formation.observation import observe, reward
+from nullspace_formation.streams import Streams
 from nullspace_formation.task import FormationTask
 
 CASES = [
@@ -72,6 +73,43 @@ def test_transition_equals_the_separate_calls_bit_for_bit(name, kw, b, parallel_
         if done.size:
             t.reset_envs(done, [rngs[i] for i in done])
     assert checked == 40
+
+
+@pytest.mark.parametrize("name,kw,b", CASES)
+def test_restarts_inside_the_step_equal_a_step_then_reset_envs(name, kw, b, parallel_from_16):
+    """``step(restart=mask)`` (the native vector env's autoreset, in the same pass) gives the numbers of
+    stepping every environment and then ``reset_envs`` on the masked ones, bit for bit: families and a fixed
+    scenario with free robots, sensing, the serial and the parallel path."""
+    one, two = FormationTask(b, name, **kw), FormationTask(b, name, **kw)
+    s1, s2 = Streams(seeded_generators(4, b)), Streams(seeded_generators(4, b))
+    one.reset_envs(np.arange(b), s1)
+    two.reset_envs(np.arange(b), s2)
+    rng = np.random.default_rng(9)
+    restarted = 0
+    for step in range(30):
+        a = rng.uniform(-1, 1, (b, one.action_size))
+        mask = rng.random(b) < (0.0 if step % 7 == 0 else 0.3)  # none, or about a third
+        one.step(a)
+        one.reset_envs(np.flatnonzero(mask), s1)
+        two.step(a, restart=mask, rngs=s2)
+        restarted += int(mask.sum())
+        for f in ("k", "pos", "psi", "vel", "hist_pos", "hist_psi", "noise_seed"):
+            assert np.array_equal(getattr(one.state, f), getattr(two.state, f)), f
+        for f in one.ev.__dataclass_fields__:
+            assert np.array_equal(getattr(one.ev, f), getattr(two.ev, f)), f
+        for f in ("obs", "reward", "terms", "terminated", "truncated", "inputs", "elapsed"):
+            assert np.array_equal(getattr(one, f), getattr(two, f)), f
+        for f in ("qfd", "theta_d", "traj_kind", "traj_par", "wps", "nwp", "obs_kind", "obs_par"):
+            assert np.array_equal(getattr(one.batch, f), getattr(two.batch, f)), f
+        assert np.array_equal(s1.state, s2.state)
+    assert restarted > b  # every case restarted many environments, some of them several times
+
+
+def test_restarts_need_the_streams():
+    t = FormationTask(3, "bench_3obs")
+    t.reset_envs(np.arange(3), seeded_generators(0, 3))
+    with pytest.raises(ValueError, match="Streams"):
+        t.step(np.zeros((3, t.action_size)), restart=np.array([True, False, False]))
 
 
 def test_reset_evaluates_in_place_as_a_full_evaluation():

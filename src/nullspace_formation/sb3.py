@@ -16,6 +16,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from .env import seeded_generators
+from .streams import Streams
 from .task import FormationTask
 
 #: Attributes every sub-environment shares (they belong to the one batched task).
@@ -77,7 +78,7 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
             self.task.horizon[:] = int(max_episode_steps)
         self.render_mode = render_mode
         self._views = [_SubEnv(self, i) for i in range(self.task.num_envs)]
-        self._rngs = seeded_generators(None, self.task.num_envs)
+        self._streams = Streams(seeded_generators(None, self.task.num_envs))  # one generator per environment
         self._actions: np.ndarray | None = None
         self._renderer = None
         self._closed = False
@@ -91,10 +92,10 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
             raise RuntimeError("NullSpaceFormationSB3VecEnv: reset() called on a closed environment")
         for i, s in enumerate(self._seeds):
             if s is not None:
-                self._rngs[i] = seeded_generators([s], 1)[0]
+                self._streams.set(i, seeded_generators([s], 1)[0])
         self._reset_seeds()
         self._reset_options()
-        self.task.reset_envs(np.arange(self.num_envs), self._rngs)
+        self.task.reset_envs(np.arange(self.num_envs), self._streams)
         return self.task.obs.copy()
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -114,7 +115,7 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
             for i in done:
                 infos[i]["terminal_observation"] = obs[i].copy()
                 infos[i]["TimeLimit.truncated"] = bool(t.truncated[i] and not t.terminated[i])  # as SB3
-            t.reset_envs(done, [self._rngs[i] for i in done])
+            t.reset_envs(done, self._streams)
             obs[done] = t.obs[done]
         return obs, rew, dones, infos
 

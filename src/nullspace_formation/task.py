@@ -10,6 +10,7 @@ the same generator.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -20,7 +21,8 @@ from .core import Evaluation, batch_from_scenarios
 from .family import N_UNIFORMS, Family, load_any, sample
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size
 from .scenario import Scenario
-from .transition import clip_actions, restart, transition
+from .streams import Streams
+from .transition import Restarts, clip_actions, restart, transition
 
 ACTION_MODES = ("residual", "direct")
 
@@ -141,16 +143,14 @@ class FormationTask:
         return spaces.Box(-1.0, 1.0, shape=(self.action_size,), dtype=np.float32)
 
     # ---------------------------------------------------------------------------------------------------
-    def reset_envs(self, idx: np.ndarray, rngs: list[np.random.Generator]) -> None:
-        """Start new episodes in environments ``idx``, each drawn from its generator in ``rngs``."""
+    def reset_envs(self, idx: np.ndarray, rngs: list[np.random.Generator] | Streams) -> None:
+        """Start new episodes in environments ``idx``, each drawn from its generator: ``rngs`` is a list of
+        generators, one per entry of ``idx``, or the :class:`~.streams.Streams` of all B environments (the
+        draws of environment ``idx[q]`` come from stream ``idx[q]``)."""
         idx = np.asarray(idx, dtype=np.int64)
         if idx.size == 0:
             return
-        u = np.empty((idx.size, N_UNIFORMS))
-        seeds = np.empty(idx.size, dtype=np.int64)
-        for row, rng in enumerate(rngs):
-            u[row] = rng.random(N_UNIFORMS)
-            seeds[row] = rng.integers(0, 2**62)  # the episode's sensor-noise seed
+        u, seeds = rngs.episode_draws(idx) if isinstance(rngs, Streams) else episode_draws(rngs)
         if self.family is not None:
             sample(self.family, self.batch, self.state, idx, u)
         else:
@@ -176,7 +176,8 @@ class FormationTask:
             a = np.asarray(a, dtype=np.float64)  # (a long double beyond float64's range becomes inf here)
         # C-ordered, aligned and writeable (copies only when not): numba compiles one kernel per array type, and
         # read-only or unaligned arrays are types of their own
-        a = np.require(a, requirements=("C", "A", "W"))
+        if not a.flags.carray:
+            a = np.array(a, order="C")
         out = np.empty(want)
         bad = clip_actions(a, out)  # one compiled pass: the numbers of np.clip(a as float64, -1, 1)
         if bad >= 0:
@@ -193,14 +194,29 @@ class FormationTask:
         for name in ("obs", "inputs", "reward", "terms", "terminated", "truncated"):
             setattr(self, name, getattr(self, name).copy())
 
-    def step(self, actions: Any) -> None:
+    def step(self, actions: Any, restart: np.ndarray | None = None, rngs: Streams | None = None) -> None:
         """Step every environment (validated ``actions`` (B, 2N)); results in ``obs``, ``reward``,
         ``terminated``, ``truncated``, ``terms``, ``inputs``, ``state`` and ``ev``.
 
         One compiled pass (:func:`~nullspace_formation.transition.transition`): the commands (the baseline
         ``ev.u_base`` plus ``a * residual_scale * U_max``, or ``a * U_max`` in direct mode; free robots keep
-        their own), the core step (advance, then evaluate), the observation and the reward."""
+        their own), the core step (advance, then evaluate), the observation and the reward.
+
+        ``restart`` (B,) bool: these environments start a new episode instead, drawn from their streams in
+        ``rngs``, in the same pass (their actions are checked, then ignored): the same numbers as stepping
+        them and then calling :meth:`reset_envs` on them."""
         a = self.check_actions(actions)
+        restarts = None
+        if restart is not None:
+            idx = np.flatnonzero(restart)
+            if idx.size:
+                if rngs is None:
+                    raise ValueError("step(restart=...) needs the Streams of the environments (rngs)")
+                u, seeds = rngs.episode_draws(idx)
+                fam = self.family
+                restarts = Restarts(np.ascontiguousarray(restart, dtype=np.bool_), u, seeds,
+                                    None if fam is None else fam.params(), 0.0 if fam is None else fam.horizon_s,
+                                    self._template)  # fmt: skip
         if self.fresh_outputs:
             nxt, ev = self.state.empty_like(), Evaluation.empty(self.batch)
             obs, inputs = np.empty_like(self.obs), np.empty_like(self.inputs)
@@ -212,7 +228,7 @@ class FormationTask:
                                                     self.terminated, self.truncated)  # fmt: skip
         transition(self.state, self.ev, a, self._scale, self.action_mode == "residual", self.batch, self.k_obs,
                    self.weights, self.horizon, self.terminate_on_collision, self.elapsed, nxt, ev, inputs, obs,
-                   terms, rew, term, trunc)  # fmt: skip
+                   terms, rew, term, trunc, restarts)  # fmt: skip
         if not self.fresh_outputs:
             self._next = self.state
         self.state, self.ev = nxt, ev
@@ -250,6 +266,18 @@ class FormationTask:
         return out
 
 
+def episode_draws(rngs: list[np.random.Generator]) -> tuple[np.ndarray, np.ndarray]:
+    """What each generator draws for one episode: ``N_UNIFORMS`` uniforms in [0, 1), then the sensor-noise
+    seed; returns ``u`` (len(rngs), N_UNIFORMS) and ``seeds`` (len(rngs),) int64. (:class:`~.streams.Streams`
+    draws the same numbers from its streams in compiled code.)"""
+    u = np.empty((len(rngs), N_UNIFORMS))
+    seeds = np.empty(len(rngs), dtype=np.int64)
+    for row, rng in enumerate(rngs):
+        u[row] = rng.random(N_UNIFORMS)
+        seeds[row] = rng.integers(0, 2**62)  # the episode's sensor-noise seed
+    return u, seeds
+
+
 def _read_only(x: np.ndarray) -> np.ndarray:
     """A read-only view: some batched infos are views of the state the next step starts from."""
     v = x.view()
@@ -264,15 +292,22 @@ def info_at(infos: dict[str, Any], i: int) -> dict[str, Any]:
 
 def with_masks(infos: dict[str, Any], num_envs: int) -> dict[str, Any]:
     """Gymnasium's vector ``info`` layout: every key beside a ``_key`` boolean mask (all True here; one
-    read-only array shared by the keys)."""
+    read-only array, shared by the keys and by the steps of an env of ``num_envs``)."""
+    out = dict(infos)
+    out.update(dict.fromkeys(_mask_keys(tuple(infos)), _all_true(num_envs)))
+    for k, v in infos.items():
+        if isinstance(v, dict):
+            out[k] = with_masks(v, num_envs)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _mask_keys(keys: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(f"_{k}" for k in keys)
+
+
+@lru_cache(maxsize=16)
+def _all_true(num_envs: int) -> np.ndarray:
     mask = np.ones(num_envs, dtype=bool)
     mask.flags.writeable = False
-    return _with_mask(infos, mask)
-
-
-def _with_mask(infos: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in infos.items():
-        out[k] = _with_mask(v, mask) if isinstance(v, dict) else v
-        out[f"_{k}"] = mask
-    return out
+    return mask

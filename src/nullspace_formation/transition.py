@@ -10,6 +10,8 @@ heading are computed once a step (by the integration) and reused by the controll
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
 
@@ -27,6 +29,7 @@ from .core import (
     private_ints,
     private_trig,
 )
+from .family import N_UNIFORMS, _sample_kernel
 from .observation import observe_1, observe_scratch_sizes, reward_1
 
 
@@ -73,24 +76,87 @@ def _transition_par(
     k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
     obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots, weights, horizon, term_on, elapsed,
     o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs, terms, rew, terminated, truncated, nchunk,
+    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs, terms, rew, terminated, truncated,
+    o_seed, rs_mask, rs_u, rs_seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel, nchunk,
 ):  # fmt: skip
-    bsz = pos.shape[0]
     r_all = pos.shape[1]
     nf, nb = _scratch_sizes(r_all, obs_kind.shape[1], n)
     of, oi = observe_scratch_sizes(r_all, obs_kind.shape[1], n)
-    idx = np.arange(bsz)
+    step_idx, rs_idx = _split(rs_mask)
+    ns = step_idx.shape[0]
+    nr = rs_idx.shape[0]
     for c in prange(nchunk):
-        lo = c * bsz // nchunk
-        hi = (c + 1) * bsz // nchunk
+        lo = c * ns // nchunk
+        hi = (c + 1) * ns // nchunk
         _transition_range(
-            lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d, traj_kind,
-            traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots, weights,
-            horizon, term_on, elapsed, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi,
-            o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs,
-            terms, rew, terminated, truncated, private_floats(nf), private_bools(nb), private_trig(hi - lo, r_all),
-            private_floats(of), private_ints(oi),
+            lo, hi, step_idx, k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d,
+            traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots,
+            weights, horizon, term_on, elapsed, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
+            o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs,
+            u_cmd, obs, terms, rew, terminated, truncated, private_floats(nf), private_bools(nb),
+            private_trig(hi - lo, r_all), private_floats(of), private_ints(oi),
         )  # fmt: skip
+        rlo = c * nr // nchunk
+        rhi = (c + 1) * nr // nchunk
+        if rhi > rlo:  # the environments that start a new episode instead (NEXT_STEP autoreset)
+            _restart_rows(
+                rs_idx[rlo:rhi].copy(), rs_u[rlo:rhi], rs_seeds[rlo:rhi], fam, fp, horizon_s, t_k, t_pos, t_psi,
+                t_vel, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
+                wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos,
+                o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed,
+                u_cmd, rew, terms, terminated, truncated, private_floats(nf), private_bools(nb),
+                private_trig(rhi - rlo, r_all), private_floats(of), private_ints(oi),
+            )  # fmt: skip
+
+
+@njit(cache=True)
+def _split(mask):
+    """The indices where ``mask`` (B,) is False, and where it is True, both ascending."""
+    nr = 0
+    for b in range(mask.shape[0]):
+        nr += mask[b]
+    keep = np.empty(mask.shape[0] - nr, dtype=np.int64)
+    hit = np.empty(nr, dtype=np.int64)
+    i = 0
+    j = 0
+    for b in range(mask.shape[0]):
+        if mask[b]:
+            hit[j] = b
+            j += 1
+        else:
+            keep[i] = b
+            i += 1
+    return keep, hit
+
+
+@njit(cache=True)
+def _restart_rows(
+    idx, u, seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n,
+    cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp,
+    o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs,
+    kslots, obs, elapsed, inputs, rew, terms, terminated, truncated, wsf, wsb, cs, osf, osi,
+):  # fmt: skip
+    """New episodes in environments ``idx``, as :meth:`FormationTask.reset_envs
+    <nullspace_formation.task.FormationTask.reset_envs>` starts them: drawn by the family from the uniforms
+    ``u`` (``fam``), or the fixed start ``t_*`` (1, ...) of a scenario; then :func:`_restart_range`."""
+    if fam:
+        _sample_kernel(idx, u, fp, n, horizon_s, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, k,
+                       pos, psi, vel)  # fmt: skip
+    else:
+        for q in range(idx.shape[0]):
+            b = idx[q]
+            k[b] = t_k[0]
+            for i in range(pos.shape[1]):
+                for j in range(2):
+                    pos[b, i, j] = t_pos[0, i, j]
+                    vel[b, i, j] = t_vel[0, i, j]
+                psi[b, i] = t_psi[0, i]
+    _restart_range(
+        idx, seeds, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
+        nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
+        o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed, inputs, rew, terms,
+        terminated, truncated, wsf, wsb, cs, osf, osi,
+    )  # fmt: skip
 
 
 @njit(cache=True)
@@ -99,19 +165,49 @@ def _transition_ser(
     obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots, weights, horizon, term_on, elapsed,
     o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
     o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs, terms, rew, terminated, truncated,
+    o_seed, rs_mask, rs_u, rs_seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel,
 ):  # fmt: skip
-    bsz = pos.shape[0]
     r_all = pos.shape[1]
     nf, nb = _scratch_sizes(r_all, obs_kind.shape[1], n)
     of, oi = observe_scratch_sizes(r_all, obs_kind.shape[1], n)
+    step_idx, rs_idx = _split(rs_mask)
+    ns = step_idx.shape[0]
+    wsf, wsb = np.empty(nf), np.empty(nb, dtype=np.bool_)
+    osf, osi = np.empty(of), np.empty(oi, dtype=np.int64)
     _transition_range(
-        0, bsz, np.arange(bsz), k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d,
+        0, ns, step_idx, k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d,
         traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots,
         weights, horizon, term_on, elapsed, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
         o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs,
-        terms, rew, terminated, truncated, np.empty(nf), np.empty(nb, dtype=np.bool_), np.empty((bsz, r_all, 2)),
-        np.empty(of), np.empty(oi, dtype=np.int64),
+        terms, rew, terminated, truncated, wsf, wsb, np.empty((ns, r_all, 2)), osf, osi,
     )  # fmt: skip
+    if rs_idx.shape[0]:
+        _restart_rows(
+            rs_idx, rs_u, rs_seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel, o_k, o_pos, o_psi, o_vel, o_hpos,
+            o_hpsi, o_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom,
+            free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf,
+            o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed, u_cmd, rew, terms, terminated, truncated, wsf, wsb,
+            np.empty((rs_idx.shape[0], r_all, 2)), osf, osi,
+        )  # fmt: skip
+
+
+class Restarts(NamedTuple):
+    """Environments that start a new episode in a :func:`transition` instead of stepping (the native vector
+    env's NEXT_STEP autoreset), as :meth:`FormationTask.reset_envs
+    <nullspace_formation.task.FormationTask.reset_envs>` would start them after it.
+
+    Attributes: mask (B,) bool the environments; u (R, N_UNIFORMS) and seeds (R,) int64 their draws
+    (:func:`~nullspace_formation.task.episode_draws`), in ascending order of environment; family_params the
+    family's :meth:`~nullspace_formation.family.Family.params` and horizon_s its horizon, or None for a fixed
+    scenario, whose start is ``template`` (a :class:`~.core.State` of one environment).
+    """
+
+    mask: np.ndarray
+    u: np.ndarray
+    seeds: np.ndarray
+    family_params: np.ndarray | None
+    horizon_s: float
+    template: State | None
 
 
 def transition(
@@ -134,6 +230,7 @@ def transition(
     rew: np.ndarray,
     terminated: np.ndarray,
     truncated: np.ndarray,
+    restarts: Restarts | None = None,
 ) -> None:
     """One RL step of every environment, written into the ``out_*`` and output arrays.
 
@@ -146,7 +243,20 @@ def transition(
         out_state: the next state (may not alias ``state``); out_ev: its evaluation (may be ``ev``).
         inputs (B, R, 2) the commands applied; obs (B, obs_size) float32; terms (B, 5); rew (B,);
         terminated, truncated (B,) bool.
+        restarts: environments that start a new episode instead (:class:`Restarts`), in the same parallel
+            region: the same numbers as stepping them and then calling ``reset_envs`` on them.
     """
+    if restarts is None or restarts.template is None:
+        tpl = state  # unused: a family (or no restart); any arrays of the template's types
+    else:
+        tpl = restarts.template
+    if restarts is None:
+        rs = (np.zeros(batch.size, dtype=np.bool_), np.empty((0, N_UNIFORMS)), np.empty(0, dtype=np.int64), False,
+              np.empty(0), 0.0)  # fmt: skip
+    else:
+        fam = restarts.family_params is not None
+        rs = (restarts.mask, restarts.u, restarts.seeds, fam, restarts.family_params if fam else np.empty(0),
+              float(restarts.horizon_s))  # fmt: skip
     args = (
         state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, ev.u_base, ev.cs, state.noise_seed,
         batch.n, batch.cfg, batch.qfd, batch.theta_d, batch.traj_kind, batch.traj_par, batch.wps, batch.nwp,
@@ -155,7 +265,8 @@ def transition(
         out_state.psi, out_state.vel, out_state.hist_pos, out_state.hist_psi, out_ev.u_base, out_ev.qf_err,
         out_ev.qp_err, out_ev.phi, out_ev.dphidt, out_ev.ref, out_ev.obs_pos, out_ev.obs_vel, out_ev.clearance,
         out_ev.collision, out_ev.s_pos, out_ev.s_psi, out_ev.s_qf_err, out_ev.s_qp_err, out_ev.s_obs_pos,
-        out_ev.s_obs_vel, out_ev.cs, inputs, obs, terms, rew, terminated, truncated,
+        out_ev.s_obs_vel, out_ev.cs, inputs, obs, terms, rew, terminated, truncated, out_state.noise_seed, *rs,
+        tpl.k[:1], tpl.pos[:1], tpl.psi[:1], tpl.vel[:1],
     )  # fmt: skip
     out_state.noise_seed[:] = state.noise_seed
     if batch.size >= core.PARALLEL_MIN_BATCH:

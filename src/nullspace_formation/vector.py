@@ -3,8 +3,11 @@
 ``gym.make_vec("NullSpaceFormation-v0", num_envs=B, vectorization_mode="vector_entry_point")`` returns a
 :class:`NullSpaceFormationVectorEnv`. It autoresets in gymnasium's default mode, ``NEXT_STEP``: the step
 after a sub-environment terminates or truncates resets it (ignoring its action) and returns its first
-observation with reward 0 and ``terminated = truncated = False``. Sub-environment ``i`` of an env seeded
-``s`` behaves bit for bit as a single ``NullSpaceFormation-v0`` seeded ``s + i``.
+observation with reward 0 and ``terminated = truncated = False``; those new episodes start inside the same
+compiled pass as the other sub-environments' step (:class:`~nullspace_formation.transition.Restarts`). Each
+sub-environment draws its episodes from its own generator, kept as a row of one
+:class:`~nullspace_formation.streams.Streams` array. Sub-environment ``i`` of an env seeded ``s`` behaves bit
+for bit as a single ``NullSpaceFormation-v0`` seeded ``s + i``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .env import seeded_generators
+from .streams import Streams
 from .task import FormationTask, with_masks
 
 
@@ -50,7 +54,7 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.metadata = dict(self.metadata, render_fps=round(1.0 / self.task.dt))
-        self._rngs = seeded_generators(None, self.num_envs)
+        self._streams = Streams(seeded_generators(None, self.num_envs))  # one generator per sub-environment
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._needs_reset = True
         self._renderer = None
@@ -60,7 +64,7 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         if self.closed:
             raise RuntimeError("NullSpaceFormationVectorEnv: reset() called on a closed environment")
         if seed is not None:
-            self._rngs = seeded_generators(seed, self.num_envs)
+            self._streams = Streams(seeded_generators(seed, self.num_envs))
         idx = np.arange(self.num_envs)
         if options is not None and "reset_mask" in options:
             mask = np.asarray(options["reset_mask"], dtype=bool)
@@ -68,7 +72,7 @@ class NullSpaceFormationVectorEnv(VectorEnv):
                 raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {mask.shape}")
             idx = idx[mask]
         self.task.detach()  # leave the arrays returned by earlier calls as they were
-        self.task.reset_envs(idx, [self._rngs[i] for i in idx])
+        self.task.reset_envs(idx, self._streams)
         self._autoreset[idx] = False
         self._needs_reset = False
         return self.task.obs, with_masks(self.task.infos(), self.num_envs)
@@ -82,11 +86,9 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         if a.shape != self.action_space.shape:  # the task names (2N,) for B = 1, and would accept it
             raise ValueError(f"actions must have shape {self.action_space.shape}, got {a.shape}")
         t = self.task
-        t.step(a)
-        done = np.flatnonzero(self._autoreset)
-        if done.size:
-            # NEXT_STEP autoreset: these sub-environments ended last step; this step starts their new episode
-            t.reset_envs(done, [self._rngs[i] for i in done])
+        # NEXT_STEP autoreset: the sub-environments that ended last step start their new episode in this step,
+        # in the same compiled pass
+        t.step(a, restart=self._autoreset, rngs=self._streams)
         self._autoreset = t.terminated | t.truncated
         return t.obs, t.reward, t.terminated, t.truncated, with_masks(t.infos(), self.num_envs)
 
