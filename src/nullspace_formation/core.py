@@ -253,15 +253,15 @@ def private_trig(m, r_all):
 
 
 @njit(cache=True, inline="always")
-def _closest(dx, dy, best2, bx, by, far):
-    """Fold the pair ``(dx, dy)`` into a running minimum distance: ``best2`` the smallest squared distance and
-    ``(bx, by)`` its pair; ``far`` the smallest ``hypot`` of the pairs whose square overflows."""
+def _closest(dx, dy, best2, far):
+    """Fold the pair ``(dx, dy)`` into a running minimum distance: ``best2`` the smallest squared distance;
+    ``far`` the smallest ``hypot`` of the pairs whose square overflows."""
     d2 = dx * dx + dy * dy
     if d2 < best2:
-        return d2, dx, dy, far
+        return d2, far
     if d2 == math.inf:
         far = min(far, math.hypot(dx, dy))
-    return best2, bx, by, far
+    return best2, far
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
@@ -368,22 +368,19 @@ def _eval_range(
                 o_qf[b, j] = o_sqf[b, j]
             for j in range(3):
                 o_qp[b, j] = o_sqp[b, j]
-        # clearance over robot-obstacle and robot-robot pairs (true positions): min of hypot - threshold,
-        # with one hypot per kind of pair (the closest pair by squared distance) instead of one per pair
-        b2o, bxo, byo, far_o = math.inf, 0.0, 0.0, math.inf
-        b2r, bxr, byr, far_r = math.inf, 0.0, 0.0, math.inf
+        # clearance over robot-obstacle and robot-robot pairs (true positions): min of the distance minus its
+        # threshold, with one square root per kind of pair (of the smallest squared distance) instead of one
+        # hypot per pair; sqrt(dx^2 + dy^2) rounds twice, so it may differ from hypot(dx, dy) in the last bit
+        b2o, far_o = math.inf, math.inf
+        b2r, far_r = math.inf, math.inf
         for i in range(r_all):
             for o in range(n_obs):
                 if obs_on[o]:
-                    b2o, bxo, byo, far_o = _closest(
-                        pos[b, i, 0] - o_opos[b, o, 0], pos[b, i, 1] - o_opos[b, o, 1], b2o, bxo, byo, far_o
-                    )
+                    b2o, far_o = _closest(pos[b, i, 0] - o_opos[b, o, 0], pos[b, i, 1] - o_opos[b, o, 1], b2o, far_o)
             for j in range(i + 1, r_all):
-                b2r, bxr, byr, far_r = _closest(
-                    pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1], b2r, bxr, byr, far_r
-                )
-        d_obs = math.hypot(bxo, byo) if b2o < math.inf else far_o
-        d_rob = math.hypot(bxr, byr) if b2r < math.inf else far_r
+                b2r, far_r = _closest(pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1], b2r, far_r)
+        d_obs = math.sqrt(b2o) if b2o < math.inf else far_o
+        d_rob = math.sqrt(b2r) if b2r < math.inf else far_r
         clear = min(d_obs - cfg[b, C.COLL_OBS], d_rob - cfg[b, C.COLL_ROB])
         o_clear[b] = clear
         o_coll[b] = clear < 0.0

@@ -64,14 +64,19 @@ def shape_1(p: np.ndarray, n: int, qf: np.ndarray) -> None:
     """Shape variables ``q_f`` (eq. 5, generalised) of one formation into ``qf`` (2n-3,)."""
     x1 = p[0, 0]
     y1 = p[0, 1]
-    a2 = math.atan2(p[1, 1] - y1, p[1, 0] - x1)
+    v2x = p[1, 0] - x1
+    v2y = p[1, 1] - y1
     for k in range(1, n):
         vx = p[k, 0] - x1
         vy = p[k, 1] - y1
         qf[k - 1] = math.sqrt(vx * vx + vy * vy)
     for k in range(2, n):
-        ak = math.atan2(p[k, 1] - y1, p[k, 0] - x1)
-        qf[n - 1 + k - 2] = wrap_angle(a2 - ak)
+        # beta_k = wrap(angle(v_2) - angle(v_k)): one atan2 of the cross and the dot product of v_k and v_2
+        # instead of two atan2 and a difference; atan2 gives [-pi, pi], and -pi (a cross product of -0.0) is pi
+        vx = p[k, 0] - x1
+        vy = p[k, 1] - y1
+        beta = math.atan2(vx * v2y - vy * v2x, vx * v2x + vy * v2y)
+        qf[n - 1 + k - 2] = math.pi if beta <= -math.pi else beta
 
 
 @njit(cache=True, inline="always")
@@ -177,7 +182,10 @@ def damped_pinv_apply_1(
 
 @njit(cache=True, inline="always")
 def damped_factor_1(j: np.ndarray, lam: float, a: np.ndarray) -> None:
-    """Cholesky factor ``L`` of ``J J^T + lam^2 I`` into the lower triangle of ``a`` (m, m).
+    """Cholesky factor ``L`` of ``J J^T + lam^2 I`` into the lower triangle of ``a`` (m, m), with ``1 / L_rr``
+    on the diagonal: the substitutions of :func:`damped_solve_apply_1` multiply by it instead of dividing (six
+    dependent divisions fewer per 3 x 3 solve, on the controller's critical path). The factorisation itself
+    divides by ``L_cc``, which it keeps in the last column of the unused upper triangle.
 
     Near singular configurations ``J`` can be rank-deficient with large entries (e.g. ``1 / |v|`` for a robot
     a few mm from robot 1); ``lam^2`` then falls below the rounding of ``J J^T`` and the factorisation would
@@ -244,9 +252,12 @@ def _factor_sized(j: np.ndarray, lam: float, a: np.ndarray, m: int, ncol: int) -
             if r == c:
                 if acc < lam2:
                     acc = lam2
-                a[r, r] = math.sqrt(acc)
+                piv = math.sqrt(acc)
+                a[r, r] = 1.0 / piv  # the solves multiply by the reciprocal of the pivot
+                if r < m - 1:
+                    a[r, m - 1] = piv  # the pivot itself, in the unused upper triangle, for the rows below
             else:
-                a[r, c] = acc / a[c, c]
+                a[r, c] = acc / a[c, m - 1]
 
 
 @njit(cache=True, inline="always")
@@ -268,17 +279,17 @@ def damped_solve_apply_1(j: np.ndarray, a: np.ndarray, y: np.ndarray, z: np.ndar
 def _solve_sized(j: np.ndarray, a: np.ndarray, y: np.ndarray, z: np.ndarray, out: np.ndarray, m: int,
                  ncol: int) -> None:  # fmt: skip
     """:func:`damped_solve_apply_1` for ``j`` of shape ``(m, ncol)``."""
-    # forward then backward substitution: A z = y
+    # forward then backward substitution: A z = y (a[r, r] holds 1 / L_rr)
     for r in range(m):
         acc = y[r]
         for k in range(r):
             acc -= a[r, k] * z[k]
-        z[r] = acc / a[r, r]
+        z[r] = acc * a[r, r]
     for r in range(m - 1, -1, -1):
         acc = z[r]
         for k in range(r + 1, m):
             acc -= a[k, r] * z[k]
-        z[r] = acc / a[r, r]
+        z[r] = acc * a[r, r]
     for k in range(ncol):
         acc = 0.0
         for r in range(m):

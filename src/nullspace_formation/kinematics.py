@@ -56,11 +56,12 @@ def jr_inverse_apply(psi: float, vx: float, vy: float, a: float):
 
 
 @njit(cache=True, inline="always")
-def _sinc(x: float) -> float:
+def _sinc(x: float, sin_x: float) -> float:
+    """``sin(x) / x`` given ``sin_x = sin(x)`` (its series near 0)."""
     if abs(x) < 1e-4:
         x2 = x * x
         return 1.0 - x2 / 6.0 + x2 * x2 / 120.0
-    return math.sin(x) / x
+    return sin_x / x
 
 
 @njit(cache=True, inline="always")
@@ -87,10 +88,12 @@ def zoh_step_from(x: float, y: float, psi: float, c0: float, s0: float, u: float
         psi1 = psi
     else:
         half = 0.5 * w * dt
-        k = u * dt * _sinc(half)
-        mid = psi + half
-        mx += k * math.cos(mid)
-        my += k * math.sin(mid)
+        sh = math.sin(half)
+        ch = math.cos(half)
+        k = u * dt * _sinc(half, sh)
+        # (cos, sin) of psi + half by the angle sum, from those of psi: one sincos a step instead of two
+        mx += k * (c0 * ch - s0 * sh)
+        my += k * (s0 * ch + c0 * sh)
         psi1 = psi + w * dt
     psi1 = wrap_angle(psi1)
     c1 = math.cos(psi1)
