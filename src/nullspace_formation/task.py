@@ -293,17 +293,7 @@ def info_at(infos: dict[str, Any], i: int) -> dict[str, Any]:
 def with_masks(infos: dict[str, Any], num_envs: int) -> dict[str, Any]:
     """Gymnasium's vector ``info`` layout: every key beside a ``_key`` boolean mask (all True here; one
     read-only array, shared by the keys and by the steps of an env of ``num_envs``)."""
-    out = dict(infos)
-    out.update(dict.fromkeys(_mask_keys(tuple(infos)), _all_true(num_envs)))
-    for k, v in infos.items():
-        if isinstance(v, dict):
-            out[k] = with_masks(v, num_envs)
-    return out
-
-
-@lru_cache(maxsize=64)
-def _mask_keys(keys: tuple[str, ...]) -> tuple[str, ...]:
-    return tuple(f"_{k}" for k in keys)
+    return _with_mask(infos, _all_true(num_envs))
 
 
 @lru_cache(maxsize=16)
@@ -311,3 +301,11 @@ def _all_true(num_envs: int) -> np.ndarray:
     mask = np.ones(num_envs, dtype=bool)
     mask.flags.writeable = False
     return mask
+
+
+def _with_mask(infos: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in infos.items():
+        out[k] = _with_mask(v, mask) if isinstance(v, dict) else v
+        out[f"_{k}"] = mask
+    return out
