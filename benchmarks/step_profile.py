@@ -4,10 +4,11 @@
     .venv/bin/python benchmarks/step_profile.py --batch 1024 --steps 200
 
 The parts are timed by wrapping the package's own functions (no copy of their code): the compiled RL step
-(``transition.transition``: commands, integration, controller, observation, reward, in one parallel region),
-the action check (``FormationTask.check_actions``), the resets of finished episodes
-(``FormationTask.reset_envs``, NEXT_STEP autoreset), the batched ``info`` (``FormationTask.infos`` and
-``with_masks``); "rest" is what remains of ``env.step`` (allocating the step's new arrays, Python glue).
+(``transition.transition``: commands, integration, controller, observation, reward, and the new episodes of
+the sub-environments that ended last step (NEXT_STEP autoreset), in one parallel region), the action check
+(``FormationTask.check_actions``), the draws of those new episodes from the sub-environments' streams
+(``Streams.episode_draws``), the batched ``info`` (``FormationTask.infos`` and ``with_masks``); "rest" is what
+remains of ``env.step`` (allocating the step's new arrays, Python glue).
 Last, the cost of an empty parallel region (waking the worker threads) on the current threading layer.
 Parts are timed in the loop, where the compiled step has just streamed the batch through the caches: the
 same Python calls cost several times what they cost alone. Workload: ``envs/bench_3obs.toml`` as
@@ -26,10 +27,12 @@ import numba
 import numpy as np
 
 ACC: dict[str, float] = defaultdict(float)
+PARTS = ["compiled step", "action check", "episode draws", "info", "rest", "whole step"]
 
 
 def instrument() -> None:
     """Wrap the package's functions once with timers that add to ``ACC``."""
+    from nullspace_formation import streams as streams_mod
     from nullspace_formation import task as task_mod
     from nullspace_formation import vector as vector_mod
 
@@ -42,15 +45,17 @@ def instrument() -> None:
 
         return wrapper
 
-    task_mod.transition = timed("compiled step", task_mod.transition)
+    transition = timed("compiled step", task_mod.transition)
+
+    def counted(*args):
+        restarts = args[-1]
+        if restarts is not None:
+            ACC["episodes reset"] += int(restarts.mask.sum())
+        return transition(*args)
+
+    task_mod.transition = counted
     task_mod.FormationTask.check_actions = timed("action check", task_mod.FormationTask.check_actions)
-    reset_envs = timed("resets", task_mod.FormationTask.reset_envs)
-
-    def counted(self, idx, rngs):
-        ACC["episodes reset"] += len(idx)
-        return reset_envs(self, idx, rngs)
-
-    task_mod.FormationTask.reset_envs = counted
+    streams_mod.Streams.episode_draws = timed("episode draws", streams_mod.Streams.episode_draws)
     task_mod.FormationTask.infos = timed("info", task_mod.FormationTask.infos)
     vector_mod.with_masks = timed("info", vector_mod.with_masks)
 
@@ -77,7 +82,9 @@ def profile(batch: int, steps: int, repeats: int, threads: int) -> dict[str, flo
         row = {k: v / steps for k, v in acc.items()}
         row["resets per step"] = row.pop("episodes reset", 0.0)
         row["whole step"] = wall / steps
-        row["rest"] = row["whole step"] - sum(row[k] for k in ("compiled step", "action check", "resets", "info"))
+        for k in PARTS[:-2]:
+            row.setdefault(k, 0.0)
+        row["rest"] = row["whole step"] - sum(row[k] for k in PARTS[:-2])
         if best is None or row["whole step"] < best["whole step"]:
             best = row
     env.close()
@@ -117,12 +124,11 @@ def main() -> None:
 
     instrument()
     rows = {t: profile(args.batch, args.steps, args.repeats, t) for t in (2, 1)}
-    parts = ["compiled step", "action check", "resets", "info", "rest", "whole step"]
     print(f"Command: `python benchmarks/step_profile.py --batch {args.batch} --steps {args.steps} "
           f"--repeats {args.repeats}`; load average {open('/proc/loadavg').read().split()[:3]}\n")  # fmt: skip
     print("| part | 2 threads: µs / step | 1 thread: µs / step |")
     print("|---|---:|---:|")
-    for p in parts:
+    for p in PARTS:
         print(f"| {p} | {rows[2][p] * 1e6:,.0f} | {rows[1][p] * 1e6:,.0f} |")
     wake = empty_region_us()
     layer = numba.threading_layer()
