@@ -10,6 +10,7 @@ heading are computed once a step (by the integration) and reused by the controll
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -210,6 +211,15 @@ class Restarts(NamedTuple):
     template: State | None
 
 
+@lru_cache(maxsize=16)
+def _no_restarts(bsz: int, r_all: int) -> tuple:
+    """The restart arguments of a step without restarts (made once per shape; the kernels only read them):
+    an all-False mask, no draws, and a template of the right types."""
+    return (np.zeros(bsz, dtype=np.bool_), np.empty((0, N_UNIFORMS)), np.empty(0, dtype=np.int64), False,
+            np.empty(0), 0.0, np.zeros(1, dtype=np.int64), np.zeros((1, r_all, 2)), np.zeros((1, r_all)),
+            np.zeros((1, r_all, 2)))  # fmt: skip
+
+
 def transition(
     state: State,
     ev: Evaluation,
@@ -246,17 +256,14 @@ def transition(
         restarts: environments that start a new episode instead (:class:`Restarts`), in the same parallel
             region: the same numbers as stepping them and then calling ``reset_envs`` on them.
     """
-    if restarts is None or restarts.template is None:
-        tpl = state  # unused: a family (or no restart); any arrays of the template's types
-    else:
-        tpl = restarts.template
     if restarts is None:
-        rs = (np.zeros(batch.size, dtype=np.bool_), np.empty((0, N_UNIFORMS)), np.empty(0, dtype=np.int64), False,
-              np.empty(0), 0.0)  # fmt: skip
+        rs = _no_restarts(batch.size, batch.n_robots)
     else:
         fam = restarts.family_params is not None
+        tpl = _no_restarts(batch.size, batch.n_robots)[6:] if restarts.template is None else (
+            restarts.template.k[:1], restarts.template.pos[:1], restarts.template.psi[:1], restarts.template.vel[:1])
         rs = (restarts.mask, restarts.u, restarts.seeds, fam, restarts.family_params if fam else np.empty(0),
-              float(restarts.horizon_s))  # fmt: skip
+              float(restarts.horizon_s), *tpl)  # fmt: skip
     args = (
         state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, ev.u_base, ev.cs, state.noise_seed,
         batch.n, batch.cfg, batch.qfd, batch.theta_d, batch.traj_kind, batch.traj_par, batch.wps, batch.nwp,
@@ -266,7 +273,6 @@ def transition(
         out_ev.qp_err, out_ev.phi, out_ev.dphidt, out_ev.ref, out_ev.obs_pos, out_ev.obs_vel, out_ev.clearance,
         out_ev.collision, out_ev.s_pos, out_ev.s_psi, out_ev.s_qf_err, out_ev.s_qp_err, out_ev.s_obs_pos,
         out_ev.s_obs_vel, out_ev.cs, inputs, obs, terms, rew, terminated, truncated, out_state.noise_seed, *rs,
-        tpl.k[:1], tpl.pos[:1], tpl.psi[:1], tpl.vel[:1],
     )  # fmt: skip
     out_state.noise_seed[:] = state.noise_seed
     if batch.size >= core.PARALLEL_MIN_BATCH:
