@@ -349,8 +349,8 @@ def test_rank_deficient_jacobian_with_large_entries(d):
     assert np.all(np.isfinite(jpinv))
     assert np.abs(jpinv).max() < 1.0  # the exact damped pseudo-inverse: rho_2 column 1/2, beta columns ~d/6
     # against numpy's SVD pseudo-inverse: the system is conditioned ~1e14, so the beta columns (~d/6) carry
-    # rounding of a few percent (observed <= 3.2% when the substitutions divided by the pivots, <= 5.1% since they
-    # multiply by their reciprocals: 1.6% -> 5.0% at d = 1 mm, the other two cases unchanged); the rest is exact
+    # rounding of a few percent (observed <= 3.2% when the substitutions divided by the pivots; since they multiply
+    # by their reciprocals 5.0% at d = 1 mm, where it was 1.6%, the other two cases unchanged); the rest is exact
     want = np.linalg.pinv(jf[0])
     np.testing.assert_allclose(jpinv[0], want, rtol=0.06, atol=1e-12)
 

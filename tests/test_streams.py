@@ -42,3 +42,7 @@ def test_streams_set_and_bad_generators():
     g.integers(0, 10, dtype=np.uint32)  # leaves half of a 64-bit draw buffered
     with pytest.raises(ValueError, match="buffered"):
         Streams([g])
+    with pytest.raises(IndexError, match=r"\[0, 3\)"):
+        streams.episode_draws(np.array([3]))
+    with pytest.raises(IndexError):
+        streams.episode_draws(np.array([-1]))

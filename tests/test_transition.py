@@ -105,11 +105,33 @@ def test_restarts_inside_the_step_equal_a_step_then_reset_envs(name, kw, b, para
     assert restarted > b  # every case restarted many environments, some of them several times
 
 
-def test_restarts_need_the_streams():
+def test_restarts_and_resets_reject_bad_input_before_changing_anything():
     t = FormationTask(3, "bench_3obs")
     t.reset_envs(np.arange(3), seeded_generators(0, 3))
+    streams = Streams(seeded_generators(0, 3))
+    before = (t.state.copy(), t.obs.copy(), t.elapsed.copy(), streams.state.copy())
+    a = np.zeros((3, t.action_size))
     with pytest.raises(ValueError, match="Streams"):
-        t.step(np.zeros((3, t.action_size)), restart=np.array([True, False, False]))
+        t.step(a, restart=np.array([True, False, False]))
+    with pytest.raises(ValueError, match="Streams of the 3"):
+        t.step(a, restart=np.array([True, False, False]), rngs=Streams(seeded_generators(0, 2)))
+    for bad in (np.array([True, False]), np.ones((3, 1), dtype=bool), np.ones(4, dtype=bool)):
+        with pytest.raises(ValueError, match=r"shape \(3,\)"):
+            t.step(a, restart=bad, rngs=streams)
+    with pytest.raises(ValueError, match="indices"):
+        t.reset_envs(np.array([0, 3]), streams)
+    with pytest.raises(ValueError, match="indices"):
+        t.reset_envs(np.array([-1]), streams)
+    with pytest.raises(ValueError, match="one generator per index"):
+        t.reset_envs(np.array([0, 1]), seeded_generators(0, 1))
+    with pytest.raises(ValueError, match="Streams of 2"):
+        t.reset_envs(np.array([0]), Streams(seeded_generators(0, 2)))
+    for got, want in zip((t.state, t.obs, t.elapsed, streams.state), before, strict=True):
+        if isinstance(got, np.ndarray):
+            assert np.array_equal(got, want)
+        else:
+            for f in ("k", "pos", "psi", "vel"):
+                assert np.array_equal(getattr(got, f), getattr(want, f))
 
 
 def test_reset_evaluates_in_place_as_a_full_evaluation():
@@ -153,6 +175,10 @@ def test_vector_info_arrays_are_read_only_and_writing_them_cannot_change_the_run
         for v in arrays:
             with pytest.raises(ValueError, match="read-only"):
                 v[...] = 0.0
+    # the masks are one array shared by every key, step and env of this B: read-only for good
+    assert info["_positions"] is info["_phi"] and info["_positions"].all()
+    with pytest.raises(ValueError, match="WRITEABLE"):
+        info["_positions"].flags.writeable = True
     obs[...] = 0.0  # the observation is the caller's: the next step does not read it
     twin = gym.make_vec("NullSpaceFormation-v0", num_envs=4, vectorization_mode="vector_entry_point",
                         scenario="bench_3obs")  # fmt: skip

@@ -91,7 +91,8 @@ def zoh_step_from(x: float, y: float, psi: float, c0: float, s0: float, u: float
         sh = math.sin(half)
         ch = math.cos(half)
         k = u * dt * _sinc(half, sh)
-        # (cos, sin) of psi + half by the angle sum, from those of psi: one sincos a step instead of two
+        # (cos, sin) of psi + half by the angle sum, from those of psi and of half (whose sin the sinc needs
+        # anyway): one sincos of half instead of sin(half) and a sincos of psi + half
         mx += k * (c0 * ch - s0 * sh)
         my += k * (s0 * ch + c0 * sh)
         psi1 = psi + w * dt

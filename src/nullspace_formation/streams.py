@@ -102,6 +102,8 @@ class Streams:
         """``(u, seeds)`` of streams ``idx``, as :func:`~nullspace_formation.task.episode_draws` on their
         generators: ``u`` (len(idx), N_UNIFORMS) uniforms in [0, 1), ``seeds`` (len(idx),) int64."""
         idx = np.ascontiguousarray(idx, dtype=np.int64)
+        if idx.ndim != 1 or (idx.size and (idx.min() < 0 or idx.max() >= self.state.shape[0])):
+            raise IndexError(f"stream indices must be in [0, {self.state.shape[0]}), got {idx}")
         u = np.empty((idx.shape[0], N_UNIFORMS))
         seeds = np.empty(idx.shape[0], dtype=np.int64)
         _draw_episodes(self.state, idx, u, seeds)

@@ -150,7 +150,17 @@ class FormationTask:
         idx = np.asarray(idx, dtype=np.int64)
         if idx.size == 0:
             return
-        u, seeds = rngs.episode_draws(idx) if isinstance(rngs, Streams) else episode_draws(rngs)
+        if idx.ndim != 1 or idx.min() < 0 or idx.max() >= self.num_envs:
+            raise ValueError(f"idx must be environment indices in [0, {self.num_envs}), got {idx}")
+        if isinstance(rngs, Streams):
+            if len(rngs) != self.num_envs:
+                raise ValueError(f"Streams of {len(rngs)} environments for a task of {self.num_envs}")
+            u, seeds = rngs.episode_draws(idx)
+        else:
+            rngs = list(rngs)
+            if len(rngs) != idx.size:
+                raise ValueError(f"one generator per index needed: {len(rngs)} generators, {idx.size} indices")
+            u, seeds = episode_draws(rngs)
         if self.family is not None:
             sample(self.family, self.batch, self.state, idx, u)
         else:
@@ -208,15 +218,18 @@ class FormationTask:
         a = self.check_actions(actions)
         restarts = None
         if restart is not None:
-            idx = np.flatnonzero(restart)
+            mask = np.ascontiguousarray(restart, dtype=np.bool_)
+            if mask.shape != (self.num_envs,):
+                raise ValueError(f"restart must be a bool mask of shape ({self.num_envs},), got {mask.shape}")
+            idx = np.flatnonzero(mask)
             if idx.size:
-                if rngs is None:
-                    raise ValueError("step(restart=...) needs the Streams of the environments (rngs)")
+                if not isinstance(rngs, Streams) or len(rngs) != self.num_envs:
+                    raise ValueError(f"step(restart=...) needs the Streams of the {self.num_envs} environments "
+                                     f"(rngs), got {type(rngs).__name__}")  # fmt: skip
                 u, seeds = rngs.episode_draws(idx)
                 fam = self.family
-                restarts = Restarts(np.ascontiguousarray(restart, dtype=np.bool_), u, seeds,
-                                    None if fam is None else fam.params(), 0.0 if fam is None else fam.horizon_s,
-                                    self._template)  # fmt: skip
+                restarts = Restarts(mask, u, seeds, None if fam is None else fam.params(),
+                                    0.0 if fam is None else fam.horizon_s, self._template)  # fmt: skip
         if self.fresh_outputs:
             nxt, ev = self.state.empty_like(), Evaluation.empty(self.batch)
             obs, inputs = np.empty_like(self.obs), np.empty_like(self.inputs)
@@ -298,9 +311,10 @@ def with_masks(infos: dict[str, Any], num_envs: int) -> dict[str, Any]:
 
 @lru_cache(maxsize=16)
 def _all_true(num_envs: int) -> np.ndarray:
-    mask = np.ones(num_envs, dtype=bool)
-    mask.flags.writeable = False
-    return mask
+    """A read-only view of a read-only array: its flag cannot be set back (the mask is shared)."""
+    base = np.ones(num_envs, dtype=bool)
+    base.flags.writeable = False
+    return base.view()
 
 
 def _with_mask(infos: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:

@@ -197,8 +197,8 @@ class Restarts(NamedTuple):
     env's NEXT_STEP autoreset), as :meth:`FormationTask.reset_envs
     <nullspace_formation.task.FormationTask.reset_envs>` would start them after it.
 
-    Attributes: mask (B,) bool the environments; u (R, N_UNIFORMS) and seeds (R,) int64 their draws
-    (:func:`~nullspace_formation.task.episode_draws`), in ascending order of environment; family_params the
+    Attributes: mask (B,) bool the environments; u (K, N_UNIFORMS) and seeds (K,) int64 the draws of the K
+    masked ones (:func:`~nullspace_formation.task.episode_draws`), in ascending order of environment; family_params the
     family's :meth:`~nullspace_formation.family.Family.params` and horizon_s its horizon, or None for a fixed
     scenario, whose start is ``template`` (a :class:`~.core.State` of one environment).
     """
