@@ -18,7 +18,7 @@ from gymnasium import spaces
 
 from . import config as C
 from .core import Evaluation, batch_from_scenarios
-from .family import N_UNIFORMS, Family, load_any, sample
+from .family import N_UNIFORMS, Family, load_any
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size
 from .scenario import Scenario
 from .streams import Streams
@@ -95,6 +95,9 @@ class FormationTask:
             self.batch, self.state = batch_from_scenarios([src] * self.num_envs)
             self._template = self.state.take(slice(0, 1)).copy()
         self.source = src
+        # how episodes start: (family parameters, family horizon, fixed start), as transition.restart takes them
+        fam = self.family
+        self._start = (None, 0.0, self._template) if fam is None else (fam.params(), fam.horizon_s, None)
         self.n = self.batch.n
         self.action_mode = action_mode
         self.u_max = self.batch.cfg[:, [C.U_MAX, C.W_MAX]].copy()  # (B, 2)
@@ -161,13 +164,10 @@ class FormationTask:
             if len(rngs) != idx.size:
                 raise ValueError(f"one generator per index needed: {len(rngs)} generators, {idx.size} indices")
             u, seeds = episode_draws(rngs)
-        if self.family is not None:
-            sample(self.family, self.batch, self.state, idx, u)
-        else:
-            self.state.assign(idx, self._template)  # the fixed start, broadcast to every environment in idx
-        # seeds, pose history, evaluation and observation of environments idx, in place, in one compiled call
-        restart(self.state, self.batch, self.ev, idx, seeds, self.k_obs, self.obs, self.elapsed, self.inputs,
-                self.reward, self.terms, self.terminated, self.truncated)  # fmt: skip
+        # the family's draw or the fixed start, then seeds, pose history, evaluation and observation of
+        # environments idx, in place, in one compiled call (the one a step with restarts makes)
+        restart(self.state, self.batch, self.ev, idx, u, seeds, *self._start, self.k_obs, self.obs, self.elapsed,
+                self.inputs, self.reward, self.terms, self.terminated, self.truncated)  # fmt: skip
 
     def check_actions(self, actions: Any) -> np.ndarray:
         """Validate ``actions`` (B, 2N): ValueError naming the expected shape, or the index of a NaN / inf;
@@ -227,9 +227,7 @@ class FormationTask:
                     raise ValueError(f"step(restart=...) needs the Streams of the {self.num_envs} environments "
                                      f"(rngs), got {type(rngs).__name__}")  # fmt: skip
                 u, seeds = rngs.episode_draws(idx)
-                fam = self.family
-                restarts = Restarts(mask, u, seeds, None if fam is None else fam.params(),
-                                    0.0 if fam is None else fam.horizon_s, self._template)  # fmt: skip
+                restarts = Restarts(mask, u, seeds, *self._start)
         if self.fresh_outputs:
             nxt, ev = self.state.empty_like(), Evaluation.empty(self.batch)
             obs, inputs = np.empty_like(self.obs), np.empty_like(self.inputs)

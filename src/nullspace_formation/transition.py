@@ -220,6 +220,14 @@ def _no_restarts(bsz: int, r_all: int) -> tuple:
             np.zeros((1, r_all, 2)))  # fmt: skip
 
 
+def _start_args(family_params: np.ndarray | None, horizon_s: float, template: State | None, batch: Batch) -> tuple:
+    """How new episodes start, as the kernels take it: ``(fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel)``, the
+    family's parameters (``fam``), or the fixed start ``template`` of a scenario (``t_*``, one row each)."""
+    if family_params is not None:
+        return (True, family_params, float(horizon_s), *_no_restarts(batch.size, batch.n_robots)[6:])
+    return (False, np.empty(0), 0.0, template.k[:1], template.pos[:1], template.psi[:1], template.vel[:1])
+
+
 def transition(
     state: State,
     ev: Evaluation,
@@ -259,11 +267,8 @@ def transition(
     if restarts is None:
         rs = _no_restarts(batch.size, batch.n_robots)
     else:
-        fam = restarts.family_params is not None
-        tpl = _no_restarts(batch.size, batch.n_robots)[6:] if restarts.template is None else (
-            restarts.template.k[:1], restarts.template.pos[:1], restarts.template.psi[:1], restarts.template.vel[:1])
-        rs = (restarts.mask, restarts.u, restarts.seeds, fam, restarts.family_params if fam else np.empty(0),
-              float(restarts.horizon_s), *tpl)  # fmt: skip
+        rs = (restarts.mask, restarts.u, restarts.seeds,
+              *_start_args(restarts.family_params, restarts.horizon_s, restarts.template, batch))  # fmt: skip
     args = (
         state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, ev.u_base, ev.cs, state.noise_seed,
         batch.n, batch.cfg, batch.qfd, batch.theta_d, batch.traj_kind, batch.traj_par, batch.wps, batch.nwp,
@@ -323,20 +328,20 @@ def _restart_range(
 
 @njit(cache=True)
 def _restart(
-    idx, seeds, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
-    nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed, inputs, rew, terms,
-    terminated, truncated,
+    idx, u, seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n,
+    cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp,
+    o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs,
+    kslots, obs, elapsed, inputs, rew, terms, terminated, truncated,
 ):  # fmt: skip
     r_all = pos.shape[1]
     nf, nb = _scratch_sizes(r_all, obs_kind.shape[1], n)
     of, oi = observe_scratch_sizes(r_all, obs_kind.shape[1], n)
-    _restart_range(
-        idx, seeds, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
-        wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel,
-        o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed, inputs, rew,
-        terms, terminated, truncated, np.empty(nf), np.empty(nb, dtype=np.bool_), np.empty((idx.shape[0], r_all, 2)),
-        np.empty(of), np.empty(oi, dtype=np.int64),
+    _restart_rows(
+        idx, u, seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel, k, pos, psi, vel, hist_pos, hist_psi, noise_seed,
+        n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf,
+        o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel,
+        o_cs, kslots, obs, elapsed, inputs, rew, terms, terminated, truncated, np.empty(nf),
+        np.empty(nb, dtype=np.bool_), np.empty((idx.shape[0], r_all, 2)), np.empty(of), np.empty(oi, dtype=np.int64),
     )  # fmt: skip
 
 
@@ -345,7 +350,11 @@ def restart(
     batch: Batch,
     ev: Evaluation,
     idx: np.ndarray,
+    u: np.ndarray,
     seeds: np.ndarray,
+    family_params: np.ndarray | None,
+    horizon_s: float,
+    template: State | None,
     kslots: int,
     obs: np.ndarray,
     elapsed: np.ndarray,
@@ -355,18 +364,20 @@ def restart(
     terminated: np.ndarray,
     truncated: np.ndarray,
 ) -> None:
-    """Finish the start of new episodes in environments ``idx`` (int64), in place, in one compiled call: their
-    sensor-noise ``seeds``, their pose history (at rest), their evaluation and observation (the same functions
-    as :func:`~nullspace_formation.core.evaluate` and :func:`~nullspace_formation.observation.observe`), and
-    zeros for their step counters, last inputs, rewards and flags. The start poses and the episode's constants
-    must already be in ``state`` and ``batch``."""
+    """Start new episodes in environments ``idx`` (int64), in place, in one compiled call, as a
+    :func:`transition` with :class:`Restarts` starts them: drawn by the family (``family_params``,
+    ``horizon_s``) from the uniforms ``u`` (len(idx), N_UNIFORMS), or the fixed start ``template`` of a
+    scenario; then their sensor-noise ``seeds``, their pose history (at rest), their evaluation and observation
+    (the same functions as :func:`~nullspace_formation.core.evaluate` and
+    :func:`~nullspace_formation.observation.observe`), and zeros for their step counters, last inputs, rewards
+    and flags."""
     _restart(
-        idx, seeds, state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, state.noise_seed,
-        batch.n, batch.cfg, batch.qfd, batch.theta_d, batch.traj_kind, batch.traj_par, batch.wps, batch.nwp,
-        batch.obs_kind, batch.obs_par, batch.free_vnom, batch.free_psinom, ev.u_base, ev.qf_err, ev.qp_err, ev.phi,
-        ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel, ev.clearance, ev.collision, ev.s_pos, ev.s_psi, ev.s_qf_err,
-        ev.s_qp_err, ev.s_obs_pos, ev.s_obs_vel, ev.cs, int(kslots), obs, elapsed, inputs, rew, terms, terminated,
-        truncated,
+        idx, u, seeds, *_start_args(family_params, horizon_s, template, batch), state.k, state.pos, state.psi,
+        state.vel, state.hist_pos, state.hist_psi, state.noise_seed, batch.n, batch.cfg, batch.qfd, batch.theta_d,
+        batch.traj_kind, batch.traj_par, batch.wps, batch.nwp, batch.obs_kind, batch.obs_par, batch.free_vnom,
+        batch.free_psinom, ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel,
+        ev.clearance, ev.collision, ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos, ev.s_obs_vel, ev.cs,
+        int(kslots), obs, elapsed, inputs, rew, terms, terminated, truncated,
     )  # fmt: skip
 
 
