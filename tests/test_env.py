@@ -174,6 +174,7 @@ def test_bad_arguments_raise_clear_errors(tmp_path):
 def test_closed_env_raises():
     env = make()
     env.reset(seed=0)
+    env.action_space.seed(0)
     env.step(env.action_space.sample())
     env.close()
     with pytest.raises(RuntimeError, match="closed"):
@@ -253,10 +254,12 @@ def test_info_keys_and_shapes(scenario, n, n_obs, n_free):
     assert all(float(v) == 0.0 for v in info["reward_terms"].values())
     assert float(info["time"]) == 0.0
     lay = obs_layout(n, 4)
+    env.action_space.seed(0)  # unseeded, 3 of 400 sampled actions collide in paper_exp2 within 29 steps
     a = env.action_space.sample()
     for k in range(1, 30):
         prev = info
-        obs, reward, _, _, info = env.step(a)
+        obs, reward, terminated, truncated, info = env.step(a)
+        assert not (terminated or truncated), (k, info["collision"])
         _check_info(info, n, n_obs, n_free)
         assert float(info["time"]) == pytest.approx(0.1 * k)
         assert sum(info["reward_terms"].values()) == pytest.approx(reward, rel=1e-12, abs=1e-12)
@@ -294,6 +297,7 @@ def test_n_robots(n, mode):
     assert env.observation_space.shape == (d,) == (obs_size(n, k),)
     assert env.action_space.shape == (2 * n,)
     obs, info = env.reset(seed=n)
+    env.action_space.seed(n)
     assert obs.shape == (d,) and obs.dtype == np.float32 and env.observation_space.contains(obs)
     _check_info(info, n, 4)
     for _ in range(20):
@@ -387,6 +391,7 @@ def test_rgb_array_render():
     env = make(render_mode="rgb_array", scenario="paper_exp1")
     env.reset(seed=0)
     frames = [env.render()]
+    env.action_space.seed(0)
     for _ in range(5):
         env.step(env.action_space.sample())
     frames.append(env.render())
@@ -411,6 +416,7 @@ def test_record_video(tmp_path):
     env = make(render_mode="rgb_array", max_episode_steps=15)
     env = gym.wrappers.RecordVideo(env, str(tmp_path / "videos"), episode_trigger=lambda e: True, disable_logger=True)
     env.reset(seed=0)
+    env.action_space.seed(0)
     done = False
     while not done:
         _, _, te, tr, _ = env.step(env.action_space.sample())

@@ -38,6 +38,7 @@ def test_make_vec_is_a_batched_vector_env():
     assert venv.observation_space.shape == (B, 55) and venv.action_space.shape == (B, 6)
     assert venv.spec.id == ENV_ID and venv.task.horizon.tolist() == [500] * B  # the registered limit
     obs, info = venv.reset(seed=0)
+    venv.action_space.seed(0)
     assert venv.observation_space.contains(obs)
     obs, rew, te, tr, info = venv.step(venv.action_space.sample())
     assert venv.observation_space.contains(obs)
@@ -111,6 +112,7 @@ def test_int_seed_is_seed_plus_index():
     obs_a, _ = a.reset(seed=30)
     obs_b, _ = b.reset(seed=[30 + i for i in range(B)])
     assert np.array_equal(obs_a, obs_b)
+    a.action_space.seed(30)
     for _ in range(3):
         act = a.action_space.sample()
         assert same(a.step(act), b.step(act))
