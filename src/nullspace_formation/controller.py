@@ -24,11 +24,10 @@ formation sees the free robots' velocities of this step (they are computed first
 
 from __future__ import annotations
 
-import math
-
 from numba import njit
 
 from . import config as C
+from .elementary import sincos, tanh
 from .geometry import (
     damped_factor_1,
     damped_solve_apply_1,
@@ -143,10 +142,11 @@ def control_1(
         )
         phi_out[i] = phi
         dphi_out[i] = dphi
-        vx = free_vnom[j] * math.cos(free_psinom[j])
-        vy = free_vnom[j] * math.sin(free_psinom[j])
+        s_nom, c_nom = sincos(free_psinom[j])
+        vx = free_vnom[j] * c_nom
+        vy = free_vnom[j] * s_nom
         if phi > 0.0:
-            sgain = k_phi * math.tanh(-phi) - (dphi if use_dt else 0.0)
+            sgain = k_phi * tanh(-phi) - (dphi if use_dt else 0.0)
             den = gx * gx + gy * gy + lam_phi2
             vx += gx * sgain / den
             vy += gy * sgain / den
@@ -180,7 +180,7 @@ def control_1(
     rhs = ws_vec[4]
     k_p = cfg[C.K_P]
     for r in range(3):
-        rhs[r] = dqpd[r] + k_p * math.tanh(qp_err[r])
+        rhs[r] = dqpd[r] + k_p * tanh(qp_err[r])
     z = ws_vec[5]
     damped_solve_apply_1(ws_jp, ws_ap, rhs[:3], qp[:3], z)
     # (qp is no longer needed: qp[:3] served as the 3-vector scratch of the solve, qp[3 : 3 + m] keeps
@@ -188,7 +188,7 @@ def control_1(
     k_f = cfg[C.K_F]
     tf = qp[3 : 3 + m]
     for r in range(m):
-        tf[r] = k_f * math.tanh(qf_err[r])
+        tf[r] = k_f * tanh(qf_err[r])
 
     # ---- potential of the formation: phi = sum_i phi_i, J_phi (eq. 17), dphi/dt (eq. 16)
     g = ws_vec[2]
@@ -207,7 +207,7 @@ def control_1(
     # xob = J_phi^+ s (eq. 19 / 23); exactly zero when phi = 0
     xob = ws_vec[3]
     if phi_tot > 0.0:
-        sgain = k_phi * math.tanh(-phi_tot) - (dphi_tot if use_dt else 0.0)
+        sgain = k_phi * tanh(-phi_tot) - (dphi_tot if use_dt else 0.0)
         gg = 0.0
         for k in range(nx):
             gg += g[k] * g[k]

@@ -21,6 +21,7 @@ from numba import get_num_threads, njit, prange
 
 from . import config as C
 from .controller import control_1, formation_errors_1
+from .elementary import sincos
 from .geometry import wrap_angle, wrap_angles
 from .kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step_from
 from .scenario import TRAJ_FIELDS, Obstacle, Scenario
@@ -335,8 +336,7 @@ def _eval_range(
                 o_cs[b, i, 0] = csb[i, 0]
                 o_cs[b, i, 1] = csb[i, 1]
             else:
-                c = math.cos(psi[b, i])
-                s = math.sin(psi[b, i])
+                s, c = sincos(psi[b, i])
                 o_cs[b, i, 0] = c
                 o_cs[b, i, 1] = s
                 csb[i, 0] = c
@@ -345,8 +345,9 @@ def _eval_range(
             _sense_1(b, k[b], pos, psi, hist_pos, hist_psi, noise_seed[b], cfg[b], obs_kind[b], obs_par[b],
                      o_spos[b], o_spsi[b], o_sopos[b], o_sovel[b])  # fmt: skip
             for i in range(r_all):
-                csb[i, 0] = math.cos(o_spsi[b, i])
-                csb[i, 1] = math.sin(o_spsi[b, i])
+                s, c = sincos(o_spsi[b, i])
+                csb[i, 0] = c
+                csb[i, 1] = s
         else:
             for i in range(r_all):
                 o_spos[b, i, 0] = pos[b, i, 0]
@@ -465,8 +466,7 @@ def _advance_range(lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg
                 c1 = cs_in[b, i, 0]
                 s1 = cs_in[b, i, 1]
             else:
-                c1 = math.cos(p)
-                s1 = math.sin(p)
+                s1, c1 = sincos(p)
             if dyn:
                 # the robot receives U_ref = (u, w); its velocities follow the first-order model
                 vu = vel[b, i, 0]

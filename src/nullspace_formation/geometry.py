@@ -27,6 +27,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .elementary import atan2
+
 #: Guard added to squared lengths in angle gradients (m^2); only prevents 0/0.
 DELTA2 = 1e-18
 TWO_PI = 2.0 * math.pi
@@ -75,7 +77,7 @@ def shape_1(p: np.ndarray, n: int, qf: np.ndarray) -> None:
         # instead of two atan2 and a difference; atan2 gives [-pi, pi], and -pi (a cross product of -0.0) is pi
         vx = p[k, 0] - x1
         vy = p[k, 1] - y1
-        beta = math.atan2(vx * v2y - vy * v2x, vx * v2x + vy * v2y)
+        beta = atan2(vx * v2y - vy * v2x, vx * v2x + vy * v2y)
         qf[n - 1 + k - 2] = math.pi if beta <= -math.pi else beta
 
 
@@ -139,7 +141,7 @@ def posture_1(p: np.ndarray, n: int, qp: np.ndarray) -> None:
     cx, cy = centroid_1(p, n)
     qp[0] = cx
     qp[1] = cy
-    qp[2] = math.atan2(p[0, 0] - cx, p[0, 1] - cy)
+    qp[2] = atan2(p[0, 0] - cx, p[0, 1] - cy)
 
 
 @njit(cache=True, inline="always")

@@ -23,6 +23,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .elementary import sincos
 from .geometry import wrap_angle
 
 #: Below this |omega| (rad/s) the arc is a straight line (DESIGN §1).
@@ -40,7 +41,8 @@ def jr_apply_cs(c: float, s: float, u: float, w: float, a: float):
 @njit(cache=True, inline="always")
 def jr_apply(psi: float, u: float, w: float, a: float):
     """``J_r(psi) (u, w)``: the control point's velocity (m/s)."""
-    return jr_apply_cs(math.cos(psi), math.sin(psi), u, w, a)
+    s, c = sincos(psi)
+    return jr_apply_cs(c, s, u, w, a)
 
 
 @njit(cache=True, inline="always")
@@ -52,7 +54,8 @@ def jr_inverse_apply_cs(c: float, s: float, vx: float, vy: float, a: float):
 @njit(cache=True, inline="always")
 def jr_inverse_apply(psi: float, vx: float, vy: float, a: float):
     """``J_r(psi)^-1 (vx, vy)``: the inputs ``(u, omega)`` that move the control point at ``(vx, vy)``."""
-    return jr_inverse_apply_cs(math.cos(psi), math.sin(psi), vx, vy, a)
+    s, c = sincos(psi)
+    return jr_inverse_apply_cs(c, s, vx, vy, a)
 
 
 @njit(cache=True, inline="always")
@@ -74,7 +77,8 @@ def zoh_step(x: float, y: float, psi: float, u: float, w: float, a: float, dt: f
 @njit(cache=True, inline="always")
 def zoh_step_cs(x: float, y: float, psi: float, u: float, w: float, a: float, dt: float):
     """:func:`zoh_step` that also returns ``cos psi'`` and ``sin psi'``: ``(x', y', psi', c', s')``."""
-    return zoh_step_from(x, y, psi, math.cos(psi), math.sin(psi), u, w, a, dt)
+    s, c = sincos(psi)
+    return zoh_step_from(x, y, psi, c, s, u, w, a, dt)
 
 
 @njit(cache=True, inline="always")
@@ -88,8 +92,7 @@ def zoh_step_from(x: float, y: float, psi: float, c0: float, s0: float, u: float
         psi1 = psi
     else:
         half = 0.5 * w * dt
-        sh = math.sin(half)
-        ch = math.cos(half)
+        sh, ch = sincos(half)
         k = u * dt * _sinc(half, sh)
         # (cos, sin) of psi + half by the angle sum, from those of psi and of half (whose sin the sinc needs
         # anyway): one sincos of half instead of sin(half) and a sincos of psi + half
@@ -97,8 +100,7 @@ def zoh_step_from(x: float, y: float, psi: float, c0: float, s0: float, u: float
         my += k * (s0 * ch + c0 * sh)
         psi1 = psi + w * dt
     psi1 = wrap_angle(psi1)
-    c1 = math.cos(psi1)
-    s1 = math.sin(psi1)
+    s1, c1 = sincos(psi1)
     return mx + a * c1, my + a * s1, psi1, c1, s1
 
 

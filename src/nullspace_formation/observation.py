@@ -42,6 +42,7 @@ from numba import njit, prange
 from . import config as C
 from . import core
 from .core import n_chunks, private_floats, private_ints
+from .elementary import sincos
 from .geometry import centroid_1
 from .kinematics import jr_apply_cs
 from .trajectory import OBS_OFF
@@ -189,8 +190,9 @@ def _observe_range(lo, hi, idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base,
     for q in range(lo, hi):
         b = idx[q]
         for i in range(r_all):
-            cs[i, 0] = math.cos(psi[b, i])
-            cs[i, 1] = math.sin(psi[b, i])
+            s, c = sincos(psi[b, i])
+            cs[i, 0] = c
+            cs[i, 1] = s
         observe_1(out[b], n, kslots, pos[b], cs, vel[b], cfg[b], obs_kind[b], u_base[b], qf_err[b], qp_err[b],
                   phi[b], ref[b], obs_pos[b], obs_vel[b], wsf[:nf], wsi)  # fmt: skip
 
@@ -222,8 +224,9 @@ def _agent_observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base
     cs = np.empty((r_all, 2))
     for b in range(lo, hi):
         for i in range(r_all):
-            cs[i, 0] = math.cos(psi[b, i])
-            cs[i, 1] = math.sin(psi[b, i])
+            s, c = sincos(psi[b, i])
+            cs[i, 0] = c
+            cs[i, 1] = s
         cx, cy = centroid_1(pos[b], n)
         a = cfg[b, C.A]
         for i in range(n):

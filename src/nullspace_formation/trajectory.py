@@ -31,6 +31,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .elementary import sincos
+
 TRAJ_SINUSOID, TRAJ_LINE, TRAJ_CIRCLE, TRAJ_LEMNISCATE, TRAJ_WAYPOINTS = 0, 1, 2, 3, 4
 TRAJ_KINDS = {"sinusoid": 0, "line": 1, "circle": 2, "lemniscate": 3, "waypoints": 4}
 TRAJ_PARAMS = 8
@@ -46,24 +48,22 @@ def reference_1(kind: int, par: np.ndarray, wps: np.ndarray, nwp: int, t: float)
     if kind == TRAJ_SINUSOID:
         x = par[0] + par[2] * t
         arg = par[4] * x + par[5]
-        y = par[1] + par[3] * math.sin(arg)
-        return x, y, par[2], par[3] * par[4] * math.cos(arg) * par[2]
+        s_arg, c_arg = sincos(arg)
+        return x, par[1] + par[3] * s_arg, par[2], par[3] * par[4] * c_arg * par[2]
     if kind == TRAJ_LINE:
         return par[0] + par[2] * t, par[1] + par[3] * t, par[2], par[3]
     if kind == TRAJ_CIRCLE:
         s = par[3] * t + par[4]
         r = par[2]
-        return par[0] + r * math.cos(s), par[1] + r * math.sin(s), -r * par[3] * math.sin(s), r * par[3] * math.cos(s)
+        sn, cn = sincos(s)
+        return par[0] + r * cn, par[1] + r * sn, -r * par[3] * sn, r * par[3] * cn
     if kind == TRAJ_LEMNISCATE:
         s = par[3] * t + par[4]
         amp = par[2]
         w = par[3]
-        return (
-            par[0] + amp * math.sin(s),
-            par[1] + 0.5 * amp * math.sin(2.0 * s),
-            amp * w * math.cos(s),
-            amp * w * math.cos(2.0 * s),
-        )
+        sn, cn = sincos(s)
+        sn2, cn2 = sincos(2.0 * s)
+        return par[0] + amp * sn, par[1] + 0.5 * amp * sn2, amp * w * cn, amp * w * cn2
     # waypoints: constant speed along the polyline
     speed = par[0]
     loop = par[1] > 0.5
