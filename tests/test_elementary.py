@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from numba import njit
 
 from nullspace_formation.elementary import atan2, sincos, tanh
+from nullspace_formation.trajectory import seg_length
 
 pytestmark = pytest.mark.skipif(np.finfo(np.longdouble).nmant < 63, reason="needs an extended long double")
 
@@ -158,3 +159,23 @@ def test_special_values_as_libm():
     for got, want in ((_tanh(x), want_t), (s, want_s), (c, want_c)):
         assert np.array_equal(got, want, equal_nan=True)
         assert np.array_equal(np.signbit(got), np.signbit(want))  # -0.0 stays -0.0
+
+
+@njit(cache=True)
+def _seg_all(dx, dy, out):
+    for i in range(dx.shape[0]):
+        out[i] = seg_length(dx[i], dy[i])
+
+
+def test_seg_length_is_hypot_within_1_25_ulp_and_at_the_edges():
+    rng = np.random.default_rng(3)
+    dx, dy = rng.normal(size=(2, 100_000)) * 10.0 ** rng.uniform(-150, 150, size=(2, 100_000))
+    edges = np.array([[0.0, 0.0], [3.0, 4.0], [-3.0, -4.0], [1e200, 1e200], [1e-200, 1e-200], [1e308, -1e308],
+                      [5e-324, 0.0], [np.inf, 1.0], [1.0, -np.inf]])  # fmt: skip
+    dx, dy = np.concatenate([dx, edges[:, 0]]), np.concatenate([dy, edges[:, 1]])
+    out = np.empty_like(dx)
+    _seg_all(dx, dy, out)
+    ref = np.hypot(dx.astype(np.longdouble), dy.astype(np.longdouble))
+    finite = np.isfinite(ref)
+    assert _ulps(out[finite], ref[finite]).max() <= 1.25  # two roundings in the square, one in sqrt
+    assert np.array_equal(out[-9:], np.hypot(edges[:, 0], edges[:, 1]))  # where libm takes over, and 3-4-5

@@ -43,6 +43,15 @@ OBS_PARAMS = 9
 
 
 @njit(cache=True, inline="always")
+def seg_length(dx: float, dy: float) -> float:
+    """``|(dx, dy)|`` as ``sqrt(dx^2 + dy^2)`` (libm's ``hypot`` only where the square overflows or
+    underflows): the references and the patrolling obstacles take it every step, for every segment of a
+    waypoint path."""
+    d2 = dx * dx + dy * dy
+    return math.sqrt(d2) if 1e-300 < d2 < math.inf else math.hypot(dx, dy)
+
+
+@njit(cache=True, inline="always")
 def reference_1(kind: int, par: np.ndarray, wps: np.ndarray, nwp: int, t: float):
     """Reference centroid ``(x, y)`` and its exact time derivative ``(dx, dy)`` at time ``t``."""
     if kind == TRAJ_SINUSOID:
@@ -69,9 +78,9 @@ def reference_1(kind: int, par: np.ndarray, wps: np.ndarray, nwp: int, t: float)
     loop = par[1] > 0.5
     total = 0.0
     for k in range(nwp - 1):
-        total += math.hypot(wps[k + 1, 0] - wps[k, 0], wps[k + 1, 1] - wps[k, 1])
+        total += seg_length(wps[k + 1, 0] - wps[k, 0], wps[k + 1, 1] - wps[k, 1])
     if loop:
-        total += math.hypot(wps[0, 0] - wps[nwp - 1, 0], wps[0, 1] - wps[nwp - 1, 1])
+        total += seg_length(wps[0, 0] - wps[nwp - 1, 0], wps[0, 1] - wps[nwp - 1, 1])
     if nwp < 2 or total <= 0.0:
         return wps[0, 0], wps[0, 1], 0.0, 0.0
     s = speed * t
@@ -84,7 +93,7 @@ def reference_1(kind: int, par: np.ndarray, wps: np.ndarray, nwp: int, t: float)
         k1 = (k + 1) % nwp
         dx = wps[k1, 0] - wps[k, 0]
         dy = wps[k1, 1] - wps[k, 1]
-        seg = math.hypot(dx, dy)
+        seg = seg_length(dx, dy)
         if s <= seg or k == nseg - 1:
             if seg <= 0.0:
                 return wps[k1, 0], wps[k1, 1], 0.0, 0.0
@@ -102,7 +111,7 @@ def obstacle_1(kind: int, par: np.ndarray, t: float):
     if kind == OBS_PATROL:
         dx = par[2] - par[0]
         dy = par[3] - par[1]
-        length = math.hypot(dx, dy)
+        length = seg_length(dx, dy)
         speed = par[4]
         if length <= 0.0 or speed == 0.0:
             return par[0], par[1], 0.0, 0.0
