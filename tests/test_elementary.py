@@ -71,7 +71,7 @@ def test_tanh_within_2_ulp_on_grids(half_width):
 
 def _sincos_error_ok(x: np.ndarray, got: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """The documented bound: 2 ulp of the result plus 5e-31 |x| (the three-part reduction's error, which
-    only shows within about 2e-7 of a zero of the result: 2.8e-22 absolute at |x| = 2**30)."""
+    exceeds 2 ulp only within about 1e-6 of a zero of the result at |x| near 2**30: 2.8e-22 absolute there)."""
     bound = 2 * np.spacing(np.maximum(np.abs(ref.astype(np.float64)), np.finfo(np.float64).tiny)).astype(
         np.longdouble
     ) + np.longdouble(5e-31) * np.abs(x.astype(np.longdouble))
@@ -89,10 +89,11 @@ def test_sincos_within_bound_on_grids(half_width):
     x = np.concatenate([x, near, np.nextafter(near, -np.inf), np.nextafter(near, np.inf)])
     s, c = _sc(x)
     xl = x.astype(np.longdouble)
+    if half_width <= 1e-9:  # sin x = x and cos x = 1 after rounding, as the polynomials give them
+        assert np.array_equal(s, x) and np.all(c == 1.0)
     for got, ref in ((s, np.sin(xl)), (c, np.cos(xl))):
         ok = _sincos_error_ok(x, got, ref)
         assert ok.all(), x[~ok][:5]
-        assert _ulps(got, ref).max() <= 2.0 or half_width > 1e-9  # far from zeros: 2 ulp; at tiny x: exact
 
 
 @given(st.floats(allow_nan=False, allow_infinity=False, min_value=-40.0, max_value=40.0))
@@ -113,7 +114,7 @@ def test_sincos_property(x):
     assert s[0] * s[0] + c[0] * c[0] == pytest.approx(1.0, abs=1e-15)
 
 
-@pytest.mark.parametrize("scale", [1e-300, 1e-3, 1.0, 1e5, 1e299])
+@pytest.mark.parametrize("scale", [1e-320, 1e-300, 1e-3, 1.0, 1e5, 1e299])
 def test_atan2_within_2_ulp(scale):
     rng = np.random.default_rng(2)
     y, x = rng.normal(size=(2, 200_000)) * scale
@@ -139,12 +140,12 @@ def test_atan2_property(y, x):
 
 def test_atan2_special_values_as_libm():
     z, inf = 0.0, math.inf
-    ys = np.array(
-        [z, -z, z, -z, 1.0, -1.0, z, 1.0, inf, inf, -inf, 1.0, 1.0, inf, math.nan, 1.0, 1e308, 1e-320]
-    )
-    xs = np.array(
-        [z, z, -z, -z, z, -z, -1.0, inf, 1.0, inf, -inf, -inf, math.nan, -1.0, 1.0, 1e308, 1e308, 1e-320]
-    )
+    # (y, x); the last five are both below 1e-300, where atan2 hands over to libm
+    pairs = [(z, z), (-z, z), (z, -z), (-z, -z), (1.0, z), (-1.0, -z), (z, -1.0), (1.0, inf), (inf, 1.0), (inf, inf),
+             (-inf, -inf), (1.0, -inf), (1.0, math.nan), (inf, -1.0), (math.nan, 1.0), (1.0, 1e308), (1e308, 1e308),
+             (1e-320, 1e-320), (5e-324, 5e-324), (5e-324, -5e-324), (1.5e-323, 2e-323), (1e-301, 1.2e-301),
+             (9e-301, -9.5e-301)]  # fmt: skip
+    ys, xs = np.array(pairs).T.copy()
     got, want = _atan2(ys, xs), np.arctan2(ys, xs)
     assert np.array_equal(got, want, equal_nan=True)
     ok = ~np.isnan(want)

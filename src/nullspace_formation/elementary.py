@@ -8,8 +8,9 @@ out so that LLVM inlines them: the same polynomial and rational approximations a
 
 Accuracy (``tests/test_elementary.py`` measures it against long-double references with hypothesis and on
 dense grids): ``tanh`` and ``atan2`` within 2 ulp; ``sin`` / ``cos`` within 2 ulp plus ``5e-31 |x|`` on
-``|x| <= 2**30`` (the reduction's error, visible only within about 2e-7 of a zero of the result). Beyond
-``2**30`` (``sincos``) or ``1e300`` (``atan2``), and for inf and NaN, they call libm. Signed zeros give what
+``|x| <= 2**30`` (the reduction's error, which exceeds 2 ulp only within about 1e-6 of a zero of the result
+at ``|x|`` near ``2**30``, nearer for smaller ``|x|``). Beyond ``2**30`` (``sincos``) or ``1e300``
+(``atan2``), for ``atan2`` of two values both below 1e-300, and for inf and NaN, they call libm. Signed zeros give what
 libm gives. Every environment, in any batch and on any thread, runs the same instructions,
 so the single env and the vector env stay bit for bit equal; the numbers differ from libm's in the last
 bits, and the published scorecards were re-scored with them (docs/benchmarks.md, item 22).
@@ -74,7 +75,7 @@ def tanh(x: float) -> float:
             return x  # keeps the sign of -0.0
         z = x * x
         return x + x * z * (((_TP0 * z + _TP1) * z + _TP2) / (((z + _TQ0) * z + _TQ1) * z + _TQ2))
-    if ax > 22.0:  # 1 - tanh(22) < 2**-63: 1.0 exactly
+    if ax > 22.0:  # 1 - tanh(22) = 1.6e-19 < 2**-54: tanh rounds to 1.0
         return 1.0 if x > 0.0 else -1.0
     t = 1.0 - 2.0 / (math.exp(2.0 * ax) + 1.0)  # NaN stays NaN here
     return -t if x < 0.0 else t
@@ -107,12 +108,14 @@ def sincos(x: float):
 
 @njit(cache=True, inline="always")
 def atan2(y: float, x: float) -> float:
-    """``atan2(y, x)`` in ``[-pi, pi]``, within 2 ulp (libm's for ``|x|`` or ``|y|`` beyond 1e300, inf and
-    NaN). The angle of ``(|x|, |y|)`` in ``[0, pi/2]`` without forming ``y / x`` (no overflow), then the
-    quadrant by symmetry."""
+    """``atan2(y, x)`` in ``[-pi, pi]``, within 2 ulp (libm's where ``|x|`` or ``|y|`` is beyond 1e300, where
+    both are below 1e-300, and for inf and NaN). The angle of ``(|x|, |y|)`` in ``[0, pi/2]`` without forming
+    ``y / x`` (no overflow), then the quadrant by symmetry."""
     ax = abs(x)
     ay = abs(y)
-    if not (ax < 1e300 and ay < 1e300):  # huge, inf or NaN
+    if not (ax < 1e300 and ay < 1e300) or (ax < 1e-300 and ay < 1e-300):
+        # huge, inf or NaN; or both tiny, where 0.66 * ax and tan(3 pi / 8) * ax round to whole subnormals and
+        # the reduction below could pick the wrong branch (atan2(5e-324, 5e-324) was 1.6e-10 off)
         return math.atan2(y, x)
     if ay > _T3P8 * ax:  # within pi/8 of pi/2 (x = 0 included, y = 0 not)
         base, t, more = _HALF_PI, -ax / ay, _MOREBITS
