@@ -2,18 +2,20 @@
 
 numba compiles ``math.tanh``, ``math.sin`` and ``math.cos`` to calls of the C library (glibc's libm), which
 LLVM cannot inline or overlap: about 16 ns a ``tanh``, 7 ns a ``sin`` or ``cos`` and 25 ns an ``atan2`` on
-these machines, a fifth of an environment's step (7 ``tanh`` in the controller, eqs. 22-24; 4 ``sin`` /
-``cos`` per robot in the exact ZOH step, eq. 4; an ``atan2`` per shape angle and for the posture, eqs. 5-6). These are the Cephes library's double-precision algorithms (S. L. Moshier), written
-out so that LLVM inlines them: the same polynomial and rational approximations and range reductions.
+these machines. A step of an environment of 3 robots made 7 ``tanh`` (the controller, eqs. 22-24), 4 ``sin``
+/ ``cos`` per robot (the exact ZOH step, eq. 4), 2 for the reference and 2 ``atan2`` (the shape and posture
+angles, eqs. 5-6): about a third of its time by those costs. These are the Cephes library's
+double-precision algorithms (S. L. Moshier), written out so that they are inlined: the same polynomial and
+rational approximations and range reductions. The step got 10-13 % faster (docs/benchmarks.md, item 22).
 
 Accuracy (``tests/test_elementary.py`` measures it against long-double references with hypothesis and on
 dense grids): ``tanh`` and ``atan2`` within 2 ulp; ``sin`` / ``cos`` within 2 ulp plus ``5e-31 |x|`` on
 ``|x| <= 2**30`` (the reduction's error, which exceeds 2 ulp only within about 1e-6 of a zero of the result
 at ``|x|`` near ``2**30``, nearer for smaller ``|x|``). Beyond ``2**30`` (``sincos``) or ``1e300``
-(``atan2``), for ``atan2`` of two values both below 1e-300, and for inf and NaN, they call libm. Signed zeros give what
-libm gives. Every environment, in any batch and on any thread, runs the same instructions,
+(``atan2``), for ``atan2`` of two values both below 1e-300, and for inf and NaN, they call libm. Signed
+zeros give what libm gives. Every environment, in any batch and on any thread, runs the same instructions,
 so the single env and the vector env stay bit for bit equal; the numbers differ from libm's in the last
-bits, and the published scorecards were re-scored with them (docs/benchmarks.md, item 22).
+bits, and the published scorecards were re-scored with them.
 """
 
 from __future__ import annotations
