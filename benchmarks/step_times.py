@@ -1,0 +1,51 @@
+"""The distribution of the native vector env's per-step times (where a mean hides a tail).
+
+    .venv/bin/python benchmarks/step_times.py                                         # TBB, the default
+    NUMBA_THREADING_LAYER=omp OMP_WAIT_POLICY=ACTIVE .venv/bin/python benchmarks/step_times.py
+
+``gym.make_vec`` of B = 4096 (``--batch``) environments of ``envs/bench_3obs.toml``, random actions, 150
+warm-up steps, then ``--steps`` steps each timed alone. Prints the percentiles and the mean of the step time
+and the env-steps/s of the mean: what distinguishes the threading layers in docs/benchmarks.md ("The B =
+4096 target").
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numba
+import numpy as np
+
+import nullspace_formation  # noqa: F401  (registers the env)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batch", type=int, default=4096)
+    ap.add_argument("--steps", type=int, default=1500)
+    args = ap.parse_args()
+    b = args.batch
+    env = gym.make_vec("NullSpaceFormation-v0", num_envs=b, vectorization_mode="vector_entry_point",
+                       scenario="bench_3obs")  # fmt: skip
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    pool = [rng.uniform(-1, 1, env.action_space.shape).astype(np.float32) for _ in range(16)]
+    for i in range(150):
+        env.step(pool[i % 16])
+    ts = np.empty(args.steps)
+    for i in range(args.steps):
+        t0 = time.perf_counter()
+        env.step(pool[i % 16])
+        ts[i] = time.perf_counter() - t0
+    us = ts * 1e6
+    p = np.percentile(us, [10, 50, 75, 90, 99])
+    print(f"B = {b}, threading layer {numba.threading_layer()}: step µs p10 {p[0]:.0f}, median {p[1]:.0f}, "
+          f"p75 {p[2]:.0f}, p90 {p[3]:.0f}, p99 {p[4]:.0f}; mean {us.mean():.0f} "
+          f"({b / ts.mean():,.0f} env-steps/s)")  # fmt: skip
+    env.close()
+
+
+if __name__ == "__main__":
+    main()
