@@ -2,16 +2,25 @@
 
     .venv/bin/python benchmarks/step_times.py                                         # TBB, the default
     NUMBA_THREADING_LAYER=omp OMP_WAIT_POLICY=ACTIVE .venv/bin/python benchmarks/step_times.py
+    .venv/bin/python benchmarks/step_times.py --neighbour        # beside a bursty CPU load
+    PYTHONPATH=/path/to/other/checkout/src .venv/bin/python benchmarks/step_times.py   # another revision
 
 ``gym.make_vec`` of B = 4096 (``--batch``) environments of ``envs/bench_3obs.toml``, random actions, 150
 warm-up steps, then ``--steps`` steps each timed alone. Prints the percentiles and the mean of the step time
 and the env-steps/s of the mean: what distinguishes the threading layers in docs/benchmarks.md ("The B =
 4096 target").
+
+``--neighbour`` runs another process beside the loop that is busy for 0.2-2 ms, then sleeps for 1-5 ms
+(uniform, seeded), over and over: about a quarter of one core, in bursts, like a neighbour on a shared
+machine (or a slow phase of the VM) that delays the waking of a sleeping worker thread (item 24 of
+docs/benchmarks.md). Compare revisions by running them alternately.
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 import time
 
 import gymnasium as gym
@@ -25,7 +34,30 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batch", type=int, default=4096)
     ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--neighbour", action="store_true", help="a bursty CPU load beside the loop")
     args = ap.parse_args()
+    neighbour = subprocess.Popen([sys.executable, "-c", NEIGHBOUR]) if args.neighbour else None
+    try:
+        run(args)
+    finally:
+        if neighbour is not None:
+            neighbour.kill()
+            neighbour.wait()
+
+
+#: The ``--neighbour`` process: busy 0.2-2 ms, asleep 1-5 ms, until killed.
+NEIGHBOUR = """
+import random, time
+rng = random.Random(1)
+while True:
+    end = time.perf_counter() + rng.uniform(0.2, 2.0) * 1e-3
+    while time.perf_counter() < end:
+        pass
+    time.sleep(rng.uniform(1.0, 5.0) * 1e-3)
+"""
+
+
+def run(args: argparse.Namespace) -> None:
     b = args.batch
     env = gym.make_vec("NullSpaceFormation-v0", num_envs=b, vectorization_mode="vector_entry_point",
                        scenario="bench_3obs")  # fmt: skip
@@ -41,7 +73,8 @@ def main() -> None:
         ts[i] = time.perf_counter() - t0
     us = ts * 1e6
     p = np.percentile(us, [10, 50, 75, 90, 99])
-    print(f"B = {b}, threading layer {numba.threading_layer()}: step µs p10 {p[0]:.0f}, median {p[1]:.0f}, "
+    where = " beside the neighbour" if args.neighbour else ""
+    print(f"B = {b}, threading layer {numba.threading_layer()}{where}: step µs p10 {p[0]:.0f}, median {p[1]:.0f}, "
           f"p75 {p[2]:.0f}, p90 {p[3]:.0f}, p99 {p[4]:.0f}; mean {us.mean():.0f} "
           f"({b / ts.mean():,.0f} env-steps/s)")  # fmt: skip
     env.close()

@@ -329,6 +329,41 @@ def test_batch_equals_each_environment_alone_bit_for_bit(parallel_from_16):
             np.testing.assert_array_equal(getattr(one, f.name), want, err_msg=f"env {b}: {f.name}")
 
 
+def test_run_parallel_hands_out_one_chunk_at_a_time_and_restores_the_callers_setting(parallel_from_16):
+    """The parallel kernels run with numba's chunk size 1 (docs/benchmarks.md, item 24); the caller's own
+    setting is back afterwards, also when the kernel raises, and after the steps of every front end."""
+    import gymnasium as gym
+    import numba
+
+    import nullspace_formation  # noqa: F401  (registers the env)
+
+    seen = []
+
+    def kernel(x, nchunk):
+        seen.append((numba.get_parallel_chunksize(), x, nchunk))
+        if x < 0:
+            raise RuntimeError("boom")
+
+    prev = numba.set_parallel_chunksize(3)
+    try:
+        core.run_parallel(kernel, 5, 16)
+        assert seen == [(1, 5, 16)] and numba.get_parallel_chunksize() == 3
+        with pytest.raises(RuntimeError, match="boom"):
+            core.run_parallel(kernel, -1, 16)
+        assert seen[-1][0] == 1 and numba.get_parallel_chunksize() == 3
+        env = gym.make_vec("NullSpaceFormation-v0", num_envs=20, vectorization_mode="vector_entry_point")
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        for _ in range(3):
+            env.step(env.action_space.sample())
+        env.close()
+        batch, state = core.batch_from_scenarios(varied_scenarios(20))
+        core.rollout(batch, state, 3)
+        assert numba.get_parallel_chunksize() == 3
+    finally:
+        numba.set_parallel_chunksize(prev)
+
+
 def test_sub_batches_and_take_are_bit_identical():
     """A 64-batch, its 100-batch superset (a different chunking) and a taken sub-batch step identically."""
     scen = varied_scenarios(100, seed=3)

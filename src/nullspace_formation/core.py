@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-from numba import get_num_threads, njit, prange
+from numba import get_num_threads, njit, prange, set_parallel_chunksize
 
 from . import config as C
 from .controller import control_1, formation_errors_1
@@ -597,8 +597,24 @@ def _step_par(
 # python API
 # --------------------------------------------------------------------------------------------------------
 def n_chunks(bsz: int) -> int:
-    """Chunks of environments a parallel kernel splits a batch into (a few per thread, for balance)."""
+    """Chunks of environments a parallel kernel splits a batch into (a few per thread, for balance; handed
+    out one at a time by :func:`run_parallel`)."""
     return max(1, min(bsz, 8 * get_num_threads()))
+
+
+def run_parallel(kernel: Callable, *args) -> None:
+    """Call the parallel ``kernel`` with its ``prange`` chunks handed to the threads one at a time.
+
+    By default numba gives each thread one contiguous block of ``nchunk / threads`` chunks, so on TBB a
+    worker that wakes late leaves its whole block to the calling thread, which then does the step alone; one
+    chunk at a time, the late worker takes a share of what remains (docs/benchmarks.md, item 24). (numba's
+    ``set_parallel_chunksize`` is set here and not inside the kernels: called there, it makes them
+    uncacheable.)"""
+    prev = set_parallel_chunksize(1)
+    try:
+        kernel(*args)
+    finally:
+        set_parallel_chunksize(prev)
 
 
 def _batch_args(batch: Batch) -> tuple:
@@ -617,7 +633,7 @@ def evaluate(state: State, batch: Batch, out: Evaluation | None = None) -> Evalu
             ev.obs_vel, ev.clearance, ev.collision, ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos,
             ev.s_obs_vel, ev.cs)  # fmt: skip
     if batch.size >= PARALLEL_MIN_BATCH:
-        _eval_par(*args, n_chunks(batch.size))
+        run_parallel(_eval_par, *args, n_chunks(batch.size))
     else:
         _eval_ser(np.arange(batch.size), *args)
     return ev
@@ -638,7 +654,7 @@ def advance(state: State, inputs: np.ndarray, batch: Batch, out: State | None = 
     args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, inputs, batch.cfg)
     out_args = (nxt.k, nxt.pos, nxt.psi, nxt.vel, nxt.hist_pos, nxt.hist_psi)
     if batch.size >= PARALLEL_MIN_BATCH:
-        _advance_par(*args, *out_args, n_chunks(batch.size))
+        run_parallel(_advance_par, *args, *out_args, n_chunks(batch.size))
     else:
         _advance_range(0, batch.size, np.arange(batch.size), *args, state.vel, False, *out_args,
                        np.empty(state.vel.shape))  # fmt: skip
@@ -669,7 +685,7 @@ def step(
             ev.qf_err, ev.qp_err, ev.phi, ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel, ev.clearance, ev.collision,
             ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos, ev.s_obs_vel, ev.cs)  # fmt: skip
     if batch.size >= PARALLEL_MIN_BATCH:
-        _step_par(*args, n_chunks(batch.size))
+        run_parallel(_step_par, *args, n_chunks(batch.size))
     else:
         _step_ser(*args)
     return nxt, ev

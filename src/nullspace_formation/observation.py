@@ -41,7 +41,7 @@ from numba import njit, prange
 
 from . import config as C
 from . import core
-from .core import n_chunks, private_floats, private_ints
+from .core import n_chunks, private_floats, private_ints, run_parallel
 from .elementary import sincos
 from .geometry import centroid_1
 from .kinematics import jr_apply_cs
@@ -296,7 +296,7 @@ def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
     args = (batch.n, kslots, ev.s_pos, ev.s_psi, state.vel, batch.cfg, batch.obs_kind, ev.u_base, ev.s_qf_err,
             ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
     if bsz >= (core.PARALLEL_MIN_BATCH if parallel_min is None else parallel_min):
-        _observe_par(*args, n_chunks(bsz))
+        run_parallel(_observe_par, *args, n_chunks(bsz))
     else:
         _observe_ser(np.arange(bsz), *args)
     return out

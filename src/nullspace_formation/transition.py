@@ -29,6 +29,7 @@ from .core import (
     private_floats,
     private_ints,
     private_trig,
+    run_parallel,
 )
 from .family import N_UNIFORMS, _sample_kernel
 from .observation import observe_1, observe_scratch_sizes, reward_1
@@ -281,7 +282,7 @@ def transition(
     )  # fmt: skip
     out_state.noise_seed[:] = state.noise_seed
     if batch.size >= core.PARALLEL_MIN_BATCH:
-        _transition_par(*args, n_chunks(batch.size))
+        run_parallel(_transition_par, *args, n_chunks(batch.size))
     else:
         _transition_ser(*args)
 
