@@ -200,6 +200,38 @@ def test_agent_observation_content(n):
     assert team_effort == pytest.approx(-0.01 * np.mean([infos[a]["effort"] for a in env.possible_agents]))
 
 
+@pytest.mark.parametrize("name,kw", [("paper_exp2", {}), ("random", {"n_robots": 4})], ids=["free-robots", "n4"])
+def test_agent_observe_parallel_and_rows_equal_the_serial_batch(name, kw, parallel_from_16, monkeypatch):
+    """``agent_observe`` on numba's threads (B >= the threshold) gives the serial pass's bits; with ``idx`` it
+    writes those environments' rows and no others; bad indices raise before anything is written."""
+    from nullspace_formation.env import seeded_generators
+    from nullspace_formation.observation import agent_observe
+    from nullspace_formation.task import FormationTask
+
+    b = 20
+    t = FormationTask(b, name, **kw)
+    t.reset_envs(np.arange(b), seeded_generators(3, b))
+    rng = np.random.default_rng(4)
+    for _ in range(15):
+        t.step(rng.uniform(-1, 1, (b, t.action_size)))
+    par = agent_observe(t.state, t.ev, t.batch, t.k_obs)
+    monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", 10**9)
+    ser = agent_observe(t.state, t.ev, t.batch, t.k_obs)
+    assert np.isfinite(ser).all() and np.array_equal(par, ser)
+    for rows, min_batch in (([3, 7, 19], 10**9), (list(range(0, 20, 1)), 16), (list(range(1, 18)), 16)):
+        monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", min_batch)
+        out = np.full_like(ser, np.nan)
+        agent_observe(t.state, t.ev, t.batch, t.k_obs, out=out, idx=np.array(rows))
+        assert np.array_equal(out[rows], ser[rows])
+        others = np.setdiff1d(np.arange(b), rows)
+        assert np.isnan(out[others]).all()
+    out = np.full_like(ser, np.nan)
+    for bad in ([0, 20], [-1], [[1, 2]]):
+        with pytest.raises(ValueError, match="idx must be environment indices"):
+            agent_observe(t.state, t.ev, t.batch, t.k_obs, out=out, idx=np.array(bad))
+    assert np.isnan(out).all()
+
+
 # --------------------------------------------------------------------------------------------------------
 # collisions end the episode for every agent
 # --------------------------------------------------------------------------------------------------------

@@ -203,11 +203,11 @@ def agent_obs_size(n: int, k: int) -> int:
 
 
 @njit(cache=True)
-def _agent_observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref,
-                         obs_pos, obs_vel, out):  # fmt: skip
-    """Per-agent observations ``out`` (B, N, agent_obs_size): shared errors, the agent's one-hot index, its own
-    9 values (position relative to the centroid), its K nearest obstacles and its N-1 teammates, nearest
-    first, relative to the agent."""
+def _agent_observe_rows(idx, lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref,
+                        obs_pos, obs_vel, out):  # fmt: skip
+    """Per-agent observations ``out[b]`` (N, agent_obs_size) of environments ``b = idx[lo:hi]``: shared
+    errors, the agent's one-hot index, its own 9 values (position relative to the centroid), its K nearest
+    obstacles and its N-1 teammates, nearest first, relative to the agent."""
     r_all = pos.shape[1]
     m = 2 * n - 3
     ns = max(obs_kind.shape[1] + r_all - n, n)
@@ -222,13 +222,17 @@ def _agent_observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base
     tvx = np.empty(n)
     tvy = np.empty(n)
     cs = np.empty((r_all, 2))
-    for b in range(lo, hi):
+    for q in range(lo, hi):
+        b = idx[q]
         for i in range(r_all):
             s, c = sincos(psi[b, i])
             cs[i, 0] = c
             cs[i, 1] = s
         cx, cy = centroid_1(pos[b], n)
         a = cfg[b, C.A]
+        # the sources (obstacles, free robots) are the same for every agent; _write_nearest only reorders
+        # `order`, so they are gathered once per environment
+        cnt = _gather_sources(n, pos[b], cs, vel[b], a, obs_kind[b], obs_pos[b], obs_vel[b], sx, sy, svx, svy)
         for i in range(n):
             o = out[b, i]
             _write_shared(o, n, qf_err[b], qp_err[b], ref[b])
@@ -237,8 +241,6 @@ def _agent_observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base
             base = m + 5 + n
             _write_robot(o, base, i, pos[b], cs, vel[b], u_base[b], phi[b], cx, cy, cfg[b, C.U_MAX],
                          cfg[b, C.W_MAX])  # fmt: skip
-            cnt = _gather_sources(n, pos[b], cs, vel[b], a, obs_kind[b], obs_pos[b], obs_vel[b], sx, sy, svx,
-                                  svy)  # fmt: skip
             px = pos[b, i, 0]
             py = pos[b, i, 1]
             _write_nearest(o, base + 9, 5, kslots, cnt, sx, sy, svx, svy, px, py, dist, order, True)
@@ -254,12 +256,32 @@ def _agent_observe_range(lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base
             _write_nearest(o, base + 9 + 5 * kslots, 4, n - 1, n - 1, tx, ty, tvx, tvy, px, py, dist, order, False)
 
 
-def agent_observe(state, ev, batch, kslots: int, out: np.ndarray | None = None) -> np.ndarray:
-    """Per-agent observations (B, N, agent_obs_size(N, kslots)) float32, from what the controller senses."""
+@njit(cache=True, parallel=True)
+def _agent_observe_par(idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos,
+                       obs_vel, out, nchunk):  # fmt: skip
+    rows = idx.shape[0]
+    for c in prange(nchunk):
+        _agent_observe_rows(idx, c * rows // nchunk, (c + 1) * rows // nchunk, n, kslots, pos, psi, vel, cfg,
+                            obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, out)  # fmt: skip
+
+
+def agent_observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
+                  idx: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """Per-agent observations (B, N, agent_obs_size(N, kslots)) float32, from what the controller senses.
+
+    ``idx``: only these environments' rows of ``out`` are written (the others keep what they hold); all by
+    default. Batches of ``core.PARALLEL_MIN_BATCH`` rows and more run on numba's threads."""
     if out is None:
         out = np.empty((batch.size, batch.n, agent_obs_size(batch.n, kslots)), dtype=np.float32)
-    _agent_observe_range(0, batch.size, batch.n, kslots, ev.s_pos, ev.s_psi, state.vel, batch.cfg, batch.obs_kind,
-                         ev.u_base, ev.s_qf_err, ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
+    rows = np.arange(batch.size) if idx is None else np.ascontiguousarray(idx, dtype=np.int64)
+    if rows.ndim != 1 or (rows.size and (rows.min() < 0 or rows.max() >= batch.size)):
+        raise ValueError(f"idx must be environment indices in [0, {batch.size}), got {idx}")
+    args = (rows, batch.n, kslots, ev.s_pos, ev.s_psi, state.vel, batch.cfg, batch.obs_kind, ev.u_base,
+            ev.s_qf_err, ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
+    if rows.size >= core.PARALLEL_MIN_BATCH:
+        run_parallel(_agent_observe_par, *args, n_chunks(rows.size))
+    else:
+        _agent_observe_rows(rows, 0, rows.size, *args[1:])
     return out
 
 

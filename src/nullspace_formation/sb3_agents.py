@@ -18,6 +18,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from .env import seeded_generators
 from .observation import OBS_CLIP, agent_obs_size, agent_observe
+from .streams import Streams
 from .task import FormationTask
 
 
@@ -34,7 +35,7 @@ class AgentSlotsVecEnv(VecEnv):
         self.render_mode = None
         size = agent_obs_size(self.n_agents, self.task.k_obs)
         self._obs = np.zeros((self.n_envs, self.n_agents, size), dtype=np.float32)
-        self._rngs = seeded_generators(None, self.n_envs)
+        self._rngs = Streams(seeded_generators(None, self.n_envs))  # one stream per environment
         self._actions: np.ndarray | None = None
         super().__init__(self.n_envs * self.n_agents, spaces.Box(-OBS_CLIP, OBS_CLIP, (size,), np.float32),
                          spaces.Box(-1.0, 1.0, (2,), np.float32))  # fmt: skip
@@ -51,7 +52,7 @@ class AgentSlotsVecEnv(VecEnv):
     def reset(self):
         seeds = getattr(self, "_env_seeds", None)
         if seeds is not None:
-            self._rngs = seeded_generators(seeds, self.n_envs)
+            self._rngs = Streams(seeded_generators(seeds, self.n_envs))
             self._env_seeds = None
         self.task.reset_envs(np.arange(self.n_envs), self._rngs)
         t = self.task
@@ -80,8 +81,8 @@ class AgentSlotsVecEnv(VecEnv):
                     s = b * self.n_agents + i
                     infos[s]["terminal_observation"] = obs[s].copy()
                     infos[s]["TimeLimit.truncated"] = bool(t.truncated[b] and not t.terminated[b])  # as SB3
-            t.reset_envs(ended, [self._rngs[b] for b in ended])
-            agent_observe(t.state, t.ev, t.batch, t.k_obs, out=self._obs)
+            t.reset_envs(ended, self._rngs)
+            agent_observe(t.state, t.ev, t.batch, t.k_obs, out=self._obs, idx=ended)
             fresh = self._obs.reshape(self.num_envs, -1)
             slots = (ended[:, None] * self.n_agents + np.arange(self.n_agents)).ravel()
             obs[slots] = fresh[slots]
