@@ -45,11 +45,13 @@ def main() -> None:
             neighbour.wait()
 
 
-#: The ``--neighbour`` process: busy 0.2-2 ms, asleep 1-5 ms, until killed.
+#: The ``--neighbour`` process: busy 0.2-2 ms, asleep 1-5 ms, until killed (or orphaned, or after an hour).
 NEIGHBOUR = """
-import random, time
+import os, random, time
 rng = random.Random(1)
-while True:
+parent = os.getppid()
+stop = time.monotonic() + 3600
+while os.getppid() == parent and time.monotonic() < stop:
     end = time.perf_counter() + rng.uniform(0.2, 2.0) * 1e-3
     while time.perf_counter() < end:
         pass

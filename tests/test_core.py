@@ -329,36 +329,71 @@ def test_batch_equals_each_environment_alone_bit_for_bit(parallel_from_16):
             np.testing.assert_array_equal(getattr(one, f.name), want, err_msg=f"env {b}: {f.name}")
 
 
-def test_run_parallel_hands_out_one_chunk_at_a_time_and_restores_the_callers_setting(parallel_from_16):
-    """The parallel kernels run with numba's chunk size 1 (docs/benchmarks.md, item 24); the caller's own
-    setting is back afterwards, also when the kernel raises, and after the steps of every front end."""
+def _chunk_spy(kernel, name: str, seen: dict):
+    """``kernel``, recording numba's chunk size at each call under ``seen[name]``."""
+    import numba
+
+    def spy(*args):
+        seen.setdefault(name, []).append(numba.get_parallel_chunksize())
+        return kernel(*args)
+
+    return spy
+
+
+def test_parallel_kernels_get_one_chunk_at_a_time_and_the_callers_setting_survives(parallel_from_16, monkeypatch):
+    """Every parallel kernel of the step runs with numba's chunk size 1 on TBB (docs/benchmarks.md, item 24;
+    numba's default on OpenMP), called from each front end; the caller's own setting is back afterwards, also
+    when a kernel raises."""
     import gymnasium as gym
     import numba
 
     import nullspace_formation  # noqa: F401  (registers the env)
+    from nullspace_formation import observation, transition
+    from nullspace_formation.env import seeded_generators
+    from nullspace_formation.observation import agent_observe, observe
+    from nullspace_formation.sb3 import make_vec_env
+    from nullspace_formation.sb3_agents import make_agent_vec_env
 
-    seen = []
-
-    def kernel(x, nchunk):
-        seen.append((numba.get_parallel_chunksize(), x, nchunk))
-        if x < 0:
-            raise RuntimeError("boom")
-
-    prev = numba.set_parallel_chunksize(3)
+    seen: dict[str, list[int]] = {}
+    for mod, name in ((core, "_step_par"), (core, "_eval_par"), (core, "_advance_par"),
+                      (transition, "_transition_par"), (observation, "_observe_par"),
+                      (observation, "_agent_observe_par")):  # fmt: skip
+        monkeypatch.setattr(mod, name, _chunk_spy(getattr(mod, name), name, seen))
+    prev = numba.set_parallel_chunksize(3)  # (starts numba's threads: the layer is known from here on)
+    want = 1 if numba.threading_layer() == "tbb" else 0
     try:
-        core.run_parallel(kernel, 5, 16)
-        assert seen == [(1, 5, 16)] and numba.get_parallel_chunksize() == 3
-        with pytest.raises(RuntimeError, match="boom"):
-            core.run_parallel(kernel, -1, 16)
-        assert seen[-1][0] == 1 and numba.get_parallel_chunksize() == 3
         env = gym.make_vec("NullSpaceFormation-v0", num_envs=20, vectorization_mode="vector_entry_point")
         env.reset(seed=0)
         env.action_space.seed(0)
         for _ in range(3):
             env.step(env.action_space.sample())
         env.close()
+        venv = make_vec_env(20, seed=0)
+        venv.reset()
+        venv.step(np.zeros((20, venv.action_space.shape[0]), dtype=np.float32))
+        agents = make_agent_vec_env(20, seed=0)
+        agents.reset()
+        agents.step(np.zeros((agents.num_envs, 2), dtype=np.float32))
         batch, state = core.batch_from_scenarios(varied_scenarios(20))
         core.rollout(batch, state, 3)
+        ev = core.evaluate(state, batch)
+        nxt = core.advance(state, np.zeros((20, batch.n_robots, 2)), batch)
+        core.step(state, np.zeros((20, batch.n_robots, 2)), batch)
+        observe(nxt, ev, batch, 4)
+        t = env.unwrapped.task if hasattr(env, "unwrapped") else env.task
+        t.reset_envs(np.arange(20), seeded_generators(1, 20))
+        agent_observe(t.state, t.ev, t.batch, t.k_obs)
+        assert set(seen) == {"_step_par", "_eval_par", "_advance_par", "_transition_par", "_observe_par",
+                             "_agent_observe_par"}  # fmt: skip
+        assert all(v == [want] * len(v) for v in seen.values()), seen
+        assert numba.get_parallel_chunksize() == 3
+
+        def boom(*args):
+            assert numba.get_parallel_chunksize() == want
+            raise RuntimeError("boom")
+
+        with pytest.raises(RuntimeError, match="boom"):
+            core.run_parallel(boom, 1, 2)
         assert numba.get_parallel_chunksize() == 3
     finally:
         numba.set_parallel_chunksize(prev)

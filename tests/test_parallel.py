@@ -202,8 +202,9 @@ def test_agent_observation_content(n):
 
 @pytest.mark.parametrize("name,kw", [("paper_exp2", {}), ("random", {"n_robots": 4})], ids=["free-robots", "n4"])
 def test_agent_observe_parallel_and_rows_equal_the_serial_batch(name, kw, parallel_from_16, monkeypatch):
-    """``agent_observe`` on numba's threads (B >= the threshold) gives the serial pass's bits; with ``idx`` it
-    writes those environments' rows and no others; bad indices raise before anything is written."""
+    """``agent_observe`` on numba's threads (B >= the threshold) gives the serial pass's bits (races, chunk
+    bounds); with ``idx`` it writes those environments' rows and no others; bad indices raise before anything
+    is written. (That the numbers are the agents' observations: test_agent_observation_content.)"""
     from nullspace_formation.env import seeded_generators
     from nullspace_formation.observation import agent_observe
     from nullspace_formation.task import FormationTask
@@ -218,7 +219,7 @@ def test_agent_observe_parallel_and_rows_equal_the_serial_batch(name, kw, parall
     monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", 10**9)
     ser = agent_observe(t.state, t.ev, t.batch, t.k_obs)
     assert np.isfinite(ser).all() and np.array_equal(par, ser)
-    for rows, min_batch in (([3, 7, 19], 10**9), (list(range(0, 20, 1)), 16), (list(range(1, 18)), 16)):
+    for rows, min_batch in (([3, 7, 19], 10**9), ([19, 2], 10**9), (list(range(17)), 16), (list(range(1, 18)), 16)):
         monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", min_batch)
         out = np.full_like(ser, np.nan)
         agent_observe(t.state, t.ev, t.batch, t.k_obs, out=out, idx=np.array(rows))
@@ -226,8 +227,8 @@ def test_agent_observe_parallel_and_rows_equal_the_serial_batch(name, kw, parall
         others = np.setdiff1d(np.arange(b), rows)
         assert np.isnan(out[others]).all()
     out = np.full_like(ser, np.nan)
-    for bad in ([0, 20], [-1], [[1, 2]]):
-        with pytest.raises(ValueError, match="idx must be environment indices"):
+    for bad in ([0, 20], [-1], [[1, 2]], np.ones(b, dtype=bool), [1.0, 2.0]):  # a mask or floats are no indices
+        with pytest.raises(ValueError, match=r"idx must be 1-D integer indices in \[0, 20\)"):
             agent_observe(t.state, t.ev, t.batch, t.k_obs, out=out, idx=np.array(bad))
     assert np.isnan(out).all()
 

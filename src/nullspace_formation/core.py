@@ -17,7 +17,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-from numba import get_num_threads, njit, prange, set_parallel_chunksize
+from numba import (
+    get_num_threads,
+    get_parallel_chunksize,
+    njit,
+    prange,
+    set_parallel_chunksize,
+    threading_layer,
+)
 
 from . import config as C
 from .controller import control_1, formation_errors_1
@@ -602,19 +609,39 @@ def n_chunks(bsz: int) -> int:
     return max(1, min(bsz, 8 * get_num_threads()))
 
 
+#: The chunk size :func:`run_parallel` sets: 1 on TBB, numba's default (0) on the other layers (looked up at
+#: the first call, when numba has started its threads).
+_CHUNK: list[int] = []
+
+
 def run_parallel(kernel: Callable, *args) -> None:
-    """Call the parallel ``kernel`` with its ``prange`` chunks handed to the threads one at a time.
+    """Call the parallel ``kernel``; on TBB with its ``prange`` chunks handed to the threads one at a time.
 
     By default numba gives each thread one contiguous block of ``nchunk / threads`` chunks, so on TBB a
     worker that wakes late leaves its whole block to the calling thread, which then does the step alone; one
-    chunk at a time, the late worker takes a share of what remains (docs/benchmarks.md, item 24). (numba's
-    ``set_parallel_chunksize`` is set here and not inside the kernels: called there, it makes them
+    chunk at a time, the late worker takes a share of what remains (docs/benchmarks.md, item 24). On OpenMP,
+    the fallback, numba's chunk sizes were slower (docs/benchmarks.md, "Why TBB"), so it keeps its default.
+    (numba's ``set_parallel_chunksize`` is set here and not inside the kernels: called there, it makes them
     uncacheable.)"""
-    prev = set_parallel_chunksize(1)
+    if not _CHUNK:
+        set_parallel_chunksize(get_parallel_chunksize())  # starts numba's threads, so the layer is known
+        _CHUNK.append(1 if threading_layer() == "tbb" else 0)
+    prev = set_parallel_chunksize(_CHUNK[0])
     try:
         kernel(*args)
     finally:
         set_parallel_chunksize(prev)
+
+
+def check_indices(idx, size: int, what: str = "idx", error: type[Exception] = ValueError) -> np.ndarray:
+    """``idx`` as a 1-D int64 array of indices in ``[0, size)``; ``error`` naming the problem otherwise (a
+    boolean mask or floats are not indices). Empty input gives an empty array."""
+    a = np.asarray(idx)
+    if a.size == 0:
+        return np.empty(0, dtype=np.int64)
+    if a.dtype.kind not in "iu" or a.ndim != 1 or a.min() < 0 or a.max() >= size:
+        raise error(f"{what} must be 1-D integer indices in [0, {size}), got {a.dtype} {a.shape}: {a}")
+    return np.ascontiguousarray(a, dtype=np.int64)
 
 
 def _batch_args(batch: Batch) -> tuple:

@@ -202,26 +202,35 @@ def agent_obs_size(n: int, k: int) -> int:
     return (2 * n - 3) + 5 + n + 9 + 5 * k + 4 * (n - 1)
 
 
-@njit(cache=True)
-def _agent_observe_rows(idx, lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref,
-                        obs_pos, obs_vel, out):  # fmt: skip
+@njit(cache=True, inline="always")
+def agent_observe_scratch_sizes(r_all, n_obs, n):
+    """Float and int scratch of one :func:`_agent_observe_rows` call."""
+    ns = max(n_obs + r_all - n, n)
+    return 5 * ns + 4 * n + 2 * r_all, ns
+
+
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _agent_observe_rows(lo, hi, idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref,
+                        obs_pos, obs_vel, out, wsf, wsi):  # fmt: skip
     """Per-agent observations ``out[b]`` (N, agent_obs_size) of environments ``b = idx[lo:hi]``: shared
     errors, the agent's one-hot index, its own 9 values (position relative to the centroid), its K nearest
-    obstacles and its N-1 teammates, nearest first, relative to the agent."""
+    obstacles and its N-1 teammates, nearest first, relative to the agent. ``wsf``, ``wsi``: scratch of
+    :func:`agent_observe_scratch_sizes`."""
     r_all = pos.shape[1]
     m = 2 * n - 3
-    ns = max(obs_kind.shape[1] + r_all - n, n)
-    dist = np.empty(ns)
-    order = np.empty(ns, dtype=np.int64)
-    sx = np.empty(ns)
-    sy = np.empty(ns)
-    svx = np.empty(ns)
-    svy = np.empty(ns)
-    tx = np.empty(n)
-    ty = np.empty(n)
-    tvx = np.empty(n)
-    tvy = np.empty(n)
-    cs = np.empty((r_all, 2))
+    ns = wsi.shape[0]
+    order = wsi
+    dist = wsf[0:ns]
+    sx = wsf[ns : 2 * ns]
+    sy = wsf[2 * ns : 3 * ns]
+    svx = wsf[3 * ns : 4 * ns]
+    svy = wsf[4 * ns : 5 * ns]
+    o0 = 5 * ns
+    tx = wsf[o0 : o0 + n]
+    ty = wsf[o0 + n : o0 + 2 * n]
+    tvx = wsf[o0 + 2 * n : o0 + 3 * n]
+    tvy = wsf[o0 + 3 * n : o0 + 4 * n]
+    cs = wsf[o0 + 4 * n : o0 + 4 * n + 2 * r_all].reshape((r_all, 2))
     for q in range(lo, hi):
         b = idx[q]
         for i in range(r_all):
@@ -230,8 +239,8 @@ def _agent_observe_rows(idx, lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_
             cs[i, 1] = s
         cx, cy = centroid_1(pos[b], n)
         a = cfg[b, C.A]
-        # the sources (obstacles, free robots) are the same for every agent; _write_nearest only reorders
-        # `order`, so they are gathered once per environment
+        # the sources (obstacles, free robots) are the same for every agent, and _write_nearest only writes
+        # dist and order: gathered once per environment
         cnt = _gather_sources(n, pos[b], cs, vel[b], a, obs_kind[b], obs_pos[b], obs_vel[b], sx, sy, svx, svy)
         for i in range(n):
             o = out[b, i]
@@ -256,32 +265,41 @@ def _agent_observe_rows(idx, lo, hi, n, kslots, pos, psi, vel, cfg, obs_kind, u_
             _write_nearest(o, base + 9 + 5 * kslots, 4, n - 1, n - 1, tx, ty, tvx, tvy, px, py, dist, order, False)
 
 
+@njit(cache=True)
+def _agent_observe_ser(idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos,
+                       obs_vel, out):  # fmt: skip
+    nf, ni = agent_observe_scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+    _agent_observe_rows(0, idx.shape[0], idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi,
+                        ref, obs_pos, obs_vel, out, np.empty(nf), np.empty(ni, dtype=np.int64))  # fmt: skip
+
+
 @njit(cache=True, parallel=True)
 def _agent_observe_par(idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos,
                        obs_vel, out, nchunk):  # fmt: skip
+    nf, ni = agent_observe_scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
     rows = idx.shape[0]
     for c in prange(nchunk):
-        _agent_observe_rows(idx, c * rows // nchunk, (c + 1) * rows // nchunk, n, kslots, pos, psi, vel, cfg,
-                            obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, out)  # fmt: skip
+        _agent_observe_rows(c * rows // nchunk, (c + 1) * rows // nchunk, idx, n, kslots, pos, psi, vel, cfg,
+                            obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, out, private_floats(nf),
+                            private_ints(ni))  # fmt: skip
 
 
 def agent_observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
                   idx: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """Per-agent observations (B, N, agent_obs_size(N, kslots)) float32, from what the controller senses.
 
-    ``idx``: only these environments' rows of ``out`` are written (the others keep what they hold); all by
-    default. Batches of ``core.PARALLEL_MIN_BATCH`` rows and more run on numba's threads."""
+    ``idx``: only these environments' rows of ``out`` are written (the others keep what they hold; ValueError
+    for anything but integer indices in [0, B), before anything is written); all by default. From
+    ``core.PARALLEL_MIN_BATCH`` rows on, on numba's threads."""
     if out is None:
         out = np.empty((batch.size, batch.n, agent_obs_size(batch.n, kslots)), dtype=np.float32)
-    rows = np.arange(batch.size) if idx is None else np.ascontiguousarray(idx, dtype=np.int64)
-    if rows.ndim != 1 or (rows.size and (rows.min() < 0 or rows.max() >= batch.size)):
-        raise ValueError(f"idx must be environment indices in [0, {batch.size}), got {idx}")
+    rows = np.arange(batch.size) if idx is None else core.check_indices(idx, batch.size)
     args = (rows, batch.n, kslots, ev.s_pos, ev.s_psi, state.vel, batch.cfg, batch.obs_kind, ev.u_base,
             ev.s_qf_err, ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
     if rows.size >= core.PARALLEL_MIN_BATCH:
         run_parallel(_agent_observe_par, *args, n_chunks(rows.size))
     else:
-        _agent_observe_rows(rows, 0, rows.size, *args[1:])
+        _agent_observe_ser(*args)
     return out
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .core import check_indices
 from .family import N_UNIFORMS
 
 #: numpy's PCG_DEFAULT_MULTIPLIER_128, as (high, low) words.
@@ -101,9 +102,7 @@ class Streams:
     def episode_draws(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(u, seeds)`` of streams ``idx``, as :func:`~nullspace_formation.task.episode_draws` on their
         generators: ``u`` (len(idx), N_UNIFORMS) uniforms in [0, 1), ``seeds`` (len(idx),) int64."""
-        idx = np.ascontiguousarray(idx, dtype=np.int64)
-        if idx.ndim != 1 or (idx.size and (idx.min() < 0 or idx.max() >= self.state.shape[0])):
-            raise IndexError(f"stream indices must be in [0, {self.state.shape[0]}), got {idx}")
+        idx = check_indices(idx, self.state.shape[0], "stream indices", IndexError)
         u = np.empty((idx.shape[0], N_UNIFORMS))
         seeds = np.empty(idx.shape[0], dtype=np.int64)
         _draw_episodes(self.state, idx, u, seeds)

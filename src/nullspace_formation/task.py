@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import config as C
-from .core import Evaluation, batch_from_scenarios
+from .core import Evaluation, batch_from_scenarios, check_indices
 from .family import N_UNIFORMS, Family, load_any
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size
 from .scenario import Scenario
@@ -150,11 +150,9 @@ class FormationTask:
         """Start new episodes in environments ``idx``, each drawn from its generator: ``rngs`` is a list of
         generators, one per entry of ``idx``, or the :class:`~.streams.Streams` of all B environments (the
         draws of environment ``idx[q]`` come from stream ``idx[q]``)."""
-        idx = np.asarray(idx, dtype=np.int64)
+        idx = check_indices(idx, self.num_envs)
         if idx.size == 0:
             return
-        if idx.ndim != 1 or idx.min() < 0 or idx.max() >= self.num_envs:
-            raise ValueError(f"idx must be environment indices in [0, {self.num_envs}), got {idx}")
         if isinstance(rngs, Streams):
             if len(rngs) != self.num_envs:
                 raise ValueError(f"Streams of {len(rngs)} environments for a task of {self.num_envs}")
