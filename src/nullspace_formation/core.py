@@ -263,13 +263,12 @@ def private_trig(m, r_all):
 @njit(cache=True, inline="always")
 def _closest(dx, dy, best2, far):
     """Fold the pair ``(dx, dy)`` into a running minimum distance: ``best2`` the smallest squared distance;
-    ``far`` the smallest ``hypot`` of the pairs whose square overflows."""
+    ``far`` the smallest ``hypot`` of the pairs whose square overflows. (The minimum as a select, which the
+    compiler makes branch-free: which pair is nearest is a coin toss the branch predictor loses.)"""
     d2 = dx * dx + dy * dy
-    if d2 < best2:
-        return d2, far
     if d2 == math.inf:
         far = min(far, math.hypot(dx, dy))
-    return best2, far
+    return (d2 if d2 < best2 else best2), far
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
