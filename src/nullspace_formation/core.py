@@ -263,8 +263,9 @@ def private_trig(m, r_all):
 @njit(cache=True, inline="always")
 def _closest(dx, dy, best2, far):
     """Fold the pair ``(dx, dy)`` into a running minimum distance: ``best2`` the smallest squared distance;
-    ``far`` the smallest ``hypot`` of the pairs whose square overflows. (The minimum as a select, which the
-    compiler makes branch-free: which pair is nearest is a coin toss the branch predictor loses.)"""
+    ``far`` the smallest ``hypot`` of the pairs whose square overflows. (The minimum as a select, not an early
+    return: which pair is nearest changes from environment to environment; 2.5 % of the serial step,
+    docs/benchmarks.md item 25.)"""
     d2 = dx * dx + dy * dy
     if d2 == math.inf:
         far = min(far, math.hypot(dx, dy))
