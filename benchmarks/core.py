@@ -39,7 +39,7 @@ import numpy as np
 from machine import cpu_model, load_average  # noqa: E402
 
 import nullspace_formation as nsf
-from nullspace_formation import core
+from nullspace_formation import batching, core
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN = "<!-- benchmarks/core.py: begin (generated; edit the prose outside these markers) -->"
@@ -103,10 +103,10 @@ def peak_rss_mib() -> float:
 def spread_batch(scenario_path: str, bsz: int) -> tuple[core.Batch, core.State]:
     """B copies of the scenario, environment b started at step ``b H / B`` of the baseline's own run."""
     sc = nsf.load(scenario_path)
-    one, st1 = core.batch_from_scenarios([sc])
+    one, st1 = batching.batch_from_scenarios([sc])
     lg = core.rollout(one, st1)
     horizon = lg.inputs.shape[0]
-    batch, st = core.batch_from_scenarios([sc] * bsz)
+    batch, st = batching.batch_from_scenarios([sc] * bsz)
     ks = (np.arange(bsz) * horizon) // bsz
     st.k[:] = ks
     st.pos[:] = lg.pos[ks, 0]

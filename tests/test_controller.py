@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from nullspace_formation import core
+from nullspace_formation import batching, core
 from nullspace_formation.scenario import Controller, Formation, FreeRobot, Obstacle, Scenario, default_shape
 
 TOL = 1e-9
@@ -163,7 +163,7 @@ def near_obstacle_case(rng, n, moving=True, n_free=0):
 
 
 def evaluate_at(s: Scenario, pos, t, vel=None):
-    batch, state = core.batch_from_scenarios([s])
+    batch, state = batching.batch_from_scenarios([s])
     k = int(round(t / s.dt))
     state.k[:] = k
     state.pos[0, : len(pos)] = pos

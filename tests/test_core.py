@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from nullspace_formation import batching, core
 from nullspace_formation import config as C
-from nullspace_formation import core
 from nullspace_formation.scenario import (
     Controller,
     Formation,
@@ -102,7 +102,7 @@ def test_eq29_shape_errors_follow_the_ode(n, k_f):
     gaps = []
     for dt in (0.005, 0.0025):
         s = scenario(pos, hd, dt=dt, horizon=4.0, controller=Controller(k_f=k_f))
-        batch, state = core.batch_from_scenarios([s])
+        batch, state = batching.batch_from_scenarios([s])
         lg = core.rollout(batch, state)
         t, e = lg.t[:, 0], lg.qf_err[:, 0]
         assert abs(t[-1] - 4.0) < 1e-9
@@ -125,7 +125,7 @@ def test_eq33_centroid_errors_follow_the_ode():
     gaps = []
     for dt in (0.005, 0.0025):
         s = scenario(PAPER_POS, PAPER_HD, dt=dt, horizon=4.0)
-        batch, state = core.batch_from_scenarios([s])
+        batch, state = batching.batch_from_scenarios([s])
         lg = core.rollout(batch, state)
         t, e = lg.t[:, 0], lg.qp_err[:, 0, :2]
         gap = np.abs(e - tanh_ode(e[0][None], 0.5, t[:, None])).max()
@@ -156,7 +156,7 @@ def test_eq33_theta_error_follows_the_projected_ode(n):
     gaps = []
     for dt in (0.005, 0.0025):
         s = scenario(pos, None, dt=dt, horizon=4.0, theta_deg=0.0)
-        batch, state = core.batch_from_scenarios([s])
+        batch, state = batching.batch_from_scenarios([s])
         lg = core.rollout(batch, state)
         t, e = lg.t[:, 0], lg.qp_err[:, 0, 2]
         assert abs(e[0]) > 0.5 and np.abs(lg.qf_err[0, 0]).max() < 1e-12
@@ -176,7 +176,7 @@ def test_constant_inputs_land_on_the_arc_through_advance(bsz):
     """core.advance (perfect tracking) holds (u, w) exactly: 300 steps on the closed-form arc to 1e-12 m,
     for w = 0, tiny w and real turns, serial (B = 1) and parallel (B = 64) paths."""
     s = scenario(PAPER_POS, PAPER_HD)
-    batch, state = core.batch_from_scenarios([s] * bsz)
+    batch, state = batching.batch_from_scenarios([s] * bsz)
     rng = np.random.default_rng(1)
     omegas = np.array([0.0, 1e-8, 1e-6, 1e-3, 0.4, -1.3, 2.5])
     u = np.empty((bsz, 3, 2))
@@ -236,7 +236,7 @@ def degenerate_states(draw):
         else Sensing()  # fmt: skip
     s = scenario([(0.0, 0.0)] * n, dt=0.1, obstacles=obstacles, free=[FreeRobot(position=(0.0, 0.0), speed=0.5)],
                  robot=robot, controller=ctrl, trajectory=traj, sensing=sensing)  # fmt: skip
-    batch, state = core.batch_from_scenarios([s])
+    batch, state = batching.batch_from_scenarios([s])
     state.pos[0] = p
     state.psi[0] = [draw(st.floats(-math.pi, math.pi)) for _ in range(n + 1)]
     state.restart_history()
@@ -265,7 +265,7 @@ def test_near_coincident_formation_regression(d):
     p = np.zeros((5, 2))
     p[1, 1] = d
     s = scenario(tuple(map(tuple, p)), obstacles=[Obstacle(position=(0.2, 0.1))])
-    batch, state = core.batch_from_scenarios([s])
+    batch, state = batching.batch_from_scenarios([s])
     for _ in range(5):
         ev = core.evaluate(state, batch)
         assert np.all(np.isfinite(ev.u_base))
@@ -314,13 +314,13 @@ def test_batch_equals_each_environment_alone_bit_for_bit(parallel_from_16):
     every logged array bit for bit over 200 steps, with obstacles and free robots."""
     assert 72 >= core.PARALLEL_MIN_BATCH
     scen = varied_scenarios(72)
-    batch, state = core.batch_from_scenarios(scen)
+    batch, state = batching.batch_from_scenarios(scen)
     steps = 200
     lg = core.rollout(batch, state.copy(), steps)
     assert (lg.phi[:, :, :3].sum(-1) > 0).any(axis=0).sum() > 20  # many formations meet an obstacle
     assert (lg.phi[:, :, 3:] > 0).any()  # and free robots avoid
     for b in range(72):
-        one_batch, one_state = core.batch_from_scenarios([scen[b]], n_obstacles=batch.n_obstacles,
+        one_batch, one_state = batching.batch_from_scenarios([scen[b]], n_obstacles=batch.n_obstacles,
                                                          n_waypoints=batch.wps.shape[1])  # fmt: skip
         one = core.rollout(one_batch, one_state, steps)
         for f in fields(lg):
@@ -374,7 +374,7 @@ def test_parallel_kernels_get_one_chunk_at_a_time_and_the_callers_setting_surviv
         agents = make_agent_vec_env(20, seed=0)
         agents.reset()
         agents.step(np.zeros((agents.num_envs, 2), dtype=np.float32))
-        batch, state = core.batch_from_scenarios(varied_scenarios(20))
+        batch, state = batching.batch_from_scenarios(varied_scenarios(20))
         core.rollout(batch, state, 3)
         ev = core.evaluate(state, batch)
         nxt = core.advance(state, np.zeros((20, batch.n_robots, 2)), batch)
@@ -402,7 +402,7 @@ def test_parallel_kernels_get_one_chunk_at_a_time_and_the_callers_setting_surviv
 def test_sub_batches_and_take_are_bit_identical():
     """A 64-batch, its 100-batch superset (a different chunking) and a taken sub-batch step identically."""
     scen = varied_scenarios(100, seed=3)
-    big_b, big_s = core.batch_from_scenarios(scen)
+    big_b, big_s = batching.batch_from_scenarios(scen)
     idx = np.arange(10, 74)
     sub_b, sub_s = big_b.take(idx), big_s.take(idx)
     assert sub_b.size == 64
@@ -435,7 +435,7 @@ def test_dynamic_model_step_response_is_first_order():
     th1, th2, _, th4, _, th6 = DECOUPLED
     for substeps in (1, 10):
         s = scenario(PAPER_POS, PAPER_HD, robot=Robot(dynamics=True, theta=DECOUPLED, substeps=substeps))
-        batch, state = core.batch_from_scenarios([s])
+        batch, state = batching.batch_from_scenarios([s])
         cmd = np.tile([0.5, 0.8], (1, 3, 1))
         for k in range(1, 31):
             state = core.advance(state, cmd, batch)
@@ -471,7 +471,7 @@ def test_dynamic_model_positions_converge_with_substeps():
     errs = []
     for substeps in (10, 40):
         s = scenario(PAPER_POS, PAPER_HD, robot=Robot(dynamics=True, theta=DECOUPLED, substeps=substeps))
-        batch, state = core.batch_from_scenarios([s])
+        batch, state = batching.batch_from_scenarios([s])
         for _ in range(30):
             state = core.advance(state, np.tile([ur, wr], (1, 3, 1)), batch)
         errs.append(np.hypot(*(state.pos[0, 0] - want)))
@@ -487,8 +487,8 @@ def test_limits_are_never_exceeded(cmds):
     s = scenario(PAPER_POS, PAPER_HD, free=[FreeRobot(position=(3.0, 3.0), speed=0.5)],
                  robot=Robot(limits=True, u_max=0.75, w_max=1.75))  # fmt: skip
     s_free = replace(s, robot=Robot(limits=False))
-    batch, state = core.batch_from_scenarios([s])
-    batch_nl, _ = core.batch_from_scenarios([s_free])
+    batch, state = batching.batch_from_scenarios([s])
+    batch_nl, _ = batching.batch_from_scenarios([s_free])
     u = np.array(cmds, dtype=float)[None]
     clipped = np.stack([np.clip(u[..., 0], -0.75, 0.75), np.clip(u[..., 1], -1.75, 1.75)], -1)
     st1 = state
@@ -508,7 +508,7 @@ def test_limits_with_dynamic_model():
     them either."""
     unit = (0.2604, 0.2509, 0.0, 1.0, 0.0, 1.0)
     s = scenario(PAPER_POS, PAPER_HD, robot=Robot(limits=True, dynamics=True, theta=unit))
-    batch, state = core.batch_from_scenarios([s])
+    batch, state = batching.batch_from_scenarios([s])
     cmd = np.array([[[5.0, -9.0], [-3.0, 4.0], [0.2, 0.1]]])
     peak = np.zeros(2)
     for _ in range(60):
@@ -517,7 +517,7 @@ def test_limits_with_dynamic_model():
     assert peak[0] <= 0.75 and peak[1] <= 1.75
     assert peak[0] == pytest.approx(0.75, abs=1e-6) and peak[1] == pytest.approx(1.75, abs=1e-6)
     s2 = scenario(PAPER_POS, PAPER_HD, robot=Robot(limits=True, dynamics=True))
-    batch2, state2 = core.batch_from_scenarios([s2])
+    batch2, state2 = batching.batch_from_scenarios([s2])
     cmd2 = np.array([[[5.0, 0.0], [5.0, 0.0], [5.0, 0.0]]])
     peak2 = 0.0
     for _ in range(60):
@@ -532,7 +532,7 @@ def test_limits_with_dynamic_model():
 # --------------------------------------------------------------------------------------------------------
 def test_evaluate_is_pure_and_rollout_log_is_consistent():
     s = load("paper_exp2")
-    batch, state = core.batch_from_scenarios([s, s])
+    batch, state = batching.batch_from_scenarios([s, s])
     before = state.copy()
     cfg = batch.cfg.copy()
     core.evaluate(state, batch)
@@ -558,7 +558,7 @@ def test_evaluate_is_pure_and_rollout_log_is_consistent():
 
 def test_clearance_matches_pairwise_distances():
     s = load("paper_exp1")
-    batch, state = core.batch_from_scenarios([s])
+    batch, state = batching.batch_from_scenarios([s])
     state.k[:] = 10
     ev = core.evaluate(state, batch)
     p = state.pos[0]
@@ -583,7 +583,7 @@ def test_reference_velocity_is_the_time_derivative(traj):
     """ev.ref[3:5] (the feed-forward dq_pd of eq. 24) equals the central difference of ev.ref[0:2] in time."""
     dt = 0.001
     s = scenario(PAPER_POS, PAPER_HD, dt=dt, trajectory=traj)
-    batch, state = core.batch_from_scenarios([s])
+    batch, state = batching.batch_from_scenarios([s])
     speeds = []
     for k in (1500, 4100, 7300, 9900, 13700):  # t = 1.5 .. 13.7 s, clear of the waypoint corners
         refs = []
@@ -601,7 +601,7 @@ def test_reference_velocity_is_the_time_derivative(traj):
 
 def test_patrol_obstacle_turns_around():
     s = load("paper_exp1")
-    batch, state = core.batch_from_scenarios([s])
+    batch, state = batching.batch_from_scenarios([s])
     for k, y, vy in ((0, 2.0, -0.4), (50, 0.0, -0.4), (100, -2.0, -0.4), (150, 0.0, 0.4), (230, 0.8, -0.4)):
         state.k[:] = k
         ev = core.evaluate(state, batch)
@@ -612,19 +612,19 @@ def test_patrol_obstacle_turns_around():
 def test_batch_from_scenarios_layout_and_errors():
     s1 = load("paper_exp1")
     s2 = load("paper_exp2")
-    batch, state = core.batch_from_scenarios([s1])
+    batch, state = batching.batch_from_scenarios([s1])
     assert batch.cfg[0, C.A] == 0.2 and batch.cfg[0, C.DT] == 0.1 and batch.cfg[0, C.K_PHI] == 4.0
     assert batch.cfg[0, C.USE_DPHIDT] == 1.0 and batch.cfg[0, C.LAM_J] == 1e-6
     np.testing.assert_allclose(batch.qfd[0], [1.2, 1.2, math.pi / 3], atol=1e-15)
     np.testing.assert_allclose(state.psi[0], np.radians(PAPER_HD), atol=1e-15)
     assert batch.horizon[0] == 500
     with pytest.raises(ValueError, match="free robots"):
-        core.batch_from_scenarios([s1, s2])
+        batching.batch_from_scenarios([s1, s2])
     with pytest.raises(ValueError):
-        core.batch_from_scenarios([])
+        batching.batch_from_scenarios([])
     with pytest.raises(ValueError, match="slots"):
-        core.batch_from_scenarios([s1], n_obstacles=2)
-    padded, _ = core.batch_from_scenarios([s1], n_obstacles=5)
+        batching.batch_from_scenarios([s1], n_obstacles=2)
+    padded, _ = batching.batch_from_scenarios([s1], n_obstacles=5)
     np.testing.assert_array_equal(padded.obs_kind[0], [1, 1, 3, 0, 0])
     with pytest.raises(ValueError, match="shape"):
         core.advance(state, np.zeros((1, 2, 2)), batch)
@@ -632,8 +632,8 @@ def test_batch_from_scenarios_layout_and_errors():
 
 def test_batch_assign_roundtrip():
     scen = varied_scenarios(6, seed=5)
-    batch, state = core.batch_from_scenarios(scen)
-    other_b, other_s = core.batch_from_scenarios(scen[::-1], n_obstacles=batch.n_obstacles,
+    batch, state = batching.batch_from_scenarios(scen)
+    other_b, other_s = batching.batch_from_scenarios(scen[::-1], n_obstacles=batch.n_obstacles,
                                                  n_waypoints=batch.wps.shape[1])  # fmt: skip
     batch.assign([0], other_b.take([0]))
     state.assign([0], other_s.take([0]))
@@ -678,7 +678,7 @@ def test_parallel_kernels_run_on_tbb_when_the_wheel_is_installed():
         "import nullspace_formation, numpy as np, numba\n"
         "from nullspace_formation.scenario import load\n"
         "from nullspace_formation import core\n"
-        "b, s = core.batch_from_scenarios([load('paper_exp1')] * core.PARALLEL_MIN_BATCH)\n"
+        "b, s = batching.batch_from_scenarios([load('paper_exp1')] * core.PARALLEL_MIN_BATCH)\n"
         "core.evaluate(s, b)\n"
         "print(numba.threading_layer())\n"
     )

@@ -13,7 +13,7 @@ import pytest
 from envtools import ENV_ID, crowded_family, head_on_scenario, obs_layout, same
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
-from nullspace_formation import core
+from nullspace_formation import batching, core
 from nullspace_formation.env import NullSpaceFormationEnv
 from nullspace_formation.family import load_any
 from nullspace_formation.observation import REWARD_TERMS, obs_size
@@ -74,7 +74,7 @@ def test_sb3_check_env_without_warnings():
 @pytest.mark.parametrize("name", ["paper_exp1", "paper_exp2"])
 def test_zero_residual_is_the_analytical_controller(name):
     scen = load(name)
-    batch, state = core.batch_from_scenarios([scen])
+    batch, state = batching.batch_from_scenarios([scen])
     log = core.rollout(batch, state)
     n, steps = scen.n, scen.horizon_steps
 

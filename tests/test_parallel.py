@@ -12,7 +12,7 @@ pettingzoo = pytest.importorskip("pettingzoo")
 from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
 
 import nullspace_formation  # noqa: E402
-from nullspace_formation import core  # noqa: E402
+from nullspace_formation import batching, core  # noqa: E402
 from nullspace_formation.observation import REWARD_TERMS, agent_obs_size  # noqa: E402
 from nullspace_formation.parallel import NullSpaceFormationParallelEnv  # noqa: E402
 from nullspace_formation.scenario import load  # noqa: E402
@@ -89,7 +89,7 @@ def test_rgb_array_frames():
 @pytest.mark.parametrize("name", ["paper_exp1", "paper_exp2"])
 def test_joint_zero_residuals_are_the_analytical_baseline(name):
     scen = load(name)
-    lg = core.rollout(*core.batch_from_scenarios([scen]))
+    lg = core.rollout(*batching.batch_from_scenarios([scen]))
     env = nullspace_formation.parallel_env(scenario=name)
     obs, infos = env.reset(seed=3)
     n = scen.n

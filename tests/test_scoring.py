@@ -9,8 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from nullspace_formation import core
+from nullspace_formation import batching, core
 from nullspace_formation.cli import main
+from nullspace_formation.policy import make_policy
 from nullspace_formation.scenario import load
 from nullspace_formation.scoring import (
     METRICS,
@@ -18,7 +19,6 @@ from nullspace_formation.scoring import (
     VALIDATION_SEED_START,
     SuiteEntry,
     load_suite,
-    make_policy,
     paired_bootstrap_ci,
     parse_seeds,
     primary_cost,
@@ -166,7 +166,7 @@ def test_run_episodes_metrics_match_a_core_rollout():
     """The scorer's per-episode metrics of the baseline on paper_exp1 recomputed from core.rollout's log."""
     (row,) = run_episodes(SuiteEntry("paper_exp1"), [SCORING_SEED_START], make_policy("baseline"))
     s = load("paper_exp1")
-    batch, state = core.batch_from_scenarios([s])
+    batch, state = batching.batch_from_scenarios([s])
     lg = core.rollout(batch, state)
     qf, qp = lg.qf_err[1:, 0], lg.qp_err[1:, 0]  # the scorer accumulates after each step
     assert row["rms_shape_m"] == pytest.approx(math.sqrt((qf[:, :2] ** 2).mean()), rel=1e-12)

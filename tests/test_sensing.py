@@ -16,8 +16,8 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
+from nullspace_formation import batching, core
 from nullspace_formation import config as C
-from nullspace_formation import core
 from nullspace_formation.env import seeded_generators
 from nullspace_formation.family import load_any
 from nullspace_formation.kinematics import DEFAULT_THETA
@@ -37,7 +37,7 @@ def exp1(**kw):
 
 def logged(scen, steps=120, inputs=None):
     """Step one scenario ``steps`` times under the baseline (or ``inputs(k, ev)``); every State and Evaluation."""
-    batch, state = core.batch_from_scenarios([scen])
+    batch, state = batching.batch_from_scenarios([scen])
     states, evs = [], []
     for k in range(steps + 1):
         ev = core.evaluate(state, batch)
@@ -90,14 +90,14 @@ def test_gauss_is_a_pure_function_of_seed_step_channel():
 # --------------------------------------------------------------------------------------------------------
 def test_same_sensing_seed_same_rollout_bit_for_bit():
     s = exp1(sensing=NOISY)
-    batch, state = core.batch_from_scenarios([s])
+    batch, state = batching.batch_from_scenarios([s])
     a = core.rollout(batch, state.copy(), 200)
-    b = core.rollout(*core.batch_from_scenarios([s]), 200)
+    b = core.rollout(*batching.batch_from_scenarios([s]), 200)
     assert same_log(a, b)
-    c = core.rollout(*core.batch_from_scenarios([exp1(sensing=dc.replace(NOISY, seed=8))]), 200)
+    c = core.rollout(*batching.batch_from_scenarios([exp1(sensing=dc.replace(NOISY, seed=8))]), 200)
     assert np.array_equal(a.pos[0], c.pos[0])  # the same start ...
     assert np.abs(a.pos[-1] - c.pos[-1]).max() > 1e-3  # ... other noise, another trajectory
-    clean = core.rollout(*core.batch_from_scenarios([exp1()]), 200)
+    clean = core.rollout(*batching.batch_from_scenarios([exp1()]), 200)
     assert np.abs(a.pos[-1] - clean.pos[-1]).max() > 1e-3
 
 
@@ -130,8 +130,8 @@ def test_sensing_table_of_zeros_is_bit_for_bit_no_sensing(tmp_path):
                         "delay_steps = 0\nseed = 12345\n")  # fmt: skip
     off = load(p)
     assert off.sensing == Sensing(seed=12345) and not off.sensing.on
-    a = core.rollout(*core.batch_from_scenarios([off]))
-    b = core.rollout(*core.batch_from_scenarios([load("paper_exp1")]))
+    a = core.rollout(*batching.batch_from_scenarios([off]))
+    b = core.rollout(*batching.batch_from_scenarios([load("paper_exp1")]))
     assert same_log(a, b)
     assert np.abs(a.pos[-1] - a.pos[0]).max() > 5.0  # a whole 50 s run
 
@@ -227,7 +227,7 @@ def test_true_and_sensed_errors_differ_under_noise():
     same state gives) and s_qf_err / s_qp_err the sensed ones, which differ."""
     scen = exp1(sensing=NOISY)
     batch, states, evs = logged(scen, steps=60)
-    clean_batch, _ = core.batch_from_scenarios([dc.replace(scen, sensing=Sensing())])
+    clean_batch, _ = batching.batch_from_scenarios([dc.replace(scen, sensing=Sensing())])
     assert batch.cfg[0, C.SENSING_ON] == 1.0 and clean_batch.cfg[0, C.SENSING_ON] == 0.0
     gaps = []
     for k in (0, 10, 30, 60):
@@ -282,8 +282,8 @@ def test_limits_clip_the_commands_before_the_dynamic_model():
     base = exp1(free_robots=load("paper_exp2").free_robots[:1])
     on = dc.replace(base, robot=Robot(limits=True, dynamics=True, substeps=4, theta=unit))
     off = dc.replace(base, robot=Robot(limits=False, dynamics=True, substeps=4, theta=unit))
-    b_on, s_on = core.batch_from_scenarios([on])
-    b_off, s_off = core.batch_from_scenarios([off])
+    b_on, s_on = batching.batch_from_scenarios([on])
+    b_off, s_off = batching.batch_from_scenarios([off])
     s_raw = s_off.copy()
     rng = np.random.default_rng(2)
     beyond = 0

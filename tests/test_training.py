@@ -20,10 +20,10 @@ from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
 from nullspace_formation.cli import main as nsf  # noqa: E402
 from nullspace_formation.env import seeded_generators  # noqa: E402
 from nullspace_formation.observation import obs_size  # noqa: E402
-from nullspace_formation.policy import load_sb3_policy  # noqa: E402
+from nullspace_formation.policy import load_sb3_policy, make_policy  # noqa: E402
 from nullspace_formation.sb3 import make_vec_env  # noqa: E402
 from nullspace_formation.scenario import ScenarioError  # noqa: E402
-from nullspace_formation.scoring import VALIDATION_SEED_START, SuiteEntry, make_policy, run_episodes  # noqa: E402
+from nullspace_formation.scoring import VALIDATION_SEED_START, SuiteEntry, run_episodes  # noqa: E402
 from nullspace_formation.task import FormationTask  # noqa: E402
 from nullspace_formation.training import TrainConfig, init_residual_head, train  # noqa: E402
 

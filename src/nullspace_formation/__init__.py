@@ -116,7 +116,8 @@ _preload_tbb()
 # parallel region starts a runtime; an explicit OMP_WAIT_POLICY wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from .core import Batch, Evaluation, Log, State, advance, batch_from_scenarios, evaluate, rollout  # noqa: E402
+from .batching import batch_from_scenarios  # noqa: E402
+from .core import Batch, Evaluation, Log, State, advance, evaluate, rollout  # noqa: E402
 from .scenario import Scenario, ScenarioError, load  # noqa: E402
 
 try:  # the gymnasium front end is a core dependency; registering must never break a physics-only import

@@ -30,7 +30,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from .core import Batch, State, batch_from_scenarios
+from .batching import batch_from_scenarios
+from .core import Batch, State
 from .geometry import formation_slots_1, wrap_angle
 from .scenario import (
     OPTION_SECTIONS,

@@ -5,12 +5,51 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .task import FormationTask
+
+#: ``act(obs, task)``: the actions (B, 2N) of the task's B environments.
+Policy = Callable[[np.ndarray, FormationTask], np.ndarray]
+
+
+@dataclass
+class PolicySpec:
+    """What to run: a name for the table, how to act, and the env kwargs its actions and observations need."""
+
+    name: str
+    act: Policy
+    env_kwargs: dict[str, Any]
+
+
+def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
+    return np.zeros((task.num_envs, task.action_size))
+
+
+def make_policy(spec: str, seed: int = 0) -> PolicySpec:
+    """``baseline``, ``zero``, ``random`` or the path of an SB3 ``.zip`` saved by ``train.py``."""
+    if spec == "baseline":
+        return PolicySpec("baseline", zero_policy, {"action_mode": "residual"})
+    if spec == "zero":
+        return PolicySpec("zero", zero_policy, {})
+    if spec == "random":
+        rng = np.random.default_rng(seed)
+
+        def act(obs, task):
+            return rng.uniform(-1.0, 1.0, size=(task.num_envs, task.action_size))
+
+        return PolicySpec("random", act, {})
+    path = Path(spec)
+    if path.suffix != ".zip":
+        raise ValueError(f"--policy must be baseline, zero, random or a PATH.zip, got {spec!r}")
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such policy file")
+    return load_sb3_policy(path)
 
 #: Written by ``train.py`` beside its checkpoints: the env kwargs every checkpoint of the run shares.
 RUN_META = "env.json"
@@ -48,12 +87,11 @@ def save_policy(model, vecnorm, path: str | Path, env_kwargs: dict[str, Any], ex
 
 
 def load_sb3_policy(path: str | Path):
-    """A :class:`~nullspace_formation.scoring.PolicySpec` acting with the SB3 model at ``path``."""
+    """A :class:`PolicySpec` acting with the SB3 model at ``path``."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
     from .sb3 import make_vec_env
-    from .scoring import PolicySpec
 
     p = Path(path)
     meta_path, norm_path = sidecars(p)
@@ -93,7 +131,6 @@ def load_sb3_policy(path: str | Path):
 def _shared_agent_spec(p: Path, model, env_kwargs: dict[str, Any], norm, want: int):
     """A shared-parameter policy over agents (``examples/shared_policy_ppo.py``): one model acts for every robot."""
     from .observation import agent_observe
-    from .scoring import PolicySpec
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
         aobs = agent_observe(task.state, task.ev, task.batch, task.k_obs)

@@ -44,7 +44,8 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, metrics
-from .core import Batch, Log, batch_from_scenarios, rollout
+from .batching import batch_from_scenarios
+from .core import Batch, Log, rollout
 from .potential import potential
 from .scenario import Scenario, load
 

@@ -38,6 +38,7 @@ import numpy as np
 
 from .env import seeded_generators
 from .family import load_any
+from .policy import PolicySpec, make_policy
 from .scenario import Scenario, ScenarioError, _Ctx, envs_dir, read_toml
 from .task import FormationTask
 
@@ -61,7 +62,6 @@ METRICS: dict[str, bool] = {
     "return": True,
 }
 
-Policy = Callable[[np.ndarray, FormationTask], np.ndarray]
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -135,45 +135,6 @@ def parse_seeds(text: str | None, default_count: int) -> tuple[int, int]:
     if len(parts) > 2 or start < 0 or count < 1:
         raise ValueError(f"--seeds must be START:COUNT with START >= 0 and COUNT >= 1, got {text!r}")
     return start, count
-
-
-# --------------------------------------------------------------------------------------------------------
-# policies
-# --------------------------------------------------------------------------------------------------------
-@dataclass
-class PolicySpec:
-    """What to run: a name for the table, how to act, and the env kwargs its actions and observations need."""
-
-    name: str
-    act: Policy
-    env_kwargs: dict[str, Any]
-
-
-def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
-    return np.zeros((task.num_envs, task.action_size))
-
-
-def make_policy(spec: str, seed: int = 0) -> PolicySpec:
-    """``baseline``, ``zero``, ``random`` or the path of an SB3 ``.zip`` saved by ``train.py``."""
-    if spec == "baseline":
-        return PolicySpec("baseline", zero_policy, {"action_mode": "residual"})
-    if spec == "zero":
-        return PolicySpec("zero", zero_policy, {})
-    if spec == "random":
-        rng = np.random.default_rng(seed)
-
-        def act(obs, task):
-            return rng.uniform(-1.0, 1.0, size=(task.num_envs, task.action_size))
-
-        return PolicySpec("random", act, {})
-    path = Path(spec)
-    if path.suffix != ".zip":
-        raise ValueError(f"--policy must be baseline, zero, random or a PATH.zip, got {spec!r}")
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such policy file")
-    from .policy import load_sb3_policy
-
-    return load_sb3_policy(path)
 
 
 # --------------------------------------------------------------------------------------------------------

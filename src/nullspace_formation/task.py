@@ -17,7 +17,8 @@ import numpy as np
 from gymnasium import spaces
 
 from . import config as C
-from .core import Evaluation, batch_from_scenarios, check_indices
+from .batching import batch_from_scenarios
+from .core import Evaluation, check_indices
 from .family import N_UNIFORMS, Family, load_any
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size
 from .scenario import Scenario

@@ -19,12 +19,11 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from .policy import PolicySpec, make_policy
 from .scoring import (
     SCORING_SEED_START,
     VALIDATION_SEED_START,
-    PolicySpec,
     SuiteEntry,
-    make_policy,
     run_episodes,
     summarize,
 )
