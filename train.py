@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from nullspace_formation.training import add_arguments, config_from_args, train
+from nullspace_formation.tools.training import add_arguments, config_from_args, train
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,10 +14,10 @@ import argparse
 
 import numpy as np
 
-from nullspace_formation import config as C
-from nullspace_formation.env import seeded_generators
-from nullspace_formation.scoring import parse_seeds
-from nullspace_formation.task import FormationTask
+from nullspace_formation.frontends.env import seeded_generators
+from nullspace_formation.physics import config as C
+from nullspace_formation.rl.task import FormationTask
+from nullspace_formation.tools.scoring import parse_seeds
 
 
 def main() -> None:

@@ -17,7 +17,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from nullspace_formation.scoring import markdown_table, score
+from nullspace_formation.tools.scoring import markdown_table, score
 
 HERE = Path(__file__).resolve().parent
 SUITES = ("paper", "standard", "realistic", "large")

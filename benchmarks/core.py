@@ -39,7 +39,8 @@ import numpy as np
 from machine import cpu_model, load_average  # noqa: E402
 
 import nullspace_formation as nsf
-from nullspace_formation import batching, core
+from nullspace_formation.scenarios import batching
+from nullspace_formation.sim import core
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN = "<!-- benchmarks/core.py: begin (generated; edit the prose outside these markers) -->"

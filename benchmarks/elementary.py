@@ -16,7 +16,7 @@ import time
 import numpy as np
 from numba import njit
 
-from nullspace_formation.elementary import atan2, sincos, tanh
+from nullspace_formation.physics.elementary import atan2, sincos, tanh
 
 
 @njit(cache=True)

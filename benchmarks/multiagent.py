@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 import nullspace_formation
-from nullspace_formation.sb3_agents import make_agent_vec_env
+from nullspace_formation.frontends.sb3_agents import make_agent_vec_env
 
 SCENARIO = "bench_3obs"
 BEGIN, END = "<!-- multiagent:begin -->", "<!-- multiagent:end -->"

@@ -2,7 +2,7 @@
 
 This file exists only to justify the choice of implementation in docs/benchmarks.md. It is not part of
 the package, nothing imports it but ``benchmarks/core.py``, and it is not maintained as physics: the one
-implementation is :mod:`nullspace_formation.core`.
+implementation is :mod:`nullspace_formation.sim.core`.
 
 It computes what one ``core.advance`` + ``core.evaluate`` computes, for the case the benchmark times:
 N = 3 formation robots, no free robots, static and patrolling obstacles, the paper's sinusoid, one set of
@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nullspace_formation import config as C
-from nullspace_formation.core import Batch, Evaluation, State
-from nullspace_formation.trajectory import OBS_PATROL, OBS_STATIC, TRAJ_SINUSOID
+from nullspace_formation.physics import config as C
+from nullspace_formation.physics.trajectory import OBS_PATROL, OBS_STATIC, TRAJ_SINUSOID
+from nullspace_formation.sim.core import Batch, Evaluation, State
 
 
 def _wrap(x: np.ndarray) -> np.ndarray:

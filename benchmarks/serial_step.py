@@ -18,9 +18,9 @@ import time
 import numpy as np
 
 import nullspace_formation
-from nullspace_formation import core
-from nullspace_formation.env import seeded_generators
-from nullspace_formation.task import FormationTask
+from nullspace_formation.frontends.env import seeded_generators
+from nullspace_formation.rl.task import FormationTask
+from nullspace_formation.sim import core
 
 
 def main() -> None:

@@ -32,9 +32,9 @@ PARTS = ["compiled step", "action check", "episode draws", "info", "rest", "whol
 
 def instrument() -> None:
     """Wrap the package's functions once with timers that add to ``ACC``."""
-    from nullspace_formation import streams as streams_mod
-    from nullspace_formation import task as task_mod
-    from nullspace_formation import vector as vector_mod
+    from nullspace_formation.frontends import vector as vector_mod
+    from nullspace_formation.rl import streams as streams_mod
+    from nullspace_formation.rl import task as task_mod
 
     def timed(name, fn):
         def wrapper(*a, **k):

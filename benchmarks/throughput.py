@@ -312,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     args.batch_sizes = [int(b) for b in args.batch_sizes.split(",") if b]
     common = {"seconds": args.seconds, "repeats": args.repeats, "scenario": args.scenario}
     sys.path.insert(0, str(ROOT / "src"))
-    from nullspace_formation.core import PARALLEL_MIN_BATCH  # smaller batches run no parallel region
+    from nullspace_formation.sim.core import PARALLEL_MIN_BATCH  # smaller batches run no parallel region
 
     # the package's default and, interleaved with it at each B (the machine's speed drifts), the same env on
     # GNU OpenMP, the fallback layer, with sleeping and with spinning workers

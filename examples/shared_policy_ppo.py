@@ -4,7 +4,7 @@
     python examples/shared_policy_ppo.py --timesteps 30000 --out runs/shared
     nsf score --policy runs/shared/shared_policy.zip --suite standard --episodes 32
 
-The environment is the batched multi-agent form (:mod:`nullspace_formation.sb3_agents`): B environments x
+The environment is the batched multi-agent form (:mod:`nullspace_formation.frontends.sb3_agents`): B environments x
 N agents in one core call, one SB3 slot per agent. Each agent sees its PettingZoo observation and acts on its
 own (u, omega) residual; the team reward is shared. The saved model's sidecar marks it ``shared_agents`` so
 that ``nsf score`` runs it robot by robot on the suite's episodes.
@@ -19,10 +19,10 @@ from rich.console import Console
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-from nullspace_formation.policy import save_policy
-from nullspace_formation.sb3_agents import make_agent_vec_env
-from nullspace_formation.scoring import score
-from nullspace_formation.training import init_residual_head
+from nullspace_formation.frontends.sb3_agents import make_agent_vec_env
+from nullspace_formation.tools.policy import save_policy
+from nullspace_formation.tools.scoring import score
+from nullspace_formation.tools.training import init_residual_head
 
 
 def main() -> None:

@@ -35,7 +35,7 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "nsf"))
 def parallel_from_16(monkeypatch):
     """Run batches of 16 environments and more on the parallel path (the default threshold is set for speed
     and would send the tests' small batches down the serial path)."""
-    from nullspace_formation import core
+    from nullspace_formation.sim import core
 
     monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", 16)
 

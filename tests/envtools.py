@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 
 import nullspace_formation  # noqa: F401  (registers the env)
-from nullspace_formation.family import Family, load_any
-from nullspace_formation.scenario import Obstacle, Scenario, load
+from nullspace_formation.scenarios.family import Family, load_any
+from nullspace_formation.scenarios.scenario import Obstacle, Scenario, load
 
 ENV_ID = "NullSpaceFormation-v0"
 
@@ -42,6 +42,6 @@ def same(a: Any, b: Any) -> bool:
 
 
 def obs_layout(n: int, k: int) -> dict[str, int]:
-    """Offsets of the observation blocks (see nullspace_formation.observation)."""
+    """Offsets of the observation blocks (see nullspace_formation.rl.observation)."""
     m = 2 * n - 3
     return {"m": m, "robots": m + 5, "slots": m + 5 + 9 * n, "size": m + 5 + 9 * n + 5 * k}

@@ -12,8 +12,16 @@ import math
 import numpy as np
 import pytest
 
-from nullspace_formation import batching, core
-from nullspace_formation.scenario import Controller, Formation, FreeRobot, Obstacle, Scenario, default_shape
+from nullspace_formation.scenarios import batching
+from nullspace_formation.scenarios.scenario import (
+    Controller,
+    Formation,
+    FreeRobot,
+    Obstacle,
+    Scenario,
+    default_shape,
+)
+from nullspace_formation.sim import core
 
 TOL = 1e-9
 

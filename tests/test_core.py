@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from nullspace_formation import batching, core
-from nullspace_formation import config as C
-from nullspace_formation.scenario import (
+from nullspace_formation.physics import config as C
+from nullspace_formation.scenarios import batching
+from nullspace_formation.scenarios.scenario import (
     Controller,
     Formation,
     FreeRobot,
@@ -25,6 +25,7 @@ from nullspace_formation.scenario import (
     default_shape,
     load,
 )
+from nullspace_formation.sim import core
 
 PAPER_POS = ((-1.5, 1.0), (-1.0, 1.0), (-1.0, -1.5))
 PAPER_HD = (-30.0, -30.0, 0.0)
@@ -348,11 +349,11 @@ def test_parallel_kernels_get_one_chunk_at_a_time_and_the_callers_setting_surviv
     import numba
 
     import nullspace_formation  # noqa: F401  (registers the env)
-    from nullspace_formation import observation, transition
-    from nullspace_formation.env import seeded_generators
-    from nullspace_formation.observation import agent_observe, observe
-    from nullspace_formation.sb3 import make_vec_env
-    from nullspace_formation.sb3_agents import make_agent_vec_env
+    from nullspace_formation.frontends.env import seeded_generators
+    from nullspace_formation.frontends.sb3 import make_vec_env
+    from nullspace_formation.frontends.sb3_agents import make_agent_vec_env
+    from nullspace_formation.rl import observation, transition
+    from nullspace_formation.rl.observation import agent_observe, observe
 
     seen: dict[str, list[int]] = {}
     for mod, name in ((core, "_step_par"), (core, "_eval_par"), (core, "_advance_par"),
@@ -676,8 +677,9 @@ def test_parallel_kernels_run_on_tbb_when_the_wheel_is_installed():
         pytest.skip("the tbb wheel is a dependency on Linux x86-64 only")
     code = (
         "import nullspace_formation, numpy as np, numba\n"
-        "from nullspace_formation.scenario import load\n"
-        "from nullspace_formation import core\n"
+        "from nullspace_formation.scenarios.scenario import load\n"
+        "from nullspace_formation.scenarios import batching\n"
+        "from nullspace_formation.sim import core\n"
         "b, s = batching.batch_from_scenarios([load('paper_exp1')] * core.PARALLEL_MIN_BATCH)\n"
         "core.evaluate(s, b)\n"
         "print(numba.threading_layer())\n"

@@ -10,8 +10,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from numba import njit
 
-from nullspace_formation.elementary import atan2, sincos, tanh
-from nullspace_formation.trajectory import seg_length
+from nullspace_formation.physics.elementary import atan2, sincos, tanh
+from nullspace_formation.physics.trajectory import seg_length
 
 pytestmark = pytest.mark.skipif(np.finfo(np.longdouble).nmant < 63, reason="needs an extended long double")
 

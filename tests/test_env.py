@@ -13,12 +13,13 @@ import pytest
 from envtools import ENV_ID, crowded_family, head_on_scenario, obs_layout, same
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
-from nullspace_formation import batching, core
-from nullspace_formation.env import NullSpaceFormationEnv
-from nullspace_formation.family import load_any
-from nullspace_formation.observation import REWARD_TERMS, obs_size
-from nullspace_formation.scenario import ScenarioError, load
-from nullspace_formation.vector import NullSpaceFormationVectorEnv
+from nullspace_formation.frontends.env import NullSpaceFormationEnv
+from nullspace_formation.frontends.vector import NullSpaceFormationVectorEnv
+from nullspace_formation.rl.observation import REWARD_TERMS, obs_size
+from nullspace_formation.scenarios import batching
+from nullspace_formation.scenarios.family import load_any
+from nullspace_formation.scenarios.scenario import ScenarioError, load
+from nullspace_formation.sim import core
 
 
 def make(**kw) -> gym.Env:
@@ -32,7 +33,7 @@ def test_registration():
     assert ENV_ID in gym.registry
     spec = gym.spec(ENV_ID)
     assert spec.max_episode_steps == load_any("random").horizon_steps == 500
-    assert spec.vector_entry_point == "nullspace_formation.vector:NullSpaceFormationVectorEnv"
+    assert spec.vector_entry_point == "nullspace_formation.frontends.vector:NullSpaceFormationVectorEnv"
     env = make()
     assert isinstance(env.unwrapped, NullSpaceFormationEnv)
     assert isinstance(env, gym.wrappers.TimeLimit) and env.spec.max_episode_steps == 500

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from nullspace_formation.geometry import (
+from nullspace_formation.physics.geometry import (
     damped_pinv,
     formation_slots,
     posture_jacobian,
@@ -19,7 +19,7 @@ from nullspace_formation.geometry import (
     wrap_angle,
     wrap_angles,
 )
-from nullspace_formation.scenario import Controller, default_shape
+from nullspace_formation.scenarios.scenario import Controller, default_shape
 
 LAMBDA_J = Controller().lambda_j  # the scenarios' default damping, 1e-6
 assert LAMBDA_J == 1e-6
@@ -234,7 +234,7 @@ def test_sized_solves_give_the_general_loops_bits(m, ncol):
     (7, 10), a shape of N = 5, goes down the general loop itself: that case guards the dispatch's fallback."""
     from numba import njit
 
-    from nullspace_formation import geometry as g
+    from nullspace_formation.physics import geometry as g
 
     @njit
     def general(j, lam, y, m, ncol):  # m, ncol: run-time values, so the loops are not unrolled

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from nullspace_formation.kinematics import (
+from nullspace_formation.physics.kinematics import (
     DEFAULT_THETA,
     OMEGA_EPS,
     clip_inputs,

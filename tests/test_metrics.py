@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nullspace_formation import metrics
-from nullspace_formation.core import Log
+from nullspace_formation.sim.core import Log
+from nullspace_formation.tools import metrics
 
 
 def _log(pos, obs_pos, obs_on=None, dt=0.1):

@@ -12,10 +12,11 @@ pettingzoo = pytest.importorskip("pettingzoo")
 from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
 
 import nullspace_formation  # noqa: E402
-from nullspace_formation import batching, core  # noqa: E402
-from nullspace_formation.observation import REWARD_TERMS, agent_obs_size  # noqa: E402
-from nullspace_formation.parallel import NullSpaceFormationParallelEnv  # noqa: E402
-from nullspace_formation.scenario import load  # noqa: E402
+from nullspace_formation.frontends.pettingzoo_env import NullSpaceFormationParallelEnv  # noqa: E402
+from nullspace_formation.rl.observation import REWARD_TERMS, agent_obs_size  # noqa: E402
+from nullspace_formation.scenarios import batching  # noqa: E402
+from nullspace_formation.scenarios.scenario import load  # noqa: E402
+from nullspace_formation.sim import core  # noqa: E402
 
 KW = [{}, {"scenario": "paper_exp2"}]
 IDS = ["random-family", "paper_exp2-free-robots"]
@@ -205,9 +206,9 @@ def test_agent_observe_parallel_and_rows_equal_the_serial_batch(name, kw, parall
     """``agent_observe`` on numba's threads (B >= the threshold) gives the serial pass's bits (races, chunk
     bounds); with ``idx`` it writes those environments' rows and no others; bad indices raise before anything
     is written. (That the numbers are the agents' observations: test_agent_observation_content.)"""
-    from nullspace_formation.env import seeded_generators
-    from nullspace_formation.observation import agent_observe
-    from nullspace_formation.task import FormationTask
+    from nullspace_formation.frontends.env import seeded_generators
+    from nullspace_formation.rl.observation import agent_observe
+    from nullspace_formation.rl.task import FormationTask
 
     b = 20
     t = FormationTask(b, name, **kw)

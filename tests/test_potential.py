@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from nullspace_formation.potential import DEFAULT_EPS, DEFAULT_SOURCE, phi_pair, potential
+from nullspace_formation.physics.potential import DEFAULT_EPS, DEFAULT_SOURCE, phi_pair, potential
 
 R_V, L_O, P_O, R_O = DEFAULT_SOURCE
 

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nullspace_formation import metrics
-from nullspace_formation import reproduce as R
-from nullspace_formation.cli import main
+from nullspace_formation.tools import metrics
+from nullspace_formation.tools import reproduce as R
+from nullspace_formation.tools.cli import main
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 ALL_FIGURES = [name for names in R.FIGURES.values() for name in names]
@@ -231,7 +231,7 @@ def test_cli_bad_arguments(tmp_path, capsys):
 
 def test_console_script_bad_target_exits_nonzero():
     nsf = Path(sys.executable).parent / "nsf"
-    cmd = [str(nsf)] if nsf.exists() else [sys.executable, "-m", "nullspace_formation.cli"]
+    cmd = [str(nsf)] if nsf.exists() else [sys.executable, "-m", "nullspace_formation.tools.cli"]
     proc = subprocess.run([*cmd, "reproduce", "nope"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "invalid choice: 'nope'" in proc.stderr

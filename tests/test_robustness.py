@@ -19,9 +19,9 @@ from envtools import ENV_ID, same
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nullspace_formation.family import Family, load_any
-from nullspace_formation.scenario import Robot, Sensing
-from nullspace_formation.trajectory import TRAJ_KINDS
+from nullspace_formation.physics.trajectory import TRAJ_KINDS
+from nullspace_formation.scenarios.family import Family, load_any
+from nullspace_formation.scenarios.scenario import Robot, Sensing
 
 B = 12  # below the core's parallel threshold: the serial path is fastest on 2 busy cores; the kernels are
 #        the same per environment, and the parallel path is covered in test_core.py and test_vector.py
@@ -236,7 +236,7 @@ def test_bad_actions_raise_and_never_corrupt_the_single_env(bad, steps_before):
 @given(bad=garbage_for((3, 6)))
 def test_bad_actions_raise_and_never_corrupt_the_sb3_adapter(bad):
     pytest.importorskip("stable_baselines3")
-    from nullspace_formation.sb3 import make_vec_env
+    from nullspace_formation.frontends.sb3 import make_vec_env
 
     venv, twin = make_vec_env(3, seed=2, max_episode_steps=5), make_vec_env(3, seed=2, max_episode_steps=5)
     venv.reset()

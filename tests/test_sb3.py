@@ -1,4 +1,4 @@
-"""The Stable-Baselines3 adapter (issue 3): ``nullspace_formation.sb3.make_vec_env`` over the batched task."""
+"""The Stable-Baselines3 adapter (issue 3): ``nullspace_formation.frontends.sb3.make_vec_env`` over the batched task."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ pytest.importorskip("stable_baselines3")
 from stable_baselines3.common.monitor import Monitor  # noqa: E402
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize  # noqa: E402
 
-from nullspace_formation.sb3 import NullSpaceFormationSB3VecEnv, make_vec_env  # noqa: E402
+from nullspace_formation.frontends.sb3 import NullSpaceFormationSB3VecEnv, make_vec_env  # noqa: E402
 
 
 def test_make_vec_env_is_an_sb3_vecenv():

@@ -19,12 +19,12 @@ from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize  # noqa: E402
 
 import nullspace_formation  # noqa: E402
-from nullspace_formation.cli import main as nsf  # noqa: E402
-from nullspace_formation.env import seeded_generators  # noqa: E402
-from nullspace_formation.observation import agent_obs_size, agent_observe  # noqa: E402
-from nullspace_formation.policy import load_sb3_policy  # noqa: E402
-from nullspace_formation.sb3_agents import AgentSlotsVecEnv, make_agent_vec_env  # noqa: E402
-from nullspace_formation.task import FormationTask  # noqa: E402
+from nullspace_formation.frontends.env import seeded_generators  # noqa: E402
+from nullspace_formation.frontends.sb3_agents import AgentSlotsVecEnv, make_agent_vec_env  # noqa: E402
+from nullspace_formation.rl.observation import agent_obs_size, agent_observe  # noqa: E402
+from nullspace_formation.rl.task import FormationTask  # noqa: E402
+from nullspace_formation.tools.cli import main as nsf  # noqa: E402
+from nullspace_formation.tools.policy import load_sb3_policy  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -121,7 +121,7 @@ def test_same_step_reset_for_every_slot_of_an_ended_env(kwargs, horizon):
 
 def test_collision_on_the_last_step_is_not_a_time_limit_truncation():
     """terminated and truncated on the same step (a collision at the horizon): SB3 must not bootstrap, so
-    ``TimeLimit.truncated`` is False (as in nullspace_formation.sb3)."""
+    ``TimeLimit.truncated`` is False (as in nullspace_formation.frontends.sb3)."""
     probe = nullspace_formation.parallel_env(scenario=head_on_scenario(), action_mode="direct")
     probe.reset(seed=0)
     hit = 0

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from nullspace_formation.scenario import (
+from nullspace_formation.scenarios.scenario import (
     Controller,
     Robot,
     ScenarioError,

@@ -9,11 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from nullspace_formation import batching, core
-from nullspace_formation.cli import main
-from nullspace_formation.policy import make_policy
-from nullspace_formation.scenario import load
-from nullspace_formation.scoring import (
+from nullspace_formation.scenarios import batching
+from nullspace_formation.scenarios.scenario import load
+from nullspace_formation.sim import core
+from nullspace_formation.tools.cli import main
+from nullspace_formation.tools.policy import make_policy
+from nullspace_formation.tools.scoring import (
     METRICS,
     SCORING_SEED_START,
     VALIDATION_SEED_START,
@@ -294,7 +295,7 @@ def test_suites_load():
 # seeds: scoring, validation and training ranges are disjoint
 # --------------------------------------------------------------------------------------------------------
 def test_seed_ranges_are_disjoint(tmp_path):
-    from nullspace_formation.training import TRAINING_SEED_LIMIT, BaselineEvalCallback, TrainConfig
+    from nullspace_formation.tools.training import TRAINING_SEED_LIMIT, BaselineEvalCallback, TrainConfig
 
     assert TRAINING_SEED_LIMIT == VALIDATION_SEED_START == 500_000 < SCORING_SEED_START == 1_000_000
     assert parse_seeds(None, 128) == (1_000_000, 128)
@@ -321,7 +322,7 @@ def test_committed_ppo_policy_loads_and_scores():
     import json
     from pathlib import Path
 
-    from nullspace_formation.scoring import score
+    from nullspace_formation.tools.scoring import score
 
     root = Path(__file__).resolve().parents[1]
     model = root / "baselines" / "ppo_realistic" / "ppo_realistic.zip"

@@ -16,14 +16,15 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from nullspace_formation import batching, core
-from nullspace_formation import config as C
-from nullspace_formation.env import seeded_generators
-from nullspace_formation.family import load_any
-from nullspace_formation.kinematics import DEFAULT_THETA
-from nullspace_formation.scenario import Obstacle, Robot, Sensing, envs_dir, load
-from nullspace_formation.sensing import gauss, gaussian_samples
-from nullspace_formation.task import FormationTask
+from nullspace_formation.frontends.env import seeded_generators
+from nullspace_formation.physics import config as C
+from nullspace_formation.physics.kinematics import DEFAULT_THETA
+from nullspace_formation.physics.sensing import gauss, gaussian_samples
+from nullspace_formation.rl.task import FormationTask
+from nullspace_formation.scenarios import batching
+from nullspace_formation.scenarios.family import load_any
+from nullspace_formation.scenarios.scenario import Obstacle, Robot, Sensing, envs_dir, load
+from nullspace_formation.sim import core
 
 NOISY = Sensing(position_std=0.02, heading_std=0.02, obstacle_position_std=0.03, delay_steps=1, seed=7)
 

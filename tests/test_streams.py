@@ -8,9 +8,9 @@ from gymnasium.utils import seeding
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nullspace_formation.family import N_UNIFORMS
-from nullspace_formation.streams import Streams
-from nullspace_formation.task import episode_draws
+from nullspace_formation.rl.streams import Streams
+from nullspace_formation.rl.task import episode_draws
+from nullspace_formation.scenarios.family import N_UNIFORMS
 
 
 @settings(max_examples=30, deadline=None)

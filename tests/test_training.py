@@ -17,15 +17,15 @@ pytest.importorskip("stable_baselines3")
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
 
-from nullspace_formation.cli import main as nsf  # noqa: E402
-from nullspace_formation.env import seeded_generators  # noqa: E402
-from nullspace_formation.observation import obs_size  # noqa: E402
-from nullspace_formation.policy import load_sb3_policy, make_policy  # noqa: E402
-from nullspace_formation.sb3 import make_vec_env  # noqa: E402
-from nullspace_formation.scenario import ScenarioError  # noqa: E402
-from nullspace_formation.scoring import VALIDATION_SEED_START, SuiteEntry, run_episodes  # noqa: E402
-from nullspace_formation.task import FormationTask  # noqa: E402
-from nullspace_formation.training import TrainConfig, init_residual_head, train  # noqa: E402
+from nullspace_formation.frontends.env import seeded_generators  # noqa: E402
+from nullspace_formation.frontends.sb3 import make_vec_env  # noqa: E402
+from nullspace_formation.rl.observation import obs_size  # noqa: E402
+from nullspace_formation.rl.task import FormationTask  # noqa: E402
+from nullspace_formation.scenarios.scenario import ScenarioError  # noqa: E402
+from nullspace_formation.tools.cli import main as nsf  # noqa: E402
+from nullspace_formation.tools.policy import load_sb3_policy, make_policy  # noqa: E402
+from nullspace_formation.tools.scoring import VALIDATION_SEED_START, SuiteEntry, run_episodes  # noqa: E402
+from nullspace_formation.tools.training import TrainConfig, init_residual_head, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = {"timesteps": 2048, "n_envs": 4, "n_steps": 128, "batch_size": 256, "n_epochs": 2, "eval_every": 1024,
@@ -60,7 +60,7 @@ def test_smoke_run_writes_models_sidecars_logs_and_summary(run):
         "env.json", "ppo_1024_steps.zip", "ppo_2048_steps.zip", "ppo_vecnormalize_1024_steps.pkl",
         "ppo_vecnormalize_2048_steps.pkl"]  # fmt: skip
     # a checkpoint scores like any saved policy: its sidecars are the run's env.json and SB3's vecnormalize file
-    from nullspace_formation.policy import sidecars
+    from nullspace_formation.tools.policy import sidecars
 
     meta_p, norm_p = sidecars(out / "checkpoints" / "ppo_1024_steps.zip")
     assert meta_p.name == "env.json" and norm_p.name == "ppo_vecnormalize_1024_steps.pkl" and norm_p.is_file()

@@ -11,11 +11,11 @@ from hypothesis.extra import numpy as hnp
 from numba import types as numba_types
 
 import nullspace_formation  # noqa: F401  (registers the env)
-from nullspace_formation import core
-from nullspace_formation.env import seeded_generators
-from nullspace_formation.observation import observe, reward
-from nullspace_formation.streams import Streams
-from nullspace_formation.task import FormationTask
+from nullspace_formation.frontends.env import seeded_generators
+from nullspace_formation.rl.observation import observe, reward
+from nullspace_formation.rl.streams import Streams
+from nullspace_formation.rl.task import FormationTask
+from nullspace_formation.sim import core
 
 CASES = [
     ("bench_3obs", {}, 20),  # parallel path
@@ -243,7 +243,7 @@ def test_action_check_is_numpys_clip_or_names_the_first_non_finite(a, layout):
 def test_action_check_compiles_one_kernel_per_dtype():
     """Layouts, byte orders and read-only arrays are copied to C-ordered, aligned, writeable arrays first, so
     the compiled check sees two array types only (float32 and float64): no recompilation mid-run."""
-    from nullspace_formation.transition import clip_actions
+    from nullspace_formation.rl.transition import clip_actions
 
     t = FormationTask(2, "bench_3obs")
     t.reset_envs(np.arange(2), seeded_generators(0, 2))

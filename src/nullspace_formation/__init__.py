@@ -1,7 +1,7 @@
 """NullSpaceFormation: a formation of unicycle robots under the null-space controller of Leica et al.
 
 ``import nullspace_formation`` registers the gymnasium environment ``NullSpaceFormation-v0`` (when the
-gymnasium front end is present). The physics lives in one batched core: :mod:`nullspace_formation.core`.
+gymnasium front end is present). The physics lives in one batched core: :mod:`nullspace_formation.sim.core`.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ def _numba_cache_dir() -> None:
         return
     here = Path(__file__).resolve().parent
     h = hashlib.sha1()
-    for f in sorted(here.glob("*.py")):
-        h.update(f.name.encode())
+    for f in sorted(here.rglob("*.py")):
+        h.update(str(f.relative_to(here)).encode())
         h.update(f.read_bytes())
     path = here / "__pycache__" / f"numba-{h.hexdigest()[:12]}"
     try:  # mark the current cache as the most recently used one
@@ -116,9 +116,9 @@ _preload_tbb()
 # parallel region starts a runtime; an explicit OMP_WAIT_POLICY wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from .batching import batch_from_scenarios  # noqa: E402
-from .core import Batch, Evaluation, Log, State, advance, evaluate, rollout  # noqa: E402
-from .scenario import Scenario, ScenarioError, load  # noqa: E402
+from .scenarios.batching import batch_from_scenarios  # noqa: E402
+from .scenarios.scenario import Scenario, ScenarioError, load  # noqa: E402
+from .sim.core import Batch, Evaluation, Log, State, advance, evaluate, rollout  # noqa: E402
 
 try:  # the gymnasium front end is a core dependency; registering must never break a physics-only import
     from .registration import ENV_ID, register_envs
@@ -130,8 +130,8 @@ except ImportError:  # pragma: no cover
 
 
 def parallel_env(**kwargs):
-    """A PettingZoo ``ParallelEnv`` in which each robot is an agent (see :mod:`nullspace_formation.parallel`)."""
-    from .parallel import parallel_env as _parallel_env
+    """A PettingZoo ``ParallelEnv`` in which each robot is an agent (see :mod:`nullspace_formation.frontends.pettingzoo_env`)."""
+    from .frontends.pettingzoo_env import parallel_env as _parallel_env
 
     return _parallel_env(**kwargs)
 

@@ -9,7 +9,7 @@ ENV_ID = "NullSpaceFormation-v0"
 
 def default_horizon_steps() -> int:
     """``max_episode_steps`` of the registered env: the horizon of the default family ``envs/random.toml``."""
-    from .family import load_any
+    from .scenarios.family import load_any
 
     return load_any("random").horizon_steps
 
@@ -19,7 +19,7 @@ def register_envs() -> None:
         return
     register(
         id=ENV_ID,
-        entry_point="nullspace_formation.env:NullSpaceFormationEnv",
-        vector_entry_point="nullspace_formation.vector:NullSpaceFormationVectorEnv",
+        entry_point="nullspace_formation.frontends.env:NullSpaceFormationEnv",
+        vector_entry_point="nullspace_formation.frontends.vector:NullSpaceFormationVectorEnv",
         max_episode_steps=default_horizon_steps(),
     )

@@ -13,12 +13,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import config as C
-from .geometry import formation_slots_1
-from .trajectory import reference_1
+from ..physics import config as C
+from ..physics.geometry import formation_slots_1
+from ..physics.trajectory import reference_1
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .task import FormationTask
+    from ..rl.task import FormationTask
 
 ROBOT_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
 

@@ -36,11 +36,11 @@ from typing import Any
 
 import numpy as np
 
-from .env import seeded_generators
-from .family import load_any
+from ..frontends.env import seeded_generators
+from ..rl.task import FormationTask
+from ..scenarios.family import load_any
+from ..scenarios.scenario import Scenario, ScenarioError, _Ctx, envs_dir, read_toml
 from .policy import PolicySpec, make_policy
-from .scenario import Scenario, ScenarioError, _Ctx, envs_dir, read_toml
-from .task import FormationTask
 
 VALIDATION_SEED_START = 500_000
 SCORING_SEED_START = 1_000_000

@@ -1,7 +1,7 @@
 """Layout of the per-environment configuration row ``cfg`` (B, CFG_SIZE) read by the compiled core.
 
 Every environment of a batch carries its own row, so one batch can mix scenarios (different gains, limits,
-the ``dphi/dt`` switch of the paper's Fig. 12 ablation, ...). :mod:`nullspace_formation.scenario` fills it.
+the ``dphi/dt`` switch of the paper's Fig. 12 ablation, ...). :mod:`nullspace_formation.scenarios.scenario` fills it.
 """
 
 from __future__ import annotations

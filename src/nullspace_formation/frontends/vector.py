@@ -4,9 +4,9 @@
 :class:`NullSpaceFormationVectorEnv`. It autoresets in gymnasium's default mode, ``NEXT_STEP``: the step
 after a sub-environment terminates or truncates resets it (ignoring its action) and returns its first
 observation with reward 0 and ``terminated = truncated = False``; those new episodes start inside the same
-compiled pass as the other sub-environments' step (:class:`~nullspace_formation.transition.Restarts`). Each
+compiled pass as the other sub-environments' step (:class:`~nullspace_formation.rl.transition.Restarts`). Each
 sub-environment draws its episodes from its own generator, kept as a row of one
-:class:`~nullspace_formation.streams.Streams` array. Sub-environment ``i`` of an env seeded ``s`` behaves bit
+:class:`~nullspace_formation.rl.streams.Streams` array. Sub-environment ``i`` of an env seeded ``s`` behaves bit
 for bit as a single ``NullSpaceFormation-v0`` seeded ``s + i``.
 """
 
@@ -18,9 +18,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ..rl.streams import Streams
+from ..rl.task import FormationTask, with_masks
 from .env import seeded_generators
-from .streams import Streams
-from .task import FormationTask, with_masks
 
 
 class NullSpaceFormationVectorEnv(VectorEnv):
@@ -31,7 +31,7 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         max_episode_steps: truncation length; default the scenario's horizon (``gym.make_vec`` passes the
             registered value, the default family's horizon).
         render_mode: ``"rgb_array"`` renders sub-environment 0 (``render_env`` picks another).
-        **kwargs: as :class:`~nullspace_formation.env.NullSpaceFormationEnv`.
+        **kwargs: as :class:`~nullspace_formation.frontends.env.NullSpaceFormationEnv`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 
-from .task import FormationTask
+from ..rl.task import FormationTask
 
 
 class NullSpaceFormationEnv(gym.Env):
@@ -110,7 +110,7 @@ class NullSpaceFormationEnv(gym.Env):
     ```
 
     - ``scenario``: a name under ``envs/`` (``"random"``, ``"paper_exp1"``, ...), a path to a TOML file, or
-      a :class:`~nullspace_formation.scenario.Scenario` / :class:`~nullspace_formation.family.Family`.
+      a :class:`~nullspace_formation.scenarios.scenario.Scenario` / :class:`~nullspace_formation.scenarios.family.Family`.
     - ``n_robots``: N for a family (3-6); a fixed scenario has its own N.
     - ``render_mode``: ``"rgb_array"`` (uint8 H x W x 3) or ``"human"`` (a matplotlib window).
 

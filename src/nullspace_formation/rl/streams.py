@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .core import check_indices
-from .family import N_UNIFORMS
+from ..scenarios.family import N_UNIFORMS
+from ..sim.core import check_indices
 
 #: numpy's PCG_DEFAULT_MULTIPLIER_128, as (high, low) words.
 _MUL_HI = np.uint64(2549297995355413924)
@@ -100,7 +100,7 @@ class Streams:
         return self.state.shape[0]
 
     def episode_draws(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(u, seeds)`` of streams ``idx``, as :func:`~nullspace_formation.task.episode_draws` on their
+        """``(u, seeds)`` of streams ``idx``, as :func:`~nullspace_formation.rl.task.episode_draws` on their
         generators: ``u`` (len(idx), N_UNIFORMS) uniforms in [0, 1), ``seeds`` (len(idx),) int64."""
         idx = check_indices(idx, self.state.shape[0], "stream indices", IndexError)
         u = np.empty((idx.shape[0], N_UNIFORMS))

@@ -1,6 +1,6 @@
 """The whole RL step of B environments in one compiled pass: commands, core step, observation, reward.
 
-:meth:`FormationTask.step <nullspace_formation.task.FormationTask.step>` calls :func:`transition`. Per
+:meth:`FormationTask.step <nullspace_formation.rl.task.FormationTask.step>` calls :func:`transition`. Per
 environment it runs the functions that the separate calls run (the residual or direct command, then
 ``core._step_range``: advance and evaluate, then ``observation.observe_1`` and ``observation.reward_1``), so
 it gives the same bits as ``commands -> core.step -> observe -> reward`` (``tests/test_transition.py``),
@@ -16,8 +16,9 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from . import core
-from .core import (
+from ..scenarios.family import N_UNIFORMS, _sample_kernel
+from ..sim import core
+from ..sim.core import (
     Batch,
     Evaluation,
     State,
@@ -31,7 +32,6 @@ from .core import (
     private_trig,
     run_parallel,
 )
-from .family import N_UNIFORMS, _sample_kernel
 from .observation import observe_1, observe_scratch_sizes, reward_1
 
 
@@ -139,7 +139,7 @@ def _restart_rows(
     kslots, obs, elapsed, inputs, rew, terms, terminated, truncated, wsf, wsb, cs, osf, osi,
 ):  # fmt: skip
     """New episodes in environments ``idx``, as :meth:`FormationTask.reset_envs
-    <nullspace_formation.task.FormationTask.reset_envs>` starts them: drawn by the family from the uniforms
+    <nullspace_formation.rl.task.FormationTask.reset_envs>` starts them: drawn by the family from the uniforms
     ``u`` (``fam``), or the fixed start ``t_*`` (1, ...) of a scenario; then :func:`_restart_range`."""
     if fam:
         _sample_kernel(idx, u, fp, n, horizon_s, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, k,
@@ -196,11 +196,11 @@ def _transition_ser(
 class Restarts(NamedTuple):
     """Environments that start a new episode in a :func:`transition` instead of stepping (the native vector
     env's NEXT_STEP autoreset), as :meth:`FormationTask.reset_envs
-    <nullspace_formation.task.FormationTask.reset_envs>` would start them after it.
+    <nullspace_formation.rl.task.FormationTask.reset_envs>` would start them after it.
 
     Attributes: mask (B,) bool the environments; u (K, N_UNIFORMS) and seeds (K,) int64 the draws of the K
-    masked ones (:func:`~nullspace_formation.task.episode_draws`), in ascending order of environment; family_params the
-    family's :meth:`~nullspace_formation.family.Family.params` and horizon_s its horizon, or None for a fixed
+    masked ones (:func:`~nullspace_formation.rl.task.episode_draws`), in ascending order of environment; family_params the
+    family's :meth:`~nullspace_formation.scenarios.family.Family.params` and horizon_s its horizon, or None for a fixed
     scenario, whose start is ``template`` (a :class:`~.core.State` of one environment).
     """
 
@@ -369,8 +369,8 @@ def restart(
     :func:`transition` with :class:`Restarts` starts them: drawn by the family (``family_params``,
     ``horizon_s``) from the uniforms ``u`` (len(idx), N_UNIFORMS), or the fixed start ``template`` of a
     scenario; then their sensor-noise ``seeds``, their pose history (at rest), their evaluation and observation
-    (the same functions as :func:`~nullspace_formation.core.evaluate` and
-    :func:`~nullspace_formation.observation.observe`), and zeros for their step counters, last inputs, rewards
+    (the same functions as :func:`~nullspace_formation.sim.core.evaluate` and
+    :func:`~nullspace_formation.rl.observation.observe`), and zeros for their step counters, last inputs, rewards
     and flags."""
     _restart(
         idx, u, seeds, *_start_args(family_params, horizon_s, template, batch), state.k, state.pos, state.psi,

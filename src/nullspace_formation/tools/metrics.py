@@ -1,8 +1,8 @@
 """Metrics of batched rollouts: pair distances, collision events, clearance, phi windows, error statistics.
 
-Pure numpy over a :class:`nullspace_formation.core.Log` (leading time axis ``T + 1``, then the batch axis
+Pure numpy over a :class:`nullspace_formation.sim.core.Log` (leading time axis ``T + 1``, then the batch axis
 ``B``); no physics is recomputed here, only distances between the logged positions and statistics of the
-logged errors. The reproduction (:mod:`nullspace_formation.reproduce`) and the scorer use these functions.
+logged errors. The reproduction (:mod:`nullspace_formation.tools.reproduce`) and the scorer use these functions.
 
 Definitions (DESIGN §5; thresholds from each scenario's ``[collision]`` table, stored in ``batch.cfg``):
 
@@ -28,8 +28,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from . import config as C
-from .core import Batch, Log
+from ..physics import config as C
+from ..sim.core import Batch, Log
 
 #: Pair kinds.
 ROBOT_OBSTACLE, ROBOT_ROBOT = 0, 1

@@ -39,13 +39,13 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from . import config as C
-from . import core
-from .core import n_chunks, private_floats, private_ints, run_parallel
-from .elementary import sincos
-from .geometry import centroid_1
-from .kinematics import jr_apply_cs
-from .trajectory import OBS_OFF
+from ..physics import config as C
+from ..physics.elementary import sincos
+from ..physics.geometry import centroid_1
+from ..physics.kinematics import jr_apply_cs
+from ..physics.trajectory import OBS_OFF
+from ..sim import core
+from ..sim.core import n_chunks, private_floats, private_ints, run_parallel
 
 OBS_CLIP = 100.0
 POS_SCALE = 2.0
@@ -198,7 +198,7 @@ def _observe_range(lo, hi, idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base,
 
 
 def agent_obs_size(n: int, k: int) -> int:
-    """Length of one agent's observation (see :mod:`nullspace_formation.parallel`)."""
+    """Length of one agent's observation (see :mod:`nullspace_formation.frontends.pettingzoo_env`)."""
     return (2 * n - 3) + 5 + n + 9 + 5 * k + 4 * (n - 1)
 
 

@@ -1,6 +1,6 @@
 """Residual PPO training (stable-baselines3) on the SB3 adapter: ``train.py`` and ``nsf train``.
 
-PPO runs on :func:`nullspace_formation.sb3.make_vec_env` (all environments in one batched core) under
+PPO runs on :func:`nullspace_formation.frontends.sb3.make_vec_env` (all environments in one batched core) under
 ``VecNormalize`` and ``VecMonitor``. The policy starts as the analytical baseline: in residual mode a zero
 action is the paper's controller, SB3's orthogonal init already gives the action head a gain of 0.01, this
 module also zeroes its bias and scales its weights by ``head_scale``, and the log-std starts at
@@ -77,7 +77,7 @@ class TrainConfig:
 
     @staticmethod
     def from_toml(path: str | Path, **overrides: Any) -> TrainConfig:
-        from .scenario import ScenarioError, tomllib
+        from ..scenarios.scenario import ScenarioError, tomllib
 
         p = Path(path)
         try:
@@ -207,8 +207,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+    from ..frontends.sb3 import make_vec_env
     from .policy import save_policy, sidecars
-    from .sb3 import make_vec_env
 
     cfg.validate()
     console = Console()

@@ -30,9 +30,10 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from ..physics.geometry import formation_slots_1, wrap_angle
+from ..physics.trajectory import OBS_LINEAR, OBS_OFF, OBS_STATIC, TRAJ_KINDS, reference_1
+from ..sim.core import Batch, State
 from .batching import batch_from_scenarios
-from .core import Batch, State
-from .geometry import formation_slots_1, wrap_angle
 from .scenario import (
     OPTION_SECTIONS,
     Collision,
@@ -49,7 +50,6 @@ from .scenario import (
     read_toml,
     scenario_from_dict,
 )
-from .trajectory import OBS_LINEAR, OBS_OFF, OBS_STATIC, TRAJ_KINDS, reference_1
 
 #: Uniform draws per episode and environment (fixed, whatever is drawn).
 N_UNIFORMS = 96

@@ -2,7 +2,7 @@
 
 ``nullspace_formation.parallel_env(**kwargs)`` takes the gymnasium env's kwargs (``scenario``,
 ``action_mode``, ``residual_scale``, ``n_robots``, reward weights, ``terminate_on_collision``,
-``n_nearest_obstacles``, ``render_mode``) and runs the same :class:`~nullspace_formation.task.FormationTask`:
+``n_nearest_obstacles``, ``render_mode``) and runs the same :class:`~nullspace_formation.rl.task.FormationTask`:
 joint zero residual actions are the analytical controller, and the trajectory is the gymnasium env's on the
 same seed, bit for bit.
 
@@ -54,8 +54,8 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from .observation import OBS_CLIP, agent_obs_size, agent_observe
-from .task import FormationTask
+from ..rl.observation import OBS_CLIP, agent_obs_size, agent_observe
+from ..rl.task import FormationTask
 
 
 class NullSpaceFormationParallelEnv(ParallelEnv):

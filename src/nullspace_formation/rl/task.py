@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from . import config as C
-from .batching import batch_from_scenarios
-from .core import Evaluation, check_indices
-from .family import N_UNIFORMS, Family, load_any
+from ..physics import config as C
+from ..scenarios.batching import batch_from_scenarios
+from ..scenarios.family import N_UNIFORMS, Family, load_any
+from ..scenarios.scenario import Scenario
+from ..sim.core import Evaluation, check_indices
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size
-from .scenario import Scenario
 from .streams import Streams
 from .transition import Restarts, clip_actions, restart, transition
 
@@ -207,7 +207,7 @@ class FormationTask:
         """Step every environment (validated ``actions`` (B, 2N)); results in ``obs``, ``reward``,
         ``terminated``, ``truncated``, ``terms``, ``inputs``, ``state`` and ``ev``.
 
-        One compiled pass (:func:`~nullspace_formation.transition.transition`): the commands (the baseline
+        One compiled pass (:func:`~nullspace_formation.rl.transition.transition`): the commands (the baseline
         ``ev.u_base`` plus ``a * residual_scale * U_max``, or ``a * U_max`` in direct mode; free robots keep
         their own), the core step (advance, then evaluate), the observation and the reward.
 

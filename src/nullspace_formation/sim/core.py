@@ -26,13 +26,13 @@ from numba import (
     threading_layer,
 )
 
-from . import config as C
-from .controller import control_1, formation_errors_1
-from .elementary import sincos
-from .geometry import wrap_angle
-from .kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step_from
-from .sensing import gauss
-from .trajectory import OBS_OFF, obstacle_1, reference_1
+from ..physics import config as C
+from ..physics.controller import control_1, formation_errors_1
+from ..physics.elementary import sincos
+from ..physics.geometry import wrap_angle
+from ..physics.kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step_from
+from ..physics.sensing import gauss
+from ..physics.trajectory import OBS_OFF, obstacle_1, reference_1
 
 #: Batches at least this large run on all threads; smaller ones on the calling thread, which is faster below a
 #: few hundred environments on these 2-core VMs (the whole step at B = 256: 0.94 million env-steps/s on one
@@ -43,11 +43,11 @@ PARALLEL_MIN_BATCH = 512
 
 @dataclass
 class Batch:
-    """Per-environment constants of B scenarios (see :func:`~nullspace_formation.batching.batch_from_scenarios`).
+    """Per-environment constants of B scenarios (see :func:`~nullspace_formation.scenarios.batching.batch_from_scenarios`).
 
     Attributes (shapes):
         n: number of formation robots N (the same for the whole batch).
-        cfg: (B, CFG_SIZE) configuration rows (:mod:`nullspace_formation.config`).
+        cfg: (B, CFG_SIZE) configuration rows (:mod:`nullspace_formation.physics.config`).
         qfd: (B, 2N-3) shape reference ``q_fd``.
         theta_d: (B,) posture angle reference (rad).
         traj_kind: (B,) int trajectory code; traj_par: (B, 8); wps: (B, W, 2) waypoints; nwp: (B,) int.

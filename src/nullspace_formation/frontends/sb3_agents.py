@@ -1,7 +1,7 @@
 """The batched multi-agent form: B environments x N agents as one SB3 ``VecEnv`` with a slot per agent.
 
 For parameter sharing: one policy acts for every robot of every environment. Slot ``b * N + i`` is agent
-``robot_i`` of environment ``b``; its observation is the PettingZoo env's (:mod:`nullspace_formation.parallel`)
+``robot_i`` of environment ``b``; its observation is the PettingZoo env's (:mod:`nullspace_formation.frontends.pettingzoo_env`)
 and its action ``Box(-1, 1, (2,))``. Every slot of an environment receives the team reward and ends when the
 environment ends; environments reset on the same step (SB3 convention, ``terminal_observation`` in each
 slot's info). One batched core call steps all B environments.
@@ -16,10 +16,10 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
+from ..rl.observation import OBS_CLIP, agent_obs_size, agent_observe
+from ..rl.streams import Streams
+from ..rl.task import FormationTask
 from .env import seeded_generators
-from .observation import OBS_CLIP, agent_obs_size, agent_observe
-from .streams import Streams
-from .task import FormationTask
 
 
 class AgentSlotsVecEnv(VecEnv):

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from .task import FormationTask
+from ..rl.task import FormationTask
 
 #: ``act(obs, task)``: the actions (B, 2N) of the task's B environments.
 Policy = Callable[[np.ndarray, FormationTask], np.ndarray]
@@ -91,7 +91,7 @@ def load_sb3_policy(path: str | Path):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from .sb3 import make_vec_env
+    from ..frontends.sb3 import make_vec_env
 
     p = Path(path)
     meta_path, norm_path = sidecars(p)
@@ -103,7 +103,7 @@ def load_sb3_policy(path: str | Path):
     norm = None
     if norm_path.exists():
         if meta.get("policy_kind") == "shared_agents":
-            from .sb3_agents import make_agent_vec_env
+            from ..frontends.sb3_agents import make_agent_vec_env
 
             dummy = make_agent_vec_env(1, **env_kwargs)
         else:
@@ -130,7 +130,7 @@ def load_sb3_policy(path: str | Path):
 
 def _shared_agent_spec(p: Path, model, env_kwargs: dict[str, Any], norm, want: int):
     """A shared-parameter policy over agents (``examples/shared_policy_ppo.py``): one model acts for every robot."""
-    from .observation import agent_observe
+    from ..rl.observation import agent_observe
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
         aobs = agent_observe(task.state, task.ev, task.batch, task.k_obs)

@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 
-from . import config as C
-from .core import Batch, State
-from .geometry import wrap_angles
+from ..physics import config as C
+from ..physics.geometry import wrap_angles
+from ..physics.trajectory import OBS_KINDS, OBS_PARAMS, TRAJ_KINDS, TRAJ_PARAMS
+from ..sim.core import Batch, State
 from .scenario import TRAJ_FIELDS, Obstacle, Scenario
-from .trajectory import OBS_KINDS, OBS_PARAMS, TRAJ_KINDS, TRAJ_PARAMS
 
 
 def _cfg_row(s: Scenario) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The paper's experiments (Sec. 5): Experiments 1 and 2 and the Fig. 12 ablation, their metrics and figures.
 
 ``nsf reproduce {exp1,exp2,fig12,all} --out DIR`` calls :func:`reproduce`. Every run goes through
-:func:`nullspace_formation.core.rollout` under the analytical baseline; runs with the same number of
+:func:`nullspace_formation.sim.core.rollout` under the analytical baseline; runs with the same number of
 formation and free robots share one batch (Experiment 1, the four Fig. 12 variants and the obstacle-free
 reference run are one batch of six; Experiment 2 has three free robots and runs alone).
 
@@ -43,11 +43,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, metrics
-from .batching import batch_from_scenarios
-from .core import Batch, Log, rollout
-from .potential import potential
-from .scenario import Scenario, load
+from .. import __version__
+from ..physics.potential import potential
+from ..scenarios.batching import batch_from_scenarios
+from ..scenarios.scenario import Scenario, load
+from ..sim.core import Batch, Log, rollout
+from . import metrics
 
 #: Runs, in summary order: key -> (scenario name, variant or None).
 RUNS: dict[str, tuple[str, str | None]] = {
@@ -189,7 +190,7 @@ def _sources(run: Run, i: int) -> list[tuple[str, np.ndarray, tuple[float, float
 
 def pair_potentials(run: Run) -> dict[tuple[str, str], np.ndarray]:
     """Each robot's potential split by source: ``{("R1", "O3"): phi (T+1,)}``, computed with
-    :func:`nullspace_formation.potential.potential` on the logged positions; per robot the parts sum to
+    :func:`nullspace_formation.physics.potential.potential` on the logged positions; per robot the parts sum to
     the core's ``phi_i``."""
     lg = run.log
     t1 = lg.pos.shape[0]
@@ -310,7 +311,7 @@ def _growth(lg: Log, active: np.ndarray, tt: np.ndarray) -> dict:
 def _rel(path: str) -> str:
     p = Path(path)
     try:
-        return str(p.resolve().relative_to(Path(__file__).resolve().parents[2]))
+        return str(p.resolve().relative_to(Path(__file__).resolve().parents[3]))
     except ValueError:
         return str(path)
 

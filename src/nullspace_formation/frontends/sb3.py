@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
+from ..rl.streams import Streams
+from ..rl.task import FormationTask
 from .env import seeded_generators
-from .streams import Streams
-from .task import FormationTask
 
 #: Attributes every sub-environment shares (they belong to the one batched task).
 SHARED_ATTRS = ("action_mode", "residual_scale", "weights", "terminate_on_collision", "k_obs", "dt", "n",
@@ -66,7 +66,7 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         seed: seeds the environments with ``seed + i`` at the first reset (as ``VecEnv.seed`` does).
         render_mode: ``"rgb_array"`` or None.
         max_episode_steps: truncation length; default the scenario's horizon.
-        **env_kwargs: as :class:`~nullspace_formation.env.NullSpaceFormationEnv`.
+        **env_kwargs: as :class:`~nullspace_formation.frontends.env.NullSpaceFormationEnv`.
     """
 
     def __init__(self, num_envs: int, seed: int | None = None, render_mode: str | None = None,

@@ -1,7 +1,7 @@
 """The ``nsf`` command.
 
 ``nsf reproduce {exp1,exp2,fig12,all} --out DIR``: the paper's experiments (see
-:mod:`nullspace_formation.reproduce`): a progress bar over the simulation steps, the figures and
+:mod:`nullspace_formation.tools.reproduce`): a progress bar over the simulation steps, the figures and
 ``DIR/summary.json``, then a summary table. Further subcommands (``score``, ``train``) register in
 :func:`build_parser` the same way: a subparser with ``set_defaults(func=...)`` returning an exit code.
 """
@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from . import __version__
+from .. import __version__
 
 
 def _fmt_windows(wins) -> str:
@@ -115,7 +115,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_score(args: argparse.Namespace) -> int:
-    from .scenario import ScenarioError
+    from ..scenarios.scenario import ScenarioError
     from .scoring import score
 
     try:
@@ -130,7 +130,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from .scenario import ScenarioError
+    from ..scenarios.scenario import ScenarioError
     from .training import config_from_args, train
 
     try:

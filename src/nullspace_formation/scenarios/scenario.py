@@ -42,7 +42,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .trajectory import OBS_KINDS, TRAJ_KINDS
+from ..physics.trajectory import OBS_KINDS, TRAJ_KINDS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -59,7 +59,7 @@ def envs_dir() -> Path:
     env = os.environ.get("NSF_ENVS_DIR")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[2] / "envs"
+    return Path(__file__).resolve().parents[3] / "envs"
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -1,0 +1,1 @@
+"""The RL task over B environments: episodes, actions, observations, rewards, seeded streams."""

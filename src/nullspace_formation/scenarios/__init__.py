@@ -1,0 +1,1 @@
+"""Scenario and family files: loading, validation, and conversion to a batch of the simulator."""

@@ -1,0 +1,1 @@
+"""The one batched simulator: State, Evaluation and Batch, the compiled step, rollout."""

@@ -1,0 +1,1 @@
+"""Scoring, metrics, policies, training, the paper's reproduction and the command line."""

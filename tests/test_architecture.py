@@ -1,0 +1,96 @@
+"""The package's folders are its layers: every import points to the same folder or one below it, and no
+module imports itself back through others (lazy imports inside functions included)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1] / "src" / "nullspace_formation"
+#: Lowest first. The package's top level (``__init__``, ``registration``) may import any layer.
+LAYERS = ("physics", "sim", "scenarios", "rl", "frontends", "tools")
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PKG.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path) -> set[str]:
+    """The package modules that ``path`` imports (absolute names; ``from X import y`` counts as X.y when
+    that is a module)."""
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                mod = f"{base}.{node.module}" if node.module else base
+            else:
+                mod = node.module or ""
+            if not mod.startswith("nullspace_formation"):
+                continue
+            for alias in node.names:
+                sub = f"{mod}.{alias.name}"
+                found.add(sub if _exists(sub) else mod)
+        elif isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.startswith("nullspace_formation"))
+    found.discard(name)
+    return found
+
+
+def _exists(mod: str) -> bool:
+    rel = Path(*mod.split(".")[1:])
+    return (PKG / rel).with_suffix(".py").exists() or (PKG / rel / "__init__.py").exists()
+
+
+def _layer(mod: str) -> int | None:
+    parts = mod.split(".")
+    return LAYERS.index(parts[1]) if len(parts) > 1 and parts[1] in LAYERS else None
+
+
+GRAPH = {_module_name(p): _imports(p) for p in PKG.rglob("*.py")}
+
+
+def test_every_module_sits_in_a_layer_or_the_top_level():
+    loose = [m for m in GRAPH if _layer(m) is None and m not in ("nullspace_formation", "nullspace_formation.registration")]
+    assert not loose, f"modules outside the layers {LAYERS}: {loose}"
+
+
+def test_imports_point_downward():
+    upward = []
+    for mod, deps in GRAPH.items():
+        here = _layer(mod)
+        if here is None:
+            continue
+        for dep in deps:
+            there = _layer(dep)
+            if there is None and dep != "nullspace_formation":
+                upward.append(f"{mod} -> {dep} (top level)")
+            elif there is not None and there > here:
+                upward.append(f"{mod} -> {dep}")
+    assert not upward, "imports that point up a layer:\n" + "\n".join(sorted(upward))
+
+
+def test_no_import_cycle():
+    state: dict[str, int] = {}
+    cycles = []
+
+    def visit(m, stack):
+        state[m] = 1
+        for d in GRAPH.get(m, ()):
+            if d not in GRAPH:
+                continue
+            if state.get(d) == 1:
+                cycles.append(stack[stack.index(d):] + [d])
+            elif d not in state:
+                visit(d, stack + [d])
+        state[m] = 2
+
+    for m in GRAPH:
+        if m not in state:
+            visit(m, [m])
+    # the package's __init__ re-exports from below; a subpackage importing "nullspace_formation" itself for
+    # a public name would make every module depend on everything
+    assert not cycles, "import cycles:\n" + "\n".join(" -> ".join(c) for c in cycles)
