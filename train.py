@@ -3,12 +3,13 @@
 
     python train.py                                  # realistic family, 200k steps, 16 envs, seed 0
     python train.py --timesteps 50000 --n-envs 8 --out runs/quick
-    python train.py --config configs/ppo_realistic.toml
+    python train.py --config my_run.toml             # TrainConfig fields as TOML keys; flags override them
     python train.py --resume runs/train/checkpoints/ppo_100000_steps.zip --timesteps 100000
 
 Writes OUT/best_model.zip (+ .json env kwargs, + .vecnormalize.pkl), OUT/final_model.zip, checkpoints,
 tensorboard logs (OUT/tb), OUT/eval_log.json and OUT/summary.json; score a model with
-``nsf score --policy OUT/best_model.zip --suite realistic``.
+``nsf score --policy OUT/best_model.zip --suite realistic``. The commands that trained the committed policy
+(``baselines/ppo_realistic/``) are in ``baselines/INTRO.md``; docs/training.md describes every option.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """BENCHMARK-ONLY: a plain-numpy prototype of one env step, to compare against the numba core.
 
-This file exists only to justify the choice of implementation in docs/benchmarks.md. It is not part of
-the package, nothing imports it but ``benchmarks/core.py``, and it is not maintained as physics: the one
-implementation is :mod:`nullspace_formation.core`.
+This file exists only to justify the choice of implementation (the last column of the core table in
+docs/benchmarks.md). It is not part of the package, nothing imports it but ``benchmarks/core.py``, and it is
+not maintained as physics: the one implementation is :mod:`nullspace_formation.core`.
 
 It computes what one ``core.advance`` + ``core.evaluate`` computes, for the case the benchmark times:
 N = 3 formation robots, no free robots, static and patrolling obstacles, the paper's sinusoid, one set of

@@ -6,8 +6,8 @@
 ``FormationTask`` of B = 512 environments of ``envs/bench_3obs.toml`` on the serial path (the parallel
 threshold raised), so that the batch stays in the caches and no thread is involved; one fixed random action
 every step, 100 warm-up steps, then 60 repeats of 10 steps. Prints the least, 10th-percentile and median ns
-per environment and step. The machine's speed drifts, so compare two revisions by running them alternately
-several times (docs/benchmarks.md, items 13-23).
+per environment and step. The machine's speed drifts by more than most kernel changes gain, so compare two
+revisions by running them alternately several times.
 """
 
 from __future__ import annotations

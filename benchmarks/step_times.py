@@ -7,13 +7,13 @@
 
 ``gym.make_vec`` of B = 4096 (``--batch``) environments of ``envs/bench_3obs.toml``, random actions, 150
 warm-up steps, then ``--steps`` steps each timed alone. Prints the percentiles and the mean of the step time
-and the env-steps/s of the mean: what distinguishes the threading layers in docs/benchmarks.md ("The B =
-4096 target").
+and the env-steps/s of the mean. The threading layers differ in the tail of slow steps (steps in which a
+worker thread woke late and the calling thread did most of the work), which a mean or a best repeat hides.
 
 ``--neighbour`` runs another process beside the loop that is busy for 0.2-2 ms, then sleeps for 1-5 ms
 (uniform, seeded), over and over: about a quarter of one core, in bursts, like a neighbour on a shared
-machine (or a slow phase of the VM) that delays the waking of a sleeping worker thread (item 24 of
-docs/benchmarks.md). Compare revisions by running them alternately.
+machine that delays the waking of a sleeping worker thread: the case for which ``core.run_parallel`` hands
+out a parallel loop's chunks one at a time on TBB. Compare revisions by running them alternately.
 """
 
 from __future__ import annotations

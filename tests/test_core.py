@@ -341,9 +341,10 @@ def _chunk_spy(kernel, name: str, seen: dict):
 
 
 def test_parallel_kernels_get_one_chunk_at_a_time_and_the_callers_setting_survives(parallel_from_16, monkeypatch):
-    """Every parallel kernel of the step runs with numba's chunk size 1 on TBB (docs/benchmarks.md, item 24;
-    numba's default on OpenMP), called from each front end; the caller's own setting is back afterwards, also
-    when a kernel raises."""
+    """Every parallel kernel of the step runs with numba's chunk size 1 on TBB (numba's default on OpenMP),
+    called from each front end; the caller's own setting is back afterwards, also when a kernel raises. By
+    default numba gives each thread one contiguous block, so a TBB worker that wakes late leaves its whole
+    block to the calling thread; handed out one chunk at a time, the late worker takes a share of the rest."""
     import gymnasium as gym
     import numba
 
@@ -664,8 +665,9 @@ def test_old_numba_cache_directories_are_pruned(tmp_path):
 
 def test_parallel_kernels_run_on_tbb_when_the_wheel_is_installed():
     """``import nullspace_formation`` loads the ``tbb`` wheel's library so that numba's TBB layer is found in a
-    virtual environment (without it numba falls back to OpenMP, slower at B = 4,096; docs/benchmarks.md).
-    Run in a fresh interpreter: the threading layer is chosen once per process."""
+    virtual environment (without it numba falls back to OpenMP, 35 % slower at B = 4,096 with the package's
+    sleeping workers; docs/benchmarks.md, "Threads"). Run in a fresh interpreter: the threading layer is
+    chosen once per process."""
     import os
     import subprocess
     import sys

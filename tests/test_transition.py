@@ -40,7 +40,7 @@ def _commands(t: FormationTask, a: np.ndarray) -> np.ndarray:
 
 
 def _reference_step(t: FormationTask, a: np.ndarray):
-    """What ``FormationTask.step`` computed before the fused kernel: numpy commands, then three kernels."""
+    """The RL step as separate calls (numpy commands, then three kernels); the fused kernel must equal it."""
     u = _commands(t, t.check_actions(a))
     nxt, ev = core.step(t.state, u, t.batch)
     obs = observe(nxt, ev, t.batch, t.k_obs)

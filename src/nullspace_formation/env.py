@@ -20,7 +20,7 @@ class NullSpaceFormationEnv(gym.Env):
     controller of Leica et al. (primary task: shape and obstacle avoidance through a fictitious potential
     and its time derivative; secondary task, in the null space of the shape Jacobian: posture and trajectory
     tracking). In the default ``residual`` action mode a zero action *is* that controller, bit for bit, and
-    a policy learns a correction on top of it. Equations and conventions: ``DESIGN.md`` and the project's
+    a policy learns a correction on top of it. Equations and conventions: the project's ``docs/design.md`` and
     ``docs/reproduction.md``.
 
     ## Action Space

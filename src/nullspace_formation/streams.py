@@ -3,7 +3,7 @@
 A vector env draws each new episode of sub-environment ``i`` from that sub-environment's own generator (what
 a single env seeded the same way draws from its ``np_random``). With thousands of sub-environments a few of
 them start an episode at every step, and calling thousands of separate ``numpy.random.Generator`` objects,
-each cold in the caches, cost more than the rest of the reset. :class:`Streams` keeps the generators' PCG64
+each cold in the caches, costs more than the rest of the reset. :class:`Streams` keeps the generators' PCG64
 states as rows of one ``(B, 4)`` uint64 array and draws from them in compiled code: the same numbers as
 ``Generator.random`` and ``Generator.integers(0, 2**62)`` on the generators it was made from
 (``tests/test_streams.py`` compares them).
