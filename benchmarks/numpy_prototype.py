@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from nullspace_formation.physics import config as C
-from nullspace_formation.sim.core import Batch, Evaluation, State
 from nullspace_formation.physics.trajectory import OBS_PATROL, OBS_STATIC, TRAJ_SINUSOID
+from nullspace_formation.sim.core import Batch, Evaluation, State
 
 
 def _wrap(x: np.ndarray) -> np.ndarray:
