@@ -690,3 +690,37 @@ def test_parallel_kernels_run_on_tbb_when_the_wheel_is_installed():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split()[-1] == "tbb"
+
+
+def test_row_layouts_are_named_once_and_consistent():
+    """The trajectory, obstacle, family-parameter and uniform layouts: every slot named, none shared, all
+    within their rows; the reward weights by name."""
+    from nullspace_formation.physics import potential as P
+    from nullspace_formation.physics import trajectory as T
+    from nullspace_formation.rl import reward as R
+    from nullspace_formation.scenarios import family as F
+    from nullspace_formation.scenarios.scenario import TRAJ_FIELDS
+
+    assert set(T.TRAJ_INDEX) == set(TRAJ_FIELDS) == set(T.TRAJ_KINDS)
+    for kind, idx in T.TRAJ_INDEX.items():
+        assert set(idx) == set(TRAJ_FIELDS[kind]), kind
+        assert sorted(idx.values()) == list(range(len(idx))) and len(idx) <= T.TRAJ_PARAMS, kind
+    obs = [T.OBS_X0, T.OBS_Y0, T.OBS_X1, T.OBS_Y1, T.OBS_SPEED, T.OBS_RV, T.OBS_LO, T.OBS_PO, T.OBS_RO]
+    assert sorted(obs) == list(range(T.OBS_PARAMS))
+    assert [T.OBS_RV, T.OBS_LO, T.OBS_PO, T.OBS_RO] == [T.OBS_SOURCE + j for j in range(P.SRC_PARAMS)]
+    assert len(F.Family().params()) == F.P_SIZE
+    used = [F.U_TRAJ_KIND, F.U_SPEED, F.U_PHASE, F.U_SIZE_A, F.U_SIZE_B, F.U_THETA, F.U_OBSTACLE_COUNT]
+    used += [F.U_WAYPOINTS + j for j in range(2, F.FAMILY_WAYPOINTS)]
+    used += [F.U_WAYPOINTS + F.FAMILY_WAYPOINTS + j for j in range(1, F.FAMILY_WAYPOINTS)]
+    used += [F.U_START + F.U_START_PER_ROBOT * i + j for i in range(F.MAX_ROBOTS) for j in range(3)]
+    used += [F.U_OBSTACLE0 + F.U_PER_OBSTACLE * o + j for o in range(F.MAX_FAMILY_OBSTACLES)
+             for j in (F.U_OB_TIME, F.U_OB_LATERAL, F.U_OB_MOVING, F.U_OB_SPEED, F.U_OB_ANGLE)]  # fmt: skip
+    assert len(set(used)) == len(used) and max(used) < F.N_UNIFORMS
+    assert R.REWARD_TERMS[R.R_SHAPE] == "shape" and R.REWARD_TERMS[R.R_PROXIMITY] == "proximity"
+    assert set(R.DEFAULT_WEIGHTS) == {f"w_{t}" for t in R.REWARD_TERMS}
+    w = R.reward_weights(w_posture=3.0)
+    assert w[R.R_POSTURE] == 3.0 and w[R.R_SHAPE] == R.DEFAULT_WEIGHTS["w_shape"] and w.shape == (R.N_TERMS,)
+    with pytest.raises(ValueError, match="w_postur"):
+        R.reward_weights(w_postur=3.0)
+    with pytest.raises(ValueError, match="finite"):
+        R.reward_weights(w_effort=float("nan"))

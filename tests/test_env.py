@@ -15,7 +15,8 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 
 from nullspace_formation.frontends.env import NullSpaceFormationEnv
 from nullspace_formation.frontends.vector import NullSpaceFormationVectorEnv
-from nullspace_formation.rl.observation import REWARD_TERMS, obs_size
+from nullspace_formation.rl.observation import obs_size
+from nullspace_formation.rl.reward import REWARD_TERMS
 from nullspace_formation.scenarios import batching
 from nullspace_formation.scenarios.family import load_any
 from nullspace_formation.scenarios.scenario import ScenarioError, load

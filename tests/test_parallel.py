@@ -13,7 +13,8 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
 
 import nullspace_formation  # noqa: E402
 from nullspace_formation.frontends.pettingzoo_env import NullSpaceFormationParallelEnv  # noqa: E402
-from nullspace_formation.rl.observation import REWARD_TERMS, agent_obs_size  # noqa: E402
+from nullspace_formation.rl.observation import agent_obs_size  # noqa: E402
+from nullspace_formation.rl.reward import REWARD_TERMS  # noqa: E402
 from nullspace_formation.scenarios import batching  # noqa: E402
 from nullspace_formation.scenarios.scenario import load  # noqa: E402
 from nullspace_formation.sim import core  # noqa: E402

@@ -167,3 +167,20 @@ def test_finite_for_any_input(robots, sources, on_top, v):
     assert np.all(phi >= 0.0)
     if on_top:
         assert phi[0, 0] >= 0.9 - 1e-12
+
+
+@pytest.mark.parametrize("par,eps", [((1.0, 0.35, 0.35, 0.1), 0.0), ((1.0, 0.35, 0.35, 0.1), 0.1),
+                                     ((2.0, 0.5, 0.2, 0.3), 0.25)])  # fmt: skip
+def test_influence_radius_is_where_the_potential_ends(par, eps):
+    """The radius drawn around a source (the renderer's) is the potential's own region: positive just inside
+    it along some direction, zero everywhere beyond it."""
+    from nullspace_formation.physics.potential import influence_radius, phi_pair
+
+    r = influence_radius(*par, eps)
+    ang = np.linspace(0.0, 2.0 * np.pi, 1440, endpoint=False)
+    inside = max(phi_pair(0.999 * r * math.cos(a), 0.999 * r * math.sin(a), *par, eps)[0] for a in ang)
+    beyond = max(phi_pair(1.01 * r * math.cos(a), 1.01 * r * math.sin(a), *par, eps)[0] for a in ang)
+    assert inside > 0.0 and beyond == 0.0
+    if eps == 0.0 and par[1] == par[2]:  # the untilted region is a disc
+        assert r == pytest.approx(math.sqrt(par[1] * math.log(par[0] / par[3])), rel=1e-12)
+    assert influence_radius(0.1, 0.35, 0.35, 0.1, eps) == 0.0  # r_v <= r_o: positive nowhere near the source

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,7 +14,8 @@ from numba import types as numba_types
 
 import nullspace_formation  # noqa: F401  (registers the env)
 from nullspace_formation.frontends.env import seeded_generators
-from nullspace_formation.rl.observation import observe, reward
+from nullspace_formation.rl.observation import observe
+from nullspace_formation.rl.reward import reward
 from nullspace_formation.rl.streams import Streams
 from nullspace_formation.rl.task import FormationTask
 from nullspace_formation.sim import core
@@ -253,3 +256,83 @@ def test_action_check_compiles_one_kernel_per_dtype():
         t.check_actions(a)
     kinds = {(sig[0].dtype, sig[0].layout, sig[0].mutable, sig[0].aligned) for sig in clip_actions.signatures}
     assert kinds <= {(d, "C", True, True) for d in (numba_types.float32, numba_types.float64)}
+
+
+# --------------------------------------------------------------------------------------------------------
+# every output field of the parallel kernels is written (the kernels take named tuples of arrays; a write to
+# a field directly in a prange body was seen to write nothing, so every write is in a helper)
+# --------------------------------------------------------------------------------------------------------
+def _poison(arr: np.ndarray, like: np.ndarray) -> None:
+    """Fill ``arr`` with values that differ from ``like`` everywhere (NaN, the negation, a shift)."""
+    if arr.dtype == np.bool_:
+        arr[...] = ~like
+    elif arr.dtype.kind in "iu":
+        arr[...] = like + 12345
+    else:
+        arr[...] = np.nan
+
+
+def _poisoned(obj, like, keep=()):
+    for f in dataclasses.fields(obj):
+        if f.name not in keep:
+            _poison(getattr(obj, f.name), getattr(like, f.name))
+    return obj
+
+
+def _assert_fields_equal(got, want, what):
+    for f in dataclasses.fields(want):
+        assert np.array_equal(getattr(got, f.name), getattr(want, f.name)), f"{what}.{f.name}"
+
+
+@pytest.mark.parametrize("name", ["bench_3obs", "realistic", "paper_exp2"])
+def test_parallel_core_kernels_write_every_output_field(name, monkeypatch):
+    b = 20
+    t = FormationTask(b, name)
+    t.reset_envs(np.arange(b), seeded_generators(3, b))
+    u = core.full_inputs(t.ev, None, t.n)
+    monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", 10**9)  # the serial path: the reference
+    ev_s = core.evaluate(t.state, t.batch)
+    nxt_s = core.advance(t.state, u, t.batch)
+    st_s, stev_s = core.step(t.state, u, t.batch)
+    obs_s = observe(t.state, t.ev, t.batch, t.k_obs)
+    monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", 16)
+    ev_p = core.evaluate(t.state, t.batch, out=_poisoned(core.Evaluation.empty(t.batch), ev_s))
+    _assert_fields_equal(ev_p, ev_s, "evaluate")
+    nxt_p = core.advance(t.state, u, t.batch, out=_poisoned(t.state.empty_like(), nxt_s))
+    _assert_fields_equal(nxt_p, nxt_s, "advance")
+    st_p, stev_p = core.step(t.state, u, t.batch, out_state=_poisoned(t.state.empty_like(), st_s),
+                             out_eval=_poisoned(core.Evaluation.empty(t.batch), stev_s))  # fmt: skip
+    _assert_fields_equal(st_p, st_s, "step state")
+    _assert_fields_equal(stev_p, stev_s, "step evaluation")
+    obs_p = np.full_like(obs_s, np.nan)
+    observe(t.state, t.ev, t.batch, t.k_obs, out=obs_p)
+    assert np.array_equal(obs_p, obs_s)
+
+
+@pytest.mark.parametrize("name", ["bench_3obs", "realistic", "paper_exp2"])
+def test_parallel_transition_writes_every_output_field(name, monkeypatch):
+    """A step with restarts (every third environment) on the parallel path, into outputs that hold other
+    values, gives the serial path's numbers in every field."""
+    b = 21
+    tasks = [FormationTask(b, name) for _ in range(2)]
+    streams = [Streams(seeded_generators(9, b)) for _ in range(2)]
+    for t, s in zip(tasks, streams, strict=True):
+        t.reset_envs(np.arange(b), s)
+    mask = np.arange(b) % 3 == 1
+    act = np.random.default_rng(2).uniform(-1, 1, (b, tasks[0].action_size))
+    outs = ("obs", "inputs", "reward", "terms", "terminated", "truncated")
+    for k in range(3):
+        monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", 10**9)
+        ref = tasks[0]
+        ref.step(act, restart=mask if k else None, rngs=streams[0])
+        monkeypatch.setattr(core, "PARALLEL_MIN_BATCH", 16)
+        t = tasks[1]
+        _poisoned(t._next, ref.state)
+        _poisoned(t.ev, ref.ev, keep=("u_base", "cs"))  # what the step reads of the evaluation it starts from
+        for o in outs:
+            _poison(getattr(t, o), getattr(ref, o))
+        t.step(act, restart=mask if k else None, rngs=streams[1])
+        _assert_fields_equal(t.state, ref.state, "state")
+        _assert_fields_equal(t.ev, ref.ev, "evaluation")
+        for o in outs + ("elapsed",):
+            assert np.array_equal(getattr(t, o), getattr(ref, o)), o

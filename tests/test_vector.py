@@ -15,7 +15,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from nullspace_formation.frontends.vector import NullSpaceFormationVectorEnv
-from nullspace_formation.rl.observation import REWARD_TERMS
+from nullspace_formation.rl.reward import REWARD_TERMS
 
 B = 16  # with the parallel_from_16 fixture (every test here), the batched core's parallel path
 pytestmark = pytest.mark.usefixtures("parallel_from_16")

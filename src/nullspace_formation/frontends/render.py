@@ -15,17 +15,13 @@ import numpy as np
 
 from ..physics import config as C
 from ..physics.geometry import formation_slots_1
-from ..physics.trajectory import reference_1
+from ..physics.potential import influence_radius
+from ..physics.trajectory import OBS_LO, OBS_PO, OBS_RO, OBS_RV, reference_1
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..rl.task import FormationTask
 
 ROBOT_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
-
-
-def influence_radius(r_v: float, l_o: float, r_o: float) -> float:
-    """Radius of the region where the (untilted) potential is positive: ``sqrt(l_o ln(r_v / r_o))``."""
-    return math.sqrt(l_o * math.log(r_v / r_o)) if r_v > r_o > 0 else 0.0
 
 
 def reference_path(task: FormationTask, i: int, samples: int = 240) -> np.ndarray:
@@ -93,7 +89,8 @@ class FrameRenderer:
                 continue
             ox, oy = ev.obs_pos[i, o]
             par = b.obs_par[i, o]
-            ax.add_patch(Circle((ox, oy), influence_radius(par[5], par[6], par[8]), color="#f4a582", alpha=0.25, zorder=1))
+            reach = influence_radius(par[OBS_RV], par[OBS_LO], par[OBS_PO], par[OBS_RO], cfg[C.EPS])
+            ax.add_patch(Circle((ox, oy), reach, color="#f4a582", alpha=0.25, zorder=1))
             ax.add_patch(Circle((ox, oy), cfg[C.COLL_OBS], color="#b2182b", alpha=0.8, zorder=3))
             vx, vy = ev.obs_vel[i, o]
             if vx or vy:
@@ -113,8 +110,8 @@ class FrameRenderer:
             ax.add_patch(Polygon(pts, closed=True, color=col, zorder=5))
             ax.add_patch(Circle((x, y), rr, fill=False, ec=col, lw=1.0, ls="-", zorder=5))
             if r >= n:
-                ax.add_patch(Circle((x, y), influence_radius(cfg[C.ROBOT_RV], cfg[C.ROBOT_L], cfg[C.ROBOT_RO]),
-                                    color="#bbbbbb", alpha=0.2, zorder=1))  # fmt: skip
+                reach = influence_radius(cfg[C.ROBOT_RV], cfg[C.ROBOT_L], cfg[C.ROBOT_P], cfg[C.ROBOT_RO], cfg[C.EPS])
+                ax.add_patch(Circle((x, y), reach, color="#bbbbbb", alpha=0.2, zorder=1))
             ax.plot([x], [y], marker=".", color="k", ms=3, zorder=6)
         t = st.k[i] * cfg[C.DT]
         txt = (f"t = {t:5.1f} s   |q~f| = {np.linalg.norm(ev.qf_err[i]):.3f}   |q~p| = {np.linalg.norm(ev.qp_err[i]):.3f}\n"

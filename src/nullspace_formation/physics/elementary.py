@@ -1,12 +1,11 @@
 """Elementary functions inlined into the compiled kernels: ``tanh``, ``sincos`` and ``atan2``.
 
 numba compiles ``math.tanh``, ``math.sin`` and ``math.cos`` to calls of the C library (glibc's libm), which
-LLVM cannot inline or overlap: about 16 ns a ``tanh``, 7 ns a ``sin`` or ``cos`` and 25 ns an ``atan2`` on
-these machines. A step of an environment of 3 robots made 7 ``tanh`` (the controller, eqs. 22-24), 4 ``sin``
-/ ``cos`` per robot (the exact ZOH step, eq. 4), 2 for the reference and 2 ``atan2`` (the shape and posture
-angles, eqs. 5-6): about a third of its time by those costs. These are the Cephes library's
-double-precision algorithms (S. L. Moshier), written out so that they are inlined: the same polynomial and
-rational approximations and range reductions. The step got 10-13 % faster (docs/benchmarks.md, item 22).
+LLVM cannot inline or overlap with the arithmetic around them. A step of an environment of 3 robots takes 7
+``tanh`` (the controller, eqs. 22-24), 4 ``sin`` / ``cos`` per robot (the exact ZOH step, eq. 4), 2 for the
+reference and 2 ``atan2`` (the shape and posture angles, eqs. 5-6), a large share of its time as calls.
+These are the Cephes library's double-precision algorithms (S. L. Moshier), written out so that they are
+inlined: the same polynomial and rational approximations and range reductions.
 
 Accuracy (``tests/test_elementary.py`` measures it against long-double references with hypothesis and on
 dense grids): ``tanh`` and ``atan2`` within 2 ulp; ``sin`` / ``cos`` within 2 ulp plus ``5e-31 |x|`` on
@@ -15,7 +14,7 @@ at ``|x|`` near ``2**30``, nearer for smaller ``|x|``). Beyond ``2**30`` (``sinc
 (``atan2``), for ``atan2`` of two values both below 1e-300, and for inf and NaN, they call libm. Signed
 zeros give what libm gives. Every environment, in any batch and on any thread, runs the same instructions,
 so the single env and the vector env stay bit for bit equal; the numbers differ from libm's in the last
-bits, and the published scorecards were re-scored with them.
+bits (the committed scorecards are computed with these functions).
 """
 
 from __future__ import annotations

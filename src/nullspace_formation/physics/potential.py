@@ -14,16 +14,20 @@ A robot's potential is the sum over its sources, the formation's ``phi`` the sum
 ``J_phi`` stacks the per-robot gradients (eq. 17) and the partial time derivative from the sources' motion
 is ``dphi/dt = sum_o -grad_p phi_io . v_o`` (eq. 16).
 
-Source parameters are rows ``[r_v, l_o, p_o, r_o]``; ``eps`` is shared.
+Source parameters are rows ``[r_v, l_o, p_o, r_o]`` (indices ``SRC_RV .. SRC_RO``); ``eps`` is shared.
 """
 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from numba import njit, prange
 
+#: The source row: peak r_v, widths l_o and p_o (m^2), offset r_o.
+SRC_RV, SRC_L, SRC_P, SRC_RO = 0, 1, 2, 3
+SRC_PARAMS = 4
 #: Defaults of DESIGN §3 [choice]: r_v = 1, l_o = p_o = 0.35 m^2 (the paper's Fig. 1), r_o = 0.1, eps = 0.1 1/m.
 DEFAULT_SOURCE = (1.0, 0.35, 0.35, 0.1)
 DEFAULT_EPS = 0.1
@@ -72,9 +76,8 @@ def robot_potential_1(
     for s in range(src_pos.shape[0]):
         if s == skip or not src_on[s]:
             continue
-        v, ax, ay = phi_pair(
-            x - src_pos[s, 0], y - src_pos[s, 1], src_par[s, 0], src_par[s, 1], src_par[s, 2], src_par[s, 3], eps
-        )
+        v, ax, ay = phi_pair(x - src_pos[s, 0], y - src_pos[s, 1], src_par[s, SRC_RV], src_par[s, SRC_L],
+                             src_par[s, SRC_P], src_par[s, SRC_RO], eps)  # fmt: skip
         if v > 0.0:
             phi += v
             gx += ax
@@ -125,7 +128,7 @@ def potential(
     if src_vel is None:
         src_vel = np.zeros_like(src_pos)
     if src_par is None:
-        src_par = np.broadcast_to(np.asarray(DEFAULT_SOURCE), (bsz, s, 4))
+        src_par = np.broadcast_to(np.asarray(DEFAULT_SOURCE), (bsz, s, SRC_PARAMS))
     if src_on is None:
         src_on = np.ones((bsz, s), dtype=np.bool_)
     src_vel = np.ascontiguousarray(src_vel, dtype=np.float64)
@@ -136,3 +139,30 @@ def potential(
     dphidt = np.empty((bsz, n))
     _potential_batch(robots, src_pos, src_vel, src_par, src_on, float(eps), phi, grad, dphidt)
     return phi, grad, dphidt
+
+
+@lru_cache(maxsize=256)
+def influence_radius(r_v: float, l_o: float, p_o: float, r_o: float, eps: float = DEFAULT_EPS,
+                     directions: int = 72) -> float:  # fmt: skip
+    """Extent of a source's region of influence (m): the farthest distance from the source at which its
+    potential is positive, over ``directions`` rays from the source, each found by bisection on
+    :func:`phi_pair` itself, so that it follows the potential's shape (the tilt included). 0 when the
+    potential is not positive at the source. For ``eps = 0`` and ``l_o = p_o`` the region is the disc of radius
+    ``sqrt(l_o ln(r_v / r_o))``."""
+    best = 0.0
+    for j in range(directions):
+        c, s = math.cos(2.0 * math.pi * j / directions), math.sin(2.0 * math.pi * j / directions)
+        if phi_pair(0.0, 0.0, r_v, l_o, p_o, r_o, eps)[0] <= 0.0:
+            return 0.0
+        hi = max(math.sqrt(max(l_o, p_o)), 1e-6)
+        while phi_pair(hi * c, hi * s, r_v, l_o, p_o, r_o, eps)[0] > 0.0 and hi < 1e6:
+            hi *= 2.0
+        lo = 0.0
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if phi_pair(mid * c, mid * s, r_v, l_o, p_o, r_o, eps)[0] > 0.0:
+                lo = mid
+            else:
+                hi = mid
+        best = max(best, lo)
+    return best

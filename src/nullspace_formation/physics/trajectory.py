@@ -19,9 +19,13 @@ kind               parameters                                            referen
                                                                          at the last point, or loops if ``loop``
 =================  ====================================================  ==========================================
 
-Obstacle motions (``OBS_*`` codes, rows ``[x0, y0, x1, y1, speed, r_v, l_o, p_o, r_o]``): ``static`` at
-``(x0, y0)``; ``linear`` from ``(x0, y0)`` with velocity ``(x1, y1)``; ``patrol`` back and forth between
-``(x0, y0)`` and ``(x1, y1)`` at ``speed``, starting towards ``(x1, y1)``; ``off`` is padding.
+Obstacle motions (``OBS_*`` codes; rows of ``OBS_PARAMS`` floats, ``[x0, y0, x1, y1, speed, r_v, l_o, p_o,
+r_o]`` at the indices ``OBS_X0 .. OBS_RO``): ``static`` at ``(x0, y0)``; ``linear`` from ``(x0, y0)`` with
+velocity ``(x1, y1)``; ``patrol`` back and forth between ``(x0, y0)`` and ``(x1, y1)`` at ``speed``, starting
+towards ``(x1, y1)``; ``off`` is padding. ``r_v, l_o, p_o, r_o`` (from ``OBS_SOURCE``) are the obstacle's
+potential parameters, in the order of the potential's source rows (:mod:`.potential`).
+
+Each row layout is defined here once, by the index constants below; everything else uses their names.
 """
 
 from __future__ import annotations
@@ -32,13 +36,35 @@ import numpy as np
 from numba import njit
 
 from .elementary import sincos
+from .potential import SRC_L, SRC_P, SRC_RO, SRC_RV
 
 TRAJ_SINUSOID, TRAJ_LINE, TRAJ_CIRCLE, TRAJ_LEMNISCATE, TRAJ_WAYPOINTS = 0, 1, 2, 3, 4
 TRAJ_KINDS = {"sinusoid": 0, "line": 1, "circle": 2, "lemniscate": 3, "waypoints": 4}
 TRAJ_PARAMS = 8
+# the parameter row of each kind (the table above)
+SIN_X0, SIN_Y0, SIN_SPEED, SIN_AMPLITUDE, SIN_OMEGA, SIN_PHASE = 0, 1, 2, 3, 4, 5
+LINE_X0, LINE_Y0, LINE_VX, LINE_VY = 0, 1, 2, 3
+CIRCLE_CX, CIRCLE_CY, CIRCLE_RADIUS, CIRCLE_OMEGA, CIRCLE_PHASE = 0, 1, 2, 3, 4
+LEM_CX, LEM_CY, LEM_AMPLITUDE, LEM_OMEGA, LEM_PHASE = 0, 1, 2, 3, 4
+WP_SPEED, WP_LOOP = 0, 1
+#: Index in the parameter row of each kind's parameter, by the names of the scenario files' ``[trajectory]``.
+TRAJ_INDEX = {
+    "sinusoid": {"x0": SIN_X0, "y0": SIN_Y0, "speed": SIN_SPEED, "amplitude": SIN_AMPLITUDE, "omega": SIN_OMEGA,
+                 "phase": SIN_PHASE},
+    "line": {"x0": LINE_X0, "y0": LINE_Y0, "vx": LINE_VX, "vy": LINE_VY},
+    "circle": {"cx": CIRCLE_CX, "cy": CIRCLE_CY, "radius": CIRCLE_RADIUS, "omega": CIRCLE_OMEGA,
+               "phase": CIRCLE_PHASE},
+    "lemniscate": {"cx": LEM_CX, "cy": LEM_CY, "amplitude": LEM_AMPLITUDE, "omega": LEM_OMEGA, "phase": LEM_PHASE},
+    "waypoints": {"speed": WP_SPEED, "loop": WP_LOOP},
+}  # fmt: skip
 
 OBS_OFF, OBS_STATIC, OBS_LINEAR, OBS_PATROL = 0, 1, 2, 3
 OBS_KINDS = {"static": 1, "linear": 2, "patrol": 3}
+# the obstacle row: start (x0, y0); velocity (linear) or patrol end (patrol) (x1, y1); patrol speed; the
+# potential's source parameters r_v, l_o, p_o, r_o from OBS_SOURCE on, in the potential's order
+OBS_X0, OBS_Y0, OBS_X1, OBS_Y1, OBS_SPEED = 0, 1, 2, 3, 4
+OBS_SOURCE = 5
+OBS_RV, OBS_LO, OBS_PO, OBS_RO = OBS_SOURCE + SRC_RV, OBS_SOURCE + SRC_L, OBS_SOURCE + SRC_P, OBS_SOURCE + SRC_RO
 OBS_PARAMS = 9
 
 
@@ -55,27 +81,29 @@ def seg_length(dx: float, dy: float) -> float:
 def reference_1(kind: int, par: np.ndarray, wps: np.ndarray, nwp: int, t: float):
     """Reference centroid ``(x, y)`` and its exact time derivative ``(dx, dy)`` at time ``t``."""
     if kind == TRAJ_SINUSOID:
-        x = par[0] + par[2] * t
-        arg = par[4] * x + par[5]
+        x = par[SIN_X0] + par[SIN_SPEED] * t
+        arg = par[SIN_OMEGA] * x + par[SIN_PHASE]
         s_arg, c_arg = sincos(arg)
-        return x, par[1] + par[3] * s_arg, par[2], par[3] * par[4] * c_arg * par[2]
+        return (x, par[SIN_Y0] + par[SIN_AMPLITUDE] * s_arg, par[SIN_SPEED],
+                par[SIN_AMPLITUDE] * par[SIN_OMEGA] * c_arg * par[SIN_SPEED])  # fmt: skip
     if kind == TRAJ_LINE:
-        return par[0] + par[2] * t, par[1] + par[3] * t, par[2], par[3]
+        return par[LINE_X0] + par[LINE_VX] * t, par[LINE_Y0] + par[LINE_VY] * t, par[LINE_VX], par[LINE_VY]
     if kind == TRAJ_CIRCLE:
-        s = par[3] * t + par[4]
-        r = par[2]
+        s = par[CIRCLE_OMEGA] * t + par[CIRCLE_PHASE]
+        r = par[CIRCLE_RADIUS]
         sn, cn = sincos(s)
-        return par[0] + r * cn, par[1] + r * sn, -r * par[3] * sn, r * par[3] * cn
+        return (par[CIRCLE_CX] + r * cn, par[CIRCLE_CY] + r * sn, -r * par[CIRCLE_OMEGA] * sn,
+                r * par[CIRCLE_OMEGA] * cn)  # fmt: skip
     if kind == TRAJ_LEMNISCATE:
-        s = par[3] * t + par[4]
-        amp = par[2]
-        w = par[3]
+        s = par[LEM_OMEGA] * t + par[LEM_PHASE]
+        amp = par[LEM_AMPLITUDE]
+        w = par[LEM_OMEGA]
         sn, cn = sincos(s)
         sn2, cn2 = sincos(2.0 * s)
-        return par[0] + amp * sn, par[1] + 0.5 * amp * sn2, amp * w * cn, amp * w * cn2
+        return par[LEM_CX] + amp * sn, par[LEM_CY] + 0.5 * amp * sn2, amp * w * cn, amp * w * cn2
     # waypoints: constant speed along the polyline
-    speed = par[0]
-    loop = par[1] > 0.5
+    speed = par[WP_SPEED]
+    loop = par[WP_LOOP] > 0.5
     total = 0.0
     for k in range(nwp - 1):
         total += seg_length(wps[k + 1, 0] - wps[k, 0], wps[k + 1, 1] - wps[k, 1])
@@ -106,20 +134,20 @@ def reference_1(kind: int, par: np.ndarray, wps: np.ndarray, nwp: int, t: float)
 @njit(cache=True, inline="always")
 def obstacle_1(kind: int, par: np.ndarray, t: float):
     """Obstacle position ``(x, y)`` and velocity ``(vx, vy)`` at time ``t``."""
-    if kind == OBS_LINEAR:
-        return par[0] + par[2] * t, par[1] + par[3] * t, par[2], par[3]
+    if kind == OBS_LINEAR:  # (x1, y1) is the velocity
+        return par[OBS_X0] + par[OBS_X1] * t, par[OBS_Y0] + par[OBS_Y1] * t, par[OBS_X1], par[OBS_Y1]
     if kind == OBS_PATROL:
-        dx = par[2] - par[0]
-        dy = par[3] - par[1]
+        dx = par[OBS_X1] - par[OBS_X0]
+        dy = par[OBS_Y1] - par[OBS_Y0]
         length = seg_length(dx, dy)
-        speed = par[4]
+        speed = par[OBS_SPEED]
         if length <= 0.0 or speed == 0.0:
-            return par[0], par[1], 0.0, 0.0
+            return par[OBS_X0], par[OBS_Y0], 0.0, 0.0
         s = (speed * t) % (2.0 * length)
         ux = dx / length
         uy = dy / length
         if s <= length:
-            return par[0] + s * ux, par[1] + s * uy, speed * ux, speed * uy
+            return par[OBS_X0] + s * ux, par[OBS_Y0] + s * uy, speed * ux, speed * uy
         back = 2.0 * length - s
-        return par[0] + back * ux, par[1] + back * uy, -speed * ux, -speed * uy
-    return par[0], par[1], 0.0, 0.0
+        return par[OBS_X0] + back * ux, par[OBS_Y0] + back * uy, -speed * ux, -speed * uy
+    return par[OBS_X0], par[OBS_Y0], 0.0, 0.0

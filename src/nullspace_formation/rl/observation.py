@@ -1,4 +1,4 @@
-"""Observation and reward of the RL task, computed per environment by a compiled kernel.
+"""Observation of the RL task, computed per environment by a compiled kernel.
 
 Shared by every front end (gymnasium Env and VectorEnv, SB3 adapter, PettingZoo env), so that each computes
 the same numbers bit for bit. Layout of the flat observation for N robots and K obstacle slots
@@ -26,10 +26,7 @@ per slot j         5 values from ``m + 5 + 9 N + 5 j``, the K nearest obstacles 
   ``+3, +4``       velocity                                              m/s          1
 =================  ====================================================  ===========  ==================
 
-Reward per step: ``r = -(w_shape * sum q~_f^2 + w_posture * (x~_c^2 + y~_c^2 + theta~^2)
-+ w_effort * mean_i((u_i/u_max)^2 + (omega_i/omega_max)^2) + w_collision * [collision]
-+ w_proximity * max(0, 1 - clearance / PROXIMITY_MARGIN))``; the proximity term (off by default) shapes a
-learner away from contact before it happens.
+The reward is in :mod:`nullspace_formation.rl.reward`.
 """
 
 from __future__ import annotations
@@ -45,16 +42,12 @@ from ..physics.geometry import centroid_1
 from ..physics.kinematics import jr_apply_cs
 from ..physics.trajectory import OBS_OFF
 from ..sim import core
-from ..sim.core import n_chunks, private_floats, private_ints, run_parallel
+from ..sim.core import BatchArrays, EvaluationArrays, n_chunks, private_floats, private_ints, run_parallel
 
 OBS_CLIP = 100.0
 POS_SCALE = 2.0
 REF_VEL_SCALE = 0.5
 OBS_VEL_SCALE = 1.0
-#: Names of the reward terms, in the order of the kernel's output columns.
-REWARD_TERMS = ("shape", "posture", "effort", "collision", "proximity")
-#: Clearance (m) below which the optional proximity term starts to cost.
-PROXIMITY_MARGIN = 0.2
 
 
 def obs_size(n: int, k: int) -> int:
@@ -160,11 +153,15 @@ def observe_scratch_sizes(r_all, n_obs, n):
 
 
 @njit(cache=True, inline="always")
-def observe_1(o, n, kslots, pos, cs, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, wsf,
-              wsi):  # fmt: skip
-    """The observation of one environment into ``o`` (obs_size,): its arrays (sensed positions ``pos`` (R, 2),
-    ``cs`` (R, 2) the cosine and sine of the sensed headings, ...) and scratch of
-    :func:`observe_scratch_sizes`. Shared by every caller, so that they give the same bits."""
+def observe_1(o, b, kslots, bt, ev, vel, cs, wsf, wsi):
+    """The observation of environment ``b`` into ``o`` (obs_size,), from what the controller sensed (the
+    ``s_*`` arrays of ``ev``, :data:`~nullspace_formation.sim.core.EvaluationArrays`; ``bt`` the
+    :data:`~nullspace_formation.sim.core.BatchArrays`): ``vel`` (R, 2) the robots' velocities, ``cs`` (R, 2)
+    the cosine and sine of the sensed headings, ``wsf``, ``wsi`` scratch of :func:`observe_scratch_sizes`.
+    Shared by every caller, so that they give the same bits."""
+    n, cfg, obs_kind = bt.n, bt.cfg[b], bt.obs_kind[b]
+    pos, u_base, qf_err, qp_err = ev.s_pos[b], ev.u_base[b], ev.s_qf_err[b], ev.s_qp_err[b]
+    phi, ref, obs_pos, obs_vel = ev.phi[b], ev.ref[b], ev.s_obs_pos[b], ev.s_obs_vel[b]
     m = 2 * n - 3
     ns = wsi.shape[0]
     sx = wsf[0:ns]
@@ -181,10 +178,11 @@ def observe_1(o, n, kslots, pos, cs, vel, cfg, obs_kind, u_base, qf_err, qp_err,
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def _observe_range(lo, hi, idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos,
-                   obs_vel, out, wsf, wsi):  # fmt: skip
-    """Observations of environments ``idx[lo:hi]``; ``wsf``, ``wsi`` scratch of ``observe_scratch_sizes``."""
-    r_all = pos.shape[1]
+def _observe_range(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
+    """Observations of environments ``idx[lo:hi]`` into ``out``; ``vel`` (B, R, 2) the robots' velocities;
+    ``wsf``, ``wsi`` scratch of ``observe_scratch_sizes``."""
+    psi = ev.s_psi
+    r_all = psi.shape[1]
     nf = wsf.shape[0] - 2 * r_all
     cs = wsf[nf:].reshape((r_all, 2))
     for q in range(lo, hi):
@@ -193,8 +191,7 @@ def _observe_range(lo, hi, idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base,
             s, c = sincos(psi[b, i])
             cs[i, 0] = c
             cs[i, 1] = s
-        observe_1(out[b], n, kslots, pos[b], cs, vel[b], cfg[b], obs_kind[b], u_base[b], qf_err[b], qp_err[b],
-                  phi[b], ref[b], obs_pos[b], obs_vel[b], wsf[:nf], wsi)  # fmt: skip
+        observe_1(out[b], b, kslots, bt, ev, vel[b], cs, wsf[:nf], wsi)
 
 
 def agent_obs_size(n: int, k: int) -> int:
@@ -210,12 +207,15 @@ def agent_observe_scratch_sizes(r_all, n_obs, n):
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def _agent_observe_rows(lo, hi, idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref,
-                        obs_pos, obs_vel, out, wsf, wsi):  # fmt: skip
+def _agent_observe_rows(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
     """Per-agent observations ``out[b]`` (N, agent_obs_size) of environments ``b = idx[lo:hi]``: shared
     errors, the agent's one-hot index, its own 9 values (position relative to the centroid), its K nearest
-    obstacles and its N-1 teammates, nearest first, relative to the agent. ``wsf``, ``wsi``: scratch of
+    obstacles and its N-1 teammates, nearest first, relative to the agent; from what the controller sensed
+    (the ``s_*`` arrays of ``ev``) and the robots' velocities ``vel`` (B, R, 2). ``wsf``, ``wsi``: scratch of
     :func:`agent_observe_scratch_sizes`."""
+    n, cfg, obs_kind = bt.n, bt.cfg, bt.obs_kind
+    pos, psi, u_base, qf_err, qp_err = ev.s_pos, ev.s_psi, ev.u_base, ev.s_qf_err, ev.s_qp_err
+    phi, ref, obs_pos, obs_vel = ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel
     r_all = pos.shape[1]
     m = 2 * n - 3
     ns = wsi.shape[0]
@@ -266,22 +266,22 @@ def _agent_observe_rows(lo, hi, idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_
 
 
 @njit(cache=True)
-def _agent_observe_ser(idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos,
-                       obs_vel, out):  # fmt: skip
-    nf, ni = agent_observe_scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
-    _agent_observe_rows(0, idx.shape[0], idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi,
-                        ref, obs_pos, obs_vel, out, np.empty(nf), np.empty(ni, dtype=np.int64))  # fmt: skip
+def _agent_observe_ser(idx, kslots, vel, bt_t, ev_t, out):
+    bt = BatchArrays(*bt_t)
+    ev = EvaluationArrays(*ev_t)
+    nf, ni = agent_observe_scratch_sizes(vel.shape[1], bt.obs_kind.shape[1], bt.n)
+    _agent_observe_rows(0, idx.shape[0], idx, kslots, vel, bt, ev, out, np.empty(nf), np.empty(ni, dtype=np.int64))
 
 
 @njit(cache=True, parallel=True)
-def _agent_observe_par(idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos,
-                       obs_vel, out, nchunk):  # fmt: skip
-    nf, ni = agent_observe_scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+def _agent_observe_par(idx, kslots, vel, bt_t, ev_t, out, nchunk):
+    bt = BatchArrays(*bt_t)
+    ev = EvaluationArrays(*ev_t)
+    nf, ni = agent_observe_scratch_sizes(vel.shape[1], bt.obs_kind.shape[1], bt.n)
     rows = idx.shape[0]
     for c in prange(nchunk):
-        _agent_observe_rows(c * rows // nchunk, (c + 1) * rows // nchunk, idx, n, kslots, pos, psi, vel, cfg,
-                            obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, out, private_floats(nf),
-                            private_ints(ni))  # fmt: skip
+        _agent_observe_rows(c * rows // nchunk, (c + 1) * rows // nchunk, idx, kslots, vel, bt, ev, out,
+                            private_floats(nf), private_ints(ni))  # fmt: skip
 
 
 def agent_observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
@@ -294,8 +294,7 @@ def agent_observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
     if out is None:
         out = np.empty((batch.size, batch.n, agent_obs_size(batch.n, kslots)), dtype=np.float32)
     rows = np.arange(batch.size) if idx is None else core.check_indices(idx, batch.size)
-    args = (rows, batch.n, kslots, ev.s_pos, ev.s_psi, state.vel, batch.cfg, batch.obs_kind, ev.u_base,
-            ev.s_qf_err, ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
+    args = (rows, int(kslots), state.vel, batch.arrays(), ev.arrays(), out)
     if rows.size >= core.PARALLEL_MIN_BATCH:
         run_parallel(_agent_observe_par, *args, n_chunks(rows.size))
     else:
@@ -304,23 +303,23 @@ def agent_observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
 
 
 @njit(cache=True, parallel=True)
-def _observe_par(n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, out,
-                 nchunk):  # fmt: skip
-    bsz = pos.shape[0]
-    nf, ni = observe_scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+def _observe_par(kslots, vel, bt_t, ev_t, out, nchunk):
+    bt = BatchArrays(*bt_t)
+    ev = EvaluationArrays(*ev_t)
+    bsz = vel.shape[0]
+    nf, ni = observe_scratch_sizes(vel.shape[1], bt.obs_kind.shape[1], bt.n)
     idx = np.arange(bsz)
     for c in prange(nchunk):
-        _observe_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, idx, n, kslots, pos, psi, vel, cfg, obs_kind,
-                       u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel, out, private_floats(nf),
-                       private_ints(ni))  # fmt: skip
+        _observe_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, idx, kslots, vel, bt, ev, out,
+                       private_floats(nf), private_ints(ni))  # fmt: skip
 
 
 @njit(cache=True)
-def _observe_ser(idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref, obs_pos, obs_vel,
-                 out):  # fmt: skip
-    nf, ni = observe_scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
-    _observe_range(0, idx.shape[0], idx, n, kslots, pos, psi, vel, cfg, obs_kind, u_base, qf_err, qp_err, phi, ref,
-                   obs_pos, obs_vel, out, np.empty(nf), np.empty(ni, dtype=np.int64))  # fmt: skip
+def _observe_ser(idx, kslots, vel, bt_t, ev_t, out):
+    bt = BatchArrays(*bt_t)
+    ev = EvaluationArrays(*ev_t)
+    nf, ni = observe_scratch_sizes(vel.shape[1], bt.obs_kind.shape[1], bt.n)
+    _observe_range(0, idx.shape[0], idx, kslots, vel, bt, ev, out, np.empty(nf), np.empty(ni, dtype=np.int64))
 
 
 def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
@@ -333,51 +332,9 @@ def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
     if out is None:
         out = np.empty((bsz, obs_size(batch.n, kslots)), dtype=np.float32)
     # the policy observes what the controller senses (delayed, noisy when the sensing options are on)
-    args = (batch.n, kslots, ev.s_pos, ev.s_psi, state.vel, batch.cfg, batch.obs_kind, ev.u_base, ev.s_qf_err,
-            ev.s_qp_err, ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel, out)  # fmt: skip
+    args = (int(kslots), state.vel, batch.arrays(), ev.arrays(), out)
     if bsz >= (core.PARALLEL_MIN_BATCH if parallel_min is None else parallel_min):
         run_parallel(_observe_par, *args, n_chunks(bsz))
     else:
         _observe_ser(np.arange(bsz), *args)
     return out
-
-
-@njit(cache=True)
-def _reward_kernel(n, inputs, cfg, qf_err, qp_err, collision, clearance, weights, terms, reward):
-    for b in range(inputs.shape[0]):
-        reward_1(b, n, inputs, cfg, qf_err, qp_err, collision, clearance, weights, terms, reward)
-
-
-@njit(cache=True, inline="always")
-def reward_1(b, n, inputs, cfg, qf_err, qp_err, collision, clearance, weights, terms, reward):
-    """Reward and terms of environment ``b`` (the module docstring's formula)."""
-    m = 2 * n - 3
-    sh = 0.0
-    for r in range(m):
-        sh += qf_err[b, r] * qf_err[b, r]
-    po = qp_err[b, 0] ** 2 + qp_err[b, 1] ** 2 + qp_err[b, 2] ** 2
-    ef = 0.0
-    for i in range(n):
-        ef += (inputs[b, i, 0] / cfg[b, C.U_MAX]) ** 2 + (inputs[b, i, 1] / cfg[b, C.W_MAX]) ** 2
-    ef /= n
-    co = 1.0 if collision[b] else 0.0
-    px = max(0.0, 1.0 - clearance[b] / PROXIMITY_MARGIN) if clearance[b] < PROXIMITY_MARGIN else 0.0
-    terms[b, 0] = -weights[0] * sh
-    terms[b, 1] = -weights[1] * po
-    terms[b, 2] = -weights[2] * ef
-    terms[b, 3] = -weights[3] * co
-    terms[b, 4] = -weights[4] * px
-    reward[b] = terms[b, 0] + terms[b, 1] + terms[b, 2] + terms[b, 3] + terms[b, 4]
-
-
-def reward(inputs: np.ndarray, ev, batch, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-step reward (B,) and its weighted terms (B, 5) in the order of :data:`REWARD_TERMS`.
-
-    ``inputs`` (B, R, 2) are the commands applied this step; ``ev`` the evaluation at the new state.
-    """
-    bsz = batch.size
-    terms = np.empty((bsz, len(REWARD_TERMS)))
-    rew = np.empty(bsz)
-    _reward_kernel(batch.n, np.ascontiguousarray(inputs), batch.cfg, ev.qf_err, ev.qp_err, ev.collision, ev.clearance,
-                   np.ascontiguousarray(weights, dtype=np.float64), terms, rew)  # fmt: skip
-    return rew, terms

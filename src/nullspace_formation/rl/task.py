@@ -21,7 +21,8 @@ from ..scenarios.batching import batch_from_scenarios
 from ..scenarios.family import N_UNIFORMS, Family, load_any
 from ..scenarios.scenario import Scenario
 from ..sim.core import Evaluation, check_indices
-from .observation import OBS_CLIP, REWARD_TERMS, obs_size
+from .observation import OBS_CLIP, obs_size
+from .reward import REWARD_TERMS, reward_weights
 from .streams import Streams
 from .transition import Restarts, clip_actions, restart, transition
 
@@ -41,7 +42,7 @@ class FormationTask:
             ``U`` in the core.
         residual_scale: fraction of ``U_max`` that a residual of 1 adds.
         n_robots: N for a family (3-6 in the registered env); for a fixed scenario it must match.
-        w_shape, w_posture, w_effort, w_collision, w_proximity: reward weights (see :mod:`.observation`).
+        w_shape, w_posture, w_effort, w_collision, w_proximity: reward weights (see :mod:`.reward`).
         terminate_on_collision: end the episode (terminated) at the first collision.
         n_nearest_obstacles: K obstacle slots in the observation.
         fresh_outputs: each :meth:`step` writes into new arrays (state, evaluation, ``obs``, ``reward``,
@@ -76,9 +77,8 @@ class FormationTask:
             raise ValueError(f"residual_scale must be finite and >= 0, got {residual_scale}")
         if int(n_nearest_obstacles) < 0:
             raise ValueError(f"n_nearest_obstacles must be >= 0, got {n_nearest_obstacles}")
-        weights = np.array([w_shape, w_posture, w_effort, w_collision, w_proximity], dtype=np.float64)
-        if not np.all(np.isfinite(weights)):
-            raise ValueError(f"reward weights must be finite, got {weights.tolist()}")
+        weights = reward_weights(w_shape=w_shape, w_posture=w_posture, w_effort=w_effort, w_collision=w_collision,
+                                 w_proximity=w_proximity)  # fmt: skip
         self.num_envs = int(num_envs)
         src = load_any("random" if scenario is None else scenario)
         if isinstance(src, Family):

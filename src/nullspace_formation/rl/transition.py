@@ -2,7 +2,7 @@
 
 :meth:`FormationTask.step <nullspace_formation.rl.task.FormationTask.step>` calls :func:`transition`. Per
 environment it runs the functions that the separate calls run (the residual or direct command, then
-``core._step_range``: advance and evaluate, then ``observation.observe_1`` and ``observation.reward_1``), so
+``core._step_range``: advance and evaluate, then ``observation.observe_1`` and ``reward.reward_1``), so
 it gives the same bits as ``commands -> core.step -> observe -> reward`` (``tests/test_transition.py``),
 in one parallel region a step instead of four, with no temporary arrays. The cosine and sine of each
 heading are computed once a step (by the integration) and reused by the controller and the observation.
@@ -20,30 +20,109 @@ from ..scenarios.family import N_UNIFORMS, _sample_kernel
 from ..sim import core
 from ..sim.core import (
     Batch,
+    BatchArrays,
     Evaluation,
+    EvaluationArrays,
+    Scratch,
     State,
+    StateArrays,
     _eval_range,
-    _scratch_sizes,
     _step_range,
     n_chunks,
-    private_bools,
+    new_scratch,
     private_floats,
     private_ints,
-    private_trig,
+    private_scratch,
     run_parallel,
 )
-from .observation import observe_1, observe_scratch_sizes, reward_1
+from .observation import observe_1, observe_scratch_sizes
+from .reward import reward_1
+
+
+# --------------------------------------------------------------------------------------------------------
+# what the kernels take besides the state, its evaluation and the batch (named tuples; Python passes them
+# as plain tuples in this field order, as ``sim.core`` explains)
+# --------------------------------------------------------------------------------------------------------
+class TaskConstants(NamedTuple):
+    """The task's constants: ``scale`` (B, 2) the command of an action of 1 per ``(u, omega)``; ``residual``
+    add it to the baseline; ``kslots`` obstacle slots of the observation; ``weights`` the reward weights
+    (:func:`~nullspace_formation.rl.reward.reward_weights`); ``horizon`` (B,) int episode lengths;
+    ``terminate_on_collision``."""
+
+    scale: np.ndarray
+    residual: bool
+    kslots: int
+    weights: np.ndarray
+    horizon: np.ndarray
+    terminate_on_collision: bool
+
+
+class StepOutputs(NamedTuple):
+    """What a step writes besides the state and its evaluation (B environments): ``inputs`` (B, R, 2) the
+    commands applied; ``obs`` (B, obs_size) float32; ``terms`` (B, N_TERMS); ``reward`` (B,); ``terminated``,
+    ``truncated`` (B,) bool; ``elapsed`` (B,) int the steps of the episodes so far (read and written)."""
+
+    inputs: np.ndarray
+    obs: np.ndarray
+    terms: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    elapsed: np.ndarray
+
+
+class EpisodeStart(NamedTuple):
+    """How new episodes start: drawn by a family (``family``: its :meth:`~nullspace_formation.scenarios.
+    family.Family.params` ``params`` and horizon ``horizon_s``), or the fixed start of a scenario (``k`` (1,),
+    ``pos`` (1, R, 2), ``psi`` (1, R), ``vel`` (1, R, 2): the template's first row)."""
+
+    family: bool
+    params: np.ndarray
+    horizon_s: float
+    k: np.ndarray
+    pos: np.ndarray
+    psi: np.ndarray
+    vel: np.ndarray
+
+
+class RestartDraws(NamedTuple):
+    """The environments that start a new episode in a step: ``mask`` (B,) bool; ``u`` (K, N_UNIFORMS) and
+    ``seeds`` (K,) the draws of the K masked ones, in ascending order of environment."""
+
+    mask: np.ndarray
+    u: np.ndarray
+    seeds: np.ndarray
+
+
+class StepScratch(NamedTuple):
+    """Scratch of one chunk: the core's (:class:`~nullspace_formation.sim.core.Scratch`) and the observation's
+    (``obs_floats``, ``obs_ints`` of :func:`~nullspace_formation.rl.observation.observe_scratch_sizes`)."""
+
+    core: Scratch
+    obs_floats: np.ndarray
+    obs_ints: np.ndarray
+
+
+@njit(cache=True, inline="always")
+def _private_step_scratch(rows, r_all, n_obs, n):
+    of, oi = observe_scratch_sizes(r_all, n_obs, n)
+    return StepScratch(private_scratch(rows, r_all, n_obs, n), private_floats(of), private_ints(oi))
+
+
+@njit(cache=True, inline="always")
+def _new_step_scratch(rows, r_all, n_obs, n):
+    of, oi = observe_scratch_sizes(r_all, n_obs, n)
+    return StepScratch(new_scratch(rows, r_all, n_obs, n), np.empty(of), np.empty(oi, dtype=np.int64))
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def _transition_range(
-    lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d, traj_kind,
-    traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots, weights, horizon,
-    term_on, elapsed, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos,
-    o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs, terms, rew,
-    terminated, truncated, wsf, wsb, cs, osf, osi,
-):  # fmt: skip
-    r_all = pos.shape[1]
+def _transition_range(lo, hi, idx, st, ev_in, acts, bt, task, nxt, ev, out, ws):
+    """One RL step of environments ``idx[lo:hi]`` under the actions ``acts`` (B, 2N): from the state ``st``
+    and its evaluation ``ev_in`` to the next state ``nxt``, its evaluation ``ev`` and the outputs ``out``
+    (:class:`StepOutputs`)."""
+    n = bt.n
+    u_prev, scale, u_cmd = ev_in.u_base, task.scale, out.inputs
+    r_all = st.pos.shape[1]
     # the commands: the baseline at the current state (u_prev, eq. 21) plus the residual, or the action alone
     for q in range(lo, hi):
         b = idx[q]
@@ -51,64 +130,49 @@ def _transition_range(
             for j in range(2):
                 if i < n:
                     v = acts[b, 2 * i + j] * scale[b, j]
-                    u_cmd[b, i, j] = u_prev[b, i, j] + v if residual else v
+                    u_cmd[b, i, j] = u_prev[b, i, j] + v if task.residual else v
                 else:  # free robots run their own avoidance
                     u_cmd[b, i, j] = u_prev[b, i, j]
-    # the integration starts from the cosines and sines of the headings that the evaluation computed (cs_prev)
-    _step_range(
-        lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cs_prev, True, noise_seed, n, cfg, qfd, theta_d,
-        traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos,
-        o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf,
-        o_sqp, o_sopos, o_sovel, o_cs, wsf, wsb, cs,
-    )  # fmt: skip
+    # the integration starts from the cosines and sines of the headings that the evaluation computed (ev_in.cs)
+    _step_range(lo, hi, idx, st, u_cmd, ev_in.cs, True, bt, nxt, ev, ws.core)
+    cs = ws.core.cs
     for q in range(lo, hi):
         b = idx[q]
         # what the policy observes: what the controller sensed (cs: the sensed headings' cosines and sines)
-        observe_1(obs[b], n, kslots, o_spos[b], cs[q - lo], o_vel[b], cfg[b], obs_kind[b], o_u[b], o_sqf[b],
-                  o_sqp[b], o_phi[b], o_ref[b], o_sopos[b], o_sovel[b], osf, osi)  # fmt: skip
-        reward_1(b, n, u_cmd, cfg, o_qf, o_qp, o_coll, o_clear, weights, terms, rew)
-        e = elapsed[b] + 1
-        elapsed[b] = e
-        terminated[b] = o_coll[b] and term_on
-        truncated[b] = e >= horizon[b]  # as gymnasium's TimeLimit: a collision on the last step is both
+        observe_1(out.obs[b], b, task.kslots, bt, ev, nxt.vel[b], cs[q - lo], ws.obs_floats, ws.obs_ints)
+        reward_1(b, n, u_cmd, bt.cfg, ev, task.weights, out.terms, out.reward)
+        e = out.elapsed[b] + 1
+        out.elapsed[b] = e
+        out.terminated[b] = ev.collision[b] and task.terminate_on_collision
+        out.truncated[b] = e >= task.horizon[b]  # as gymnasium's TimeLimit: a collision on the last step is both
 
 
 @njit(cache=True, parallel=True)
-def _transition_par(
-    k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
-    obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots, weights, horizon, term_on, elapsed,
-    o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs, terms, rew, terminated, truncated,
-    o_seed, rs_mask, rs_u, rs_seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel, nchunk,
-):  # fmt: skip
-    r_all = pos.shape[1]
-    nf, nb = _scratch_sizes(r_all, obs_kind.shape[1], n)
-    of, oi = observe_scratch_sizes(r_all, obs_kind.shape[1], n)
-    step_idx, rs_idx = _split(rs_mask)
+def _transition_par(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, draws_t, start_t, nchunk):
+    st = StateArrays(*st_t)
+    ev_in = EvaluationArrays(*ev_in_t)
+    bt = BatchArrays(*bt_t)
+    task = TaskConstants(*task_t)
+    nxt = StateArrays(*nxt_t)
+    ev = EvaluationArrays(*ev_t)
+    out = StepOutputs(*out_t)
+    draws = RestartDraws(*draws_t)
+    start = EpisodeStart(*start_t)
+    r_all = st.pos.shape[1]
+    n_obs = bt.obs_kind.shape[1]
+    step_idx, rs_idx = _split(draws.mask)
     ns = step_idx.shape[0]
     nr = rs_idx.shape[0]
     for c in prange(nchunk):
         lo = c * ns // nchunk
         hi = (c + 1) * ns // nchunk
-        _transition_range(
-            lo, hi, step_idx, k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d,
-            traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots,
-            weights, horizon, term_on, elapsed, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
-            o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs,
-            u_cmd, obs, terms, rew, terminated, truncated, private_floats(nf), private_bools(nb),
-            private_trig(hi - lo, r_all), private_floats(of), private_ints(oi),
-        )  # fmt: skip
+        _transition_range(lo, hi, step_idx, st, ev_in, acts, bt, task, nxt, ev, out,
+                          _private_step_scratch(hi - lo, r_all, n_obs, bt.n))  # fmt: skip
         rlo = c * nr // nchunk
         rhi = (c + 1) * nr // nchunk
         if rhi > rlo:  # the environments that start a new episode instead (NEXT_STEP autoreset)
-            _restart_rows(
-                rs_idx[rlo:rhi].copy(), rs_u[rlo:rhi], rs_seeds[rlo:rhi], fam, fp, horizon_s, t_k, t_pos, t_psi,
-                t_vel, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
-                wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos,
-                o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed,
-                u_cmd, rew, terms, terminated, truncated, private_floats(nf), private_bools(nb),
-                private_trig(rhi - rlo, r_all), private_floats(of), private_ints(oi),
-            )  # fmt: skip
+            _restart_rows(rs_idx[rlo:rhi].copy(), draws.u[rlo:rhi], draws.seeds[rlo:rhi], start, nxt, bt, ev,
+                          task.kslots, out, _private_step_scratch(rhi - rlo, r_all, n_obs, bt.n))  # fmt: skip
 
 
 @njit(cache=True)
@@ -132,65 +196,46 @@ def _split(mask):
 
 
 @njit(cache=True)
-def _restart_rows(
-    idx, u, seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n,
-    cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp,
-    o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs,
-    kslots, obs, elapsed, inputs, rew, terms, terminated, truncated, wsf, wsb, cs, osf, osi,
-):  # fmt: skip
+def _restart_rows(idx, u, seeds, start, st, bt, ev, kslots, out, ws):
     """New episodes in environments ``idx``, as :meth:`FormationTask.reset_envs
     <nullspace_formation.rl.task.FormationTask.reset_envs>` starts them: drawn by the family from the uniforms
-    ``u`` (``fam``), or the fixed start ``t_*`` (1, ...) of a scenario; then :func:`_restart_range`."""
-    if fam:
-        _sample_kernel(idx, u, fp, n, horizon_s, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, k,
-                       pos, psi, vel)  # fmt: skip
+    ``u`` (``start.family``), or the fixed start of a scenario (:class:`EpisodeStart`); then
+    :func:`_restart_range`."""
+    if start.family:
+        _sample_kernel(idx, u, start.params, start.horizon_s, bt, st)
     else:
         for q in range(idx.shape[0]):
             b = idx[q]
-            k[b] = t_k[0]
-            for i in range(pos.shape[1]):
+            st.k[b] = start.k[0]
+            for i in range(st.pos.shape[1]):
                 for j in range(2):
-                    pos[b, i, j] = t_pos[0, i, j]
-                    vel[b, i, j] = t_vel[0, i, j]
-                psi[b, i] = t_psi[0, i]
-    _restart_range(
-        idx, seeds, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
-        nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-        o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed, inputs, rew, terms,
-        terminated, truncated, wsf, wsb, cs, osf, osi,
-    )  # fmt: skip
+                    st.pos[b, i, j] = start.pos[0, i, j]
+                    st.vel[b, i, j] = start.vel[0, i, j]
+                st.psi[b, i] = start.psi[0, i]
+    _restart_range(idx, seeds, st, bt, ev, kslots, out, ws)
 
 
 @njit(cache=True)
-def _transition_ser(
-    k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
-    obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots, weights, horizon, term_on, elapsed,
-    o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs, terms, rew, terminated, truncated,
-    o_seed, rs_mask, rs_u, rs_seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel,
-):  # fmt: skip
-    r_all = pos.shape[1]
-    nf, nb = _scratch_sizes(r_all, obs_kind.shape[1], n)
-    of, oi = observe_scratch_sizes(r_all, obs_kind.shape[1], n)
-    step_idx, rs_idx = _split(rs_mask)
+def _transition_ser(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, draws_t, start_t):
+    st = StateArrays(*st_t)
+    ev_in = EvaluationArrays(*ev_in_t)
+    bt = BatchArrays(*bt_t)
+    task = TaskConstants(*task_t)
+    nxt = StateArrays(*nxt_t)
+    ev = EvaluationArrays(*ev_t)
+    out = StepOutputs(*out_t)
+    draws = RestartDraws(*draws_t)
+    start = EpisodeStart(*start_t)
+    r_all = st.pos.shape[1]
+    n_obs = bt.obs_kind.shape[1]
+    step_idx, rs_idx = _split(draws.mask)
     ns = step_idx.shape[0]
-    wsf, wsb = np.empty(nf), np.empty(nb, dtype=np.bool_)
-    osf, osi = np.empty(of), np.empty(oi, dtype=np.int64)
-    _transition_range(
-        0, ns, step_idx, k, pos, psi, vel, hist_pos, hist_psi, u_prev, cs_prev, noise_seed, n, cfg, qfd, theta_d,
-        traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, acts, scale, residual, kslots,
-        weights, horizon, term_on, elapsed, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
-        o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, u_cmd, obs,
-        terms, rew, terminated, truncated, wsf, wsb, np.empty((ns, r_all, 2)), osf, osi,
-    )  # fmt: skip
+    ws = _new_step_scratch(ns, r_all, n_obs, bt.n)
+    _transition_range(0, ns, step_idx, st, ev_in, acts, bt, task, nxt, ev, out, ws)
     if rs_idx.shape[0]:
-        _restart_rows(
-            rs_idx, rs_u, rs_seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel, o_k, o_pos, o_psi, o_vel, o_hpos,
-            o_hpsi, o_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom,
-            free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf,
-            o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed, u_cmd, rew, terms, terminated, truncated, wsf, wsb,
-            np.empty((rs_idx.shape[0], r_all, 2)), osf, osi,
-        )  # fmt: skip
+        ws_r = StepScratch(Scratch(ws.core.floats, ws.core.bools, np.empty((rs_idx.shape[0], r_all, 2))),
+                           ws.obs_floats, ws.obs_ints)  # fmt: skip
+        _restart_rows(rs_idx, draws.u, draws.seeds, start, nxt, bt, ev, task.kslots, out, ws_r)
 
 
 class Restarts(NamedTuple):
@@ -213,19 +258,21 @@ class Restarts(NamedTuple):
 
 
 @lru_cache(maxsize=16)
-def _no_restarts(bsz: int, r_all: int) -> tuple:
-    """The restart arguments of a step without restarts (made once per shape; the kernels only read them):
-    an all-False mask, no draws, and a template of the right types."""
-    return (np.zeros(bsz, dtype=np.bool_), np.empty((0, N_UNIFORMS)), np.empty(0, dtype=np.int64), False,
-            np.empty(0), 0.0, np.zeros(1, dtype=np.int64), np.zeros((1, r_all, 2)), np.zeros((1, r_all)),
-            np.zeros((1, r_all, 2)))  # fmt: skip
+def _no_restarts(bsz: int, r_all: int) -> tuple[tuple, tuple]:
+    """The :class:`RestartDraws` and :class:`EpisodeStart` of a step without restarts, as plain tuples (made
+    once per shape; the kernels only read them): an all-False mask, no draws, and a start of the right
+    types."""
+    draws = (np.zeros(bsz, dtype=np.bool_), np.empty((0, N_UNIFORMS)), np.empty(0, dtype=np.int64))
+    start = (False, np.empty(0), 0.0, np.zeros(1, dtype=np.int64), np.zeros((1, r_all, 2)), np.zeros((1, r_all)),
+             np.zeros((1, r_all, 2)))  # fmt: skip
+    return draws, start
 
 
 def _start_args(family_params: np.ndarray | None, horizon_s: float, template: State | None, batch: Batch) -> tuple:
-    """How new episodes start, as the kernels take it: ``(fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel)``, the
-    family's parameters (``fam``), or the fixed start ``template`` of a scenario (``t_*``, one row each)."""
+    """How new episodes start, as the kernels take it (the fields of :class:`EpisodeStart`): the family's
+    parameters, or the fixed start ``template`` of a scenario (one row each)."""
     if family_params is not None:
-        return (True, family_params, float(horizon_s), *_no_restarts(batch.size, batch.n_robots)[6:])
+        return (True, family_params, float(horizon_s), *_no_restarts(batch.size, batch.n_robots)[1][3:])
     return (False, np.empty(0), 0.0, template.k[:1], template.pos[:1], template.psi[:1], template.vel[:1])
 
 
@@ -257,29 +304,23 @@ def transition(
         state, ev: the state and its evaluation (``ev.u_base`` is the baseline the residual is added to).
         actions: (B, 2N) float64, finite and within [-1, 1] (the task validates them).
         scale: (B, 2) the command of an action of 1, per ``(u, omega)``; residual: add to the baseline.
-        batch, kslots, weights (5,): the task's constants; horizon (B,) int; terminate_on_collision.
+        batch, kslots, weights (N_TERMS,): the task's constants; horizon (B,) int; terminate_on_collision.
         elapsed: (B,) int steps of the episodes so far, incremented in place.
         out_state: the next state (may not alias ``state``); out_ev: its evaluation (may be ``ev``).
-        inputs (B, R, 2) the commands applied; obs (B, obs_size) float32; terms (B, 5); rew (B,);
+        inputs (B, R, 2) the commands applied; obs (B, obs_size) float32; terms (B, N_TERMS); rew (B,);
         terminated, truncated (B,) bool.
         restarts: environments that start a new episode instead (:class:`Restarts`), in the same parallel
             region: the same numbers as stepping them and then calling ``reset_envs`` on them.
     """
     if restarts is None:
-        rs = _no_restarts(batch.size, batch.n_robots)
+        draws, start = _no_restarts(batch.size, batch.n_robots)
     else:
-        rs = (restarts.mask, restarts.u, restarts.seeds,
-              *_start_args(restarts.family_params, restarts.horizon_s, restarts.template, batch))  # fmt: skip
-    args = (
-        state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, ev.u_base, ev.cs, state.noise_seed,
-        batch.n, batch.cfg, batch.qfd, batch.theta_d, batch.traj_kind, batch.traj_par, batch.wps, batch.nwp,
-        batch.obs_kind, batch.obs_par, batch.free_vnom, batch.free_psinom, actions, scale, bool(residual),
-        int(kslots), weights, horizon, bool(terminate_on_collision), elapsed, out_state.k, out_state.pos,
-        out_state.psi, out_state.vel, out_state.hist_pos, out_state.hist_psi, out_ev.u_base, out_ev.qf_err,
-        out_ev.qp_err, out_ev.phi, out_ev.dphidt, out_ev.ref, out_ev.obs_pos, out_ev.obs_vel, out_ev.clearance,
-        out_ev.collision, out_ev.s_pos, out_ev.s_psi, out_ev.s_qf_err, out_ev.s_qp_err, out_ev.s_obs_pos,
-        out_ev.s_obs_vel, out_ev.cs, inputs, obs, terms, rew, terminated, truncated, out_state.noise_seed, *rs,
-    )  # fmt: skip
+        draws = (restarts.mask, restarts.u, restarts.seeds)
+        start = _start_args(restarts.family_params, restarts.horizon_s, restarts.template, batch)
+    task = (scale, bool(residual), int(kslots), weights, horizon, bool(terminate_on_collision))
+    out = (inputs, obs, terms, rew, terminated, truncated, elapsed)
+    args = (state.arrays(), ev.arrays(), actions, batch.arrays(), task, out_state.arrays(), out_ev.arrays(), out,
+            draws, start)  # fmt: skip
     out_state.noise_seed[:] = state.noise_seed
     if batch.size >= core.PARALLEL_MIN_BATCH:
         run_parallel(_transition_par, *args, n_chunks(batch.size))
@@ -291,59 +332,44 @@ def transition(
 # the first state of an episode
 # --------------------------------------------------------------------------------------------------------
 @njit(cache=True, _nrt=False, error_model="numpy")
-def _restart_range(
-    idx, seeds, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
-    nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, kslots, obs, elapsed, inputs, rew, terms,
-    terminated, truncated, wsf, wsb, cs, osf, osi,
-):  # fmt: skip
+def _restart_range(idx, seeds, st, bt, ev, kslots, out, ws):
+    """The sensor-noise ``seeds``, the pose history (at rest), the evaluation, the observation and zero
+    outputs of environments ``idx`` whose poses ``st`` holds."""
     rows = idx.shape[0]
-    r_all = pos.shape[1]
+    r_all = st.pos.shape[1]
     for q in range(rows):
         b = idx[q]
-        noise_seed[b] = seeds[q]
-        for j in range(hist_pos.shape[1]):  # at rest before t = 0 (the measurement delay's history)
+        st.noise_seed[b] = seeds[q]
+        for j in range(st.hist_pos.shape[1]):  # at rest before t = 0 (the measurement delay's history)
             for i in range(r_all):
-                hist_pos[b, j, i, 0] = pos[b, i, 0]
-                hist_pos[b, j, i, 1] = pos[b, i, 1]
-                hist_psi[b, j, i] = psi[b, i]
-    _eval_range(
-        0, rows, idx, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
-        wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel,
-        o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, wsf, wsb, cs, False,
-    )  # fmt: skip
+                st.hist_pos[b, j, i, 0] = st.pos[b, i, 0]
+                st.hist_pos[b, j, i, 1] = st.pos[b, i, 1]
+                st.hist_psi[b, j, i] = st.psi[b, i]
+    _eval_range(0, rows, idx, st, bt, ev, ws.core, False)
+    cs = ws.core.cs
     for q in range(rows):
         b = idx[q]
-        observe_1(obs[b], n, kslots, o_spos[b], cs[q], vel[b], cfg[b], obs_kind[b], o_u[b], o_sqf[b], o_sqp[b],
-                  o_phi[b], o_ref[b], o_sopos[b], o_sovel[b], osf, osi)  # fmt: skip
-        elapsed[b] = 0
-        for i in range(inputs.shape[1]):
-            inputs[b, i, 0] = 0.0
-            inputs[b, i, 1] = 0.0
-        rew[b] = 0.0
-        for j in range(terms.shape[1]):
-            terms[b, j] = 0.0
-        terminated[b] = False
-        truncated[b] = False
+        observe_1(out.obs[b], b, kslots, bt, ev, st.vel[b], cs[q], ws.obs_floats, ws.obs_ints)
+        out.elapsed[b] = 0
+        for i in range(out.inputs.shape[1]):
+            out.inputs[b, i, 0] = 0.0
+            out.inputs[b, i, 1] = 0.0
+        out.reward[b] = 0.0
+        for j in range(out.terms.shape[1]):
+            out.terms[b, j] = 0.0
+        out.terminated[b] = False
+        out.truncated[b] = False
 
 
 @njit(cache=True)
-def _restart(
-    idx, u, seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n,
-    cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp,
-    o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs,
-    kslots, obs, elapsed, inputs, rew, terms, terminated, truncated,
-):  # fmt: skip
-    r_all = pos.shape[1]
-    nf, nb = _scratch_sizes(r_all, obs_kind.shape[1], n)
-    of, oi = observe_scratch_sizes(r_all, obs_kind.shape[1], n)
-    _restart_rows(
-        idx, u, seeds, fam, fp, horizon_s, t_k, t_pos, t_psi, t_vel, k, pos, psi, vel, hist_pos, hist_psi, noise_seed,
-        n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf,
-        o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel,
-        o_cs, kslots, obs, elapsed, inputs, rew, terms, terminated, truncated, np.empty(nf),
-        np.empty(nb, dtype=np.bool_), np.empty((idx.shape[0], r_all, 2)), np.empty(of), np.empty(oi, dtype=np.int64),
-    )  # fmt: skip
+def _restart(idx, u, seeds, start_t, st_t, bt_t, ev_t, kslots, out_t):
+    start = EpisodeStart(*start_t)
+    st = StateArrays(*st_t)
+    bt = BatchArrays(*bt_t)
+    ev = EvaluationArrays(*ev_t)
+    out = StepOutputs(*out_t)
+    ws = _new_step_scratch(idx.shape[0], st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
+    _restart_rows(idx, u, seeds, start, st, bt, ev, kslots, out, ws)
 
 
 def restart(
@@ -372,14 +398,8 @@ def restart(
     (the same functions as :func:`~nullspace_formation.sim.core.evaluate` and
     :func:`~nullspace_formation.rl.observation.observe`), and zeros for their step counters, last inputs, rewards
     and flags."""
-    _restart(
-        idx, u, seeds, *_start_args(family_params, horizon_s, template, batch), state.k, state.pos, state.psi,
-        state.vel, state.hist_pos, state.hist_psi, state.noise_seed, batch.n, batch.cfg, batch.qfd, batch.theta_d,
-        batch.traj_kind, batch.traj_par, batch.wps, batch.nwp, batch.obs_kind, batch.obs_par, batch.free_vnom,
-        batch.free_psinom, ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel,
-        ev.clearance, ev.collision, ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos, ev.s_obs_vel, ev.cs,
-        int(kslots), obs, elapsed, inputs, rew, terms, terminated, truncated,
-    )  # fmt: skip
+    _restart(idx, u, seeds, _start_args(family_params, horizon_s, template, batch), state.arrays(), batch.arrays(),
+             ev.arrays(), int(kslots), (inputs, obs, terms, rew, terminated, truncated, elapsed))  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------------------

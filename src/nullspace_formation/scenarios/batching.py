@@ -8,10 +8,11 @@ import math
 import numpy as np
 
 from ..physics import config as C
+from ..physics import trajectory as T
 from ..physics.geometry import wrap_angles
-from ..physics.trajectory import OBS_KINDS, OBS_PARAMS, TRAJ_KINDS, TRAJ_PARAMS
+from ..physics.trajectory import OBS_KINDS, OBS_PARAMS, TRAJ_INDEX, TRAJ_KINDS, TRAJ_PARAMS
 from ..sim.core import Batch, State
-from .scenario import TRAJ_FIELDS, Obstacle, Scenario
+from .scenario import Obstacle, Scenario
 
 
 def _cfg_row(s: Scenario) -> np.ndarray:
@@ -47,13 +48,13 @@ def _cfg_row(s: Scenario) -> np.ndarray:
 
 def _obstacle_row(o: Obstacle) -> tuple[int, np.ndarray]:
     row = np.zeros(OBS_PARAMS)
-    row[0:2] = o.position
+    row[T.OBS_X0], row[T.OBS_Y0] = o.position
     if o.motion == "linear":
-        row[2:4] = o.velocity
+        row[T.OBS_X1], row[T.OBS_Y1] = o.velocity
     elif o.motion == "patrol":
-        row[2:4] = o.patrol_to
-        row[4] = o.speed
-    row[5:9] = (o.r_v, o.l_o, o.p_o, o.r_o)
+        row[T.OBS_X1], row[T.OBS_Y1] = o.patrol_to
+        row[T.OBS_SPEED] = o.speed
+    row[T.OBS_RV], row[T.OBS_LO], row[T.OBS_PO], row[T.OBS_RO] = o.r_v, o.l_o, o.p_o, o.r_o
     return OBS_KINDS[o.motion], row
 
 
@@ -98,7 +99,8 @@ def batch_from_scenarios(
     psi = np.zeros((bsz, r))
     for b, s in enumerate(scenarios):
         tr = s.trajectory
-        traj_par[b, : len(TRAJ_FIELDS[tr.kind])] = [tr.value(k) for k in TRAJ_FIELDS[tr.kind]]
+        for name, j in TRAJ_INDEX[tr.kind].items():
+            traj_par[b, j] = tr.value(name)
         if tr.points:
             wps[b, : len(tr.points)] = tr.points
             nwp[b] = len(tr.points)

@@ -30,9 +30,11 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from ..physics import trajectory as T
 from ..physics.geometry import formation_slots_1, wrap_angle
+from ..physics.potential import DEFAULT_SOURCE
 from ..physics.trajectory import OBS_LINEAR, OBS_OFF, OBS_STATIC, TRAJ_KINDS, reference_1
-from ..sim.core import Batch, State
+from ..sim.core import Batch, BatchArrays, State, StateArrays
 from .batching import batch_from_scenarios
 from .scenario import (
     OPTION_SECTIONS,
@@ -57,6 +59,8 @@ N_UNIFORMS = 96
 FAMILY_WAYPOINTS = 5
 MAX_ROBOTS = 8
 MAX_FAMILY_OBSTACLES = 8
+# the potential of a drawn obstacle: the defaults
+_SRC_RV, _SRC_L, _SRC_P, _SRC_RO = DEFAULT_SOURCE
 
 
 @dataclass(frozen=True)
@@ -144,15 +148,19 @@ class Family:
 
     def _make_params(self) -> np.ndarray:
         r, o, s = self.reference, self.obstacles, self.start
-        kinds = np.zeros(5)
+        p = np.zeros(P_SIZE)
         for k in r.kinds:
-            kinds[TRAJ_KINDS[k]] = 1.0
-        return np.array(
-            [*kinds, *r.speed, *r.amplitude, *r.wavelength, *r.radius, *r.lemniscate_size, *r.segment,
-             *np.radians(r.turn_deg), *np.radians(r.theta_deg), *o.count, o.moving_probability, *o.speed,
-             *o.lateral_offset_m, *o.encounter_time_s, o.min_start_distance_m, s.scatter_m,
-             math.radians(s.heading_spread_deg)], dtype=np.float64,
-        )  # fmt: skip
+            p[P_KINDS + TRAJ_KINDS[k]] = 1.0
+        for at, pair in ((P_SPEED, r.speed), (P_AMP, r.amplitude), (P_WAVE, r.wavelength), (P_RAD, r.radius),
+                         (P_LEM, r.lemniscate_size), (P_SEG, r.segment), (P_TURN, np.radians(r.turn_deg)),
+                         (P_THETA, np.radians(r.theta_deg)), (P_COUNT, o.count), (P_OSPEED, o.speed),
+                         (P_LAT, o.lateral_offset_m), (P_TENC, o.encounter_time_s)):  # fmt: skip
+            p[at : at + 2] = pair
+        p[P_MOVP] = o.moving_probability
+        p[P_MINSTART] = o.min_start_distance_m
+        p[P_SCATTER] = s.scatter_m
+        p[P_HSPREAD] = math.radians(s.heading_spread_deg)
+        return p
 
     def empty_batch(self, num_envs: int) -> tuple[Batch, State]:
         """A batch of ``num_envs`` environments with this family's options and unfilled episodes."""
@@ -161,9 +169,25 @@ class Family:
                                     n_waypoints=FAMILY_WAYPOINTS)  # fmt: skip
 
 
-# indices into Family.params()
-_P_KINDS, _P_SPEED, _P_AMP, _P_WAVE, _P_RAD, _P_LEM, _P_SEG, _P_TURN, _P_THETA = 0, 5, 7, 9, 11, 13, 15, 17, 19
-_P_COUNT, _P_MOVP, _P_OSPEED, _P_LAT, _P_TENC, _P_MINSTART, _P_SCATTER, _P_HSPREAD = 21, 23, 24, 26, 28, 30, 31, 32
+# The layout of Family.params(): a flag per trajectory kind (P_KINDS + kind code), the [low, high] ranges
+# (two slots each) and single values
+P_KINDS = 0
+P_SPEED, P_AMP, P_WAVE, P_RAD, P_LEM, P_SEG, P_TURN, P_THETA = 5, 7, 9, 11, 13, 15, 17, 19
+P_COUNT, P_MOVP, P_OSPEED, P_LAT, P_TENC, P_MINSTART, P_SCATTER, P_HSPREAD = 21, 23, 24, 26, 28, 30, 31, 32
+P_SIZE = 33
+
+# The layout of an episode's uniform draws (N_UNIFORMS per episode; each slot is one uniform in [0, 1)):
+U_TRAJ_KIND, U_SPEED, U_PHASE = 0, 1, 2  # the trajectory kind among the allowed ones, its speed, phase/heading
+U_SIZE_A, U_SIZE_B = 3, 4  # amplitude, radius or lemniscate size; wavelength or the circle's sense
+U_WAYPOINTS = 3  # waypoints: the turn at waypoint j (j >= 2) at U_WAYPOINTS + j, the segment to waypoint j
+#                  (j >= 1) at U_WAYPOINTS + W + j, W waypoint slots (FAMILY_WAYPOINTS)
+U_THETA = 15  # the posture angle theta_d
+U_START = 16  # per formation robot i, from U_START + 3 i: scatter radius, scatter angle, heading
+U_START_PER_ROBOT = 3
+U_OBSTACLE_COUNT = 40
+U_OBSTACLE0 = 41  # per obstacle slot o, from U_OBSTACLE0 + U_PER_OBSTACLE o: the slots below
+U_PER_OBSTACLE = 6
+U_OB_TIME, U_OB_LATERAL, U_OB_MOVING, U_OB_SPEED, U_OB_ANGLE = 0, 1, 2, 3, 4  # encounter time, offset, ...
 
 
 @njit(cache=True, inline="always")
@@ -172,9 +196,12 @@ def _lerp(rng2, u):
 
 
 @njit(cache=True)
-def _sample_kernel(idx, u, fp, n, horizon_s, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par,
-                   k, pos, psi, vel):  # fmt: skip
-    """Fill environments ``idx`` of the batch arrays from their uniforms ``u`` (len(idx), N_UNIFORMS)."""
+def _sample_kernel(idx, u, fp, horizon_s, bt, st):
+    """Fill environments ``idx`` of the batch ``bt`` and the state ``st`` (the kernels' named tuples,
+    :data:`~nullspace_formation.sim.core.BatchArrays` and ``StateArrays``) from their uniforms ``u``
+    (len(idx), N_UNIFORMS) and the family's parameters ``fp`` (``Family.params()``)."""
+    n, qfd, theta_d, traj_kind, traj_par, wps, nwp = bt.n, bt.qfd, bt.theta_d, bt.traj_kind, bt.traj_par, bt.wps, bt.nwp
+    obs_kind, obs_par, k, pos, psi, vel = bt.obs_kind, bt.obs_par, st.k, st.pos, st.psi, st.vel
     slots = np.empty((n, 2))
     n_obs = obs_kind.shape[1]
     for row in range(idx.shape[0]):
@@ -183,65 +210,65 @@ def _sample_kernel(idx, u, fp, n, horizon_s, qfd, theta_d, traj_kind, traj_par, 
         # ---- reference kind among the allowed ones
         n_allowed = 0
         for j in range(5):
-            if fp[_P_KINDS + j] > 0.5:
+            if fp[P_KINDS + j] > 0.5:
                 n_allowed += 1
-        pick = min(int(uu[0] * n_allowed), n_allowed - 1)
+        pick = min(int(uu[U_TRAJ_KIND] * n_allowed), n_allowed - 1)
         kind = 0
         for j in range(5):
-            if fp[_P_KINDS + j] > 0.5:
+            if fp[P_KINDS + j] > 0.5:
                 if pick == 0:
                     kind = j
                     break
                 pick -= 1
-        speed = _lerp(fp[_P_SPEED : _P_SPEED + 2], uu[1])
-        phase = 2.0 * math.pi * uu[2]
+        speed = _lerp(fp[P_SPEED : P_SPEED + 2], uu[U_SPEED])
+        phase = 2.0 * math.pi * uu[U_PHASE]
         traj_kind[b] = kind
         traj_par[b, :] = 0.0
         nwp[b] = 0
         wps[b, :, :] = 0.0
         if kind == 0:  # sinusoid along +x, reference start at the origin's x
-            amp = _lerp(fp[_P_AMP : _P_AMP + 2], uu[3])
-            om = 2.0 * math.pi / _lerp(fp[_P_WAVE : _P_WAVE + 2], uu[4])
-            traj_par[b, 0] = 0.0
-            traj_par[b, 1] = 0.0
-            traj_par[b, 2] = speed
-            traj_par[b, 3] = amp
-            traj_par[b, 4] = om
-            traj_par[b, 5] = phase
+            amp = _lerp(fp[P_AMP : P_AMP + 2], uu[U_SIZE_A])
+            om = 2.0 * math.pi / _lerp(fp[P_WAVE : P_WAVE + 2], uu[U_SIZE_B])
+            traj_par[b, T.SIN_X0] = 0.0
+            traj_par[b, T.SIN_Y0] = 0.0
+            traj_par[b, T.SIN_SPEED] = speed
+            traj_par[b, T.SIN_AMPLITUDE] = amp
+            traj_par[b, T.SIN_OMEGA] = om
+            traj_par[b, T.SIN_PHASE] = phase
         elif kind == 1:  # line in a random direction
-            traj_par[b, 2] = speed * math.cos(phase)
-            traj_par[b, 3] = speed * math.sin(phase)
+            traj_par[b, T.LINE_VX] = speed * math.cos(phase)
+            traj_par[b, T.LINE_VY] = speed * math.sin(phase)
         elif kind == 2:  # circle through the origin, either sense
-            rad = _lerp(fp[_P_RAD : _P_RAD + 2], uu[3])
-            om = speed / rad * (1.0 if uu[4] < 0.5 else -1.0)
-            traj_par[b, 0] = -rad * math.cos(phase)
-            traj_par[b, 1] = -rad * math.sin(phase)
-            traj_par[b, 2] = rad
-            traj_par[b, 3] = om
-            traj_par[b, 4] = phase
+            rad = _lerp(fp[P_RAD : P_RAD + 2], uu[U_SIZE_A])
+            om = speed / rad * (1.0 if uu[U_SIZE_B] < 0.5 else -1.0)
+            traj_par[b, T.CIRCLE_CX] = -rad * math.cos(phase)
+            traj_par[b, T.CIRCLE_CY] = -rad * math.sin(phase)
+            traj_par[b, T.CIRCLE_RADIUS] = rad
+            traj_par[b, T.CIRCLE_OMEGA] = om
+            traj_par[b, T.CIRCLE_PHASE] = phase
         elif kind == 3:  # Gerono lemniscate through the origin, peak speed = speed
-            amp = _lerp(fp[_P_LEM : _P_LEM + 2], uu[3])
+            amp = _lerp(fp[P_LEM : P_LEM + 2], uu[U_SIZE_A])
             om = speed / (amp * math.sqrt(2.0))
-            traj_par[b, 0] = -amp * math.sin(phase)
-            traj_par[b, 1] = -0.5 * amp * math.sin(2.0 * phase)
-            traj_par[b, 2] = amp
-            traj_par[b, 3] = om
-            traj_par[b, 4] = phase
+            traj_par[b, T.LEM_CX] = -amp * math.sin(phase)
+            traj_par[b, T.LEM_CY] = -0.5 * amp * math.sin(2.0 * phase)
+            traj_par[b, T.LEM_AMPLITUDE] = amp
+            traj_par[b, T.LEM_OMEGA] = om
+            traj_par[b, T.LEM_PHASE] = phase
         else:  # waypoints: a random walk from the origin
-            traj_par[b, 0] = speed
-            traj_par[b, 1] = 0.0
+            traj_par[b, T.WP_SPEED] = speed
+            traj_par[b, T.WP_LOOP] = 0.0
             nw = wps.shape[1]
             h = phase
             wps[b, 0, 0] = 0.0
             wps[b, 0, 1] = 0.0
             for j in range(1, nw):
                 if j > 1:
-                    h += _lerp(fp[_P_TURN : _P_TURN + 2], uu[3 + j])
-                seg = _lerp(fp[_P_SEG : _P_SEG + 2], uu[3 + nw + j])
+                    h += _lerp(fp[P_TURN : P_TURN + 2], uu[U_WAYPOINTS + j])
+                seg = _lerp(fp[P_SEG : P_SEG + 2], uu[U_WAYPOINTS + nw + j])
                 wps[b, j, 0] = wps[b, j - 1, 0] + seg * math.cos(h)
                 wps[b, j, 1] = wps[b, j - 1, 1] + seg * math.sin(h)
             nwp[b] = nw
-        th = _lerp(fp[_P_THETA : _P_THETA + 2], uu[15])
+        th = _lerp(fp[P_THETA : P_THETA + 2], uu[U_THETA])
         theta_d[b] = th
         # ---- start: the desired formation at the reference start, scattered
         x0, y0, dx0, dy0 = reference_1(traj_kind[b], traj_par[b], wps[b], nwp[b], 0.0)
@@ -250,33 +277,34 @@ def _sample_kernel(idx, u, fp, n, horizon_s, qfd, theta_d, traj_kind, traj_par, 
         for i in range(n):
             for j in range(i + 1, n):
                 dmin = min(dmin, math.hypot(slots[i, 0] - slots[j, 0], slots[i, 1] - slots[j, 1]))
-        scatter = min(fp[_P_SCATTER], max(0.0, 0.5 * (dmin - 0.45)))
+        scatter = min(fp[P_SCATTER], max(0.0, 0.5 * (dmin - 0.45)))
         head = math.atan2(dy0, dx0) if dx0 * dx0 + dy0 * dy0 > 0.0 else 0.0
         for i in range(n):
-            r = scatter * math.sqrt(uu[16 + 3 * i])
-            a = 2.0 * math.pi * uu[17 + 3 * i]
+            ui = U_START + U_START_PER_ROBOT * i
+            r = scatter * math.sqrt(uu[ui])
+            a = 2.0 * math.pi * uu[ui + 1]
             pos[b, i, 0] = slots[i, 0] + r * math.cos(a)
             pos[b, i, 1] = slots[i, 1] + r * math.sin(a)
-            psi[b, i] = wrap_angle(head + fp[_P_HSPREAD] * (2.0 * uu[18 + 3 * i] - 1.0))
+            psi[b, i] = wrap_angle(head + fp[P_HSPREAD] * (2.0 * uu[ui + 2] - 1.0))
             vel[b, i, 0] = 0.0
             vel[b, i, 1] = 0.0
         k[b] = 0
         # ---- obstacles near the path
-        lo = fp[_P_COUNT]
-        hi = fp[_P_COUNT + 1]
-        count = int(lo + math.floor((hi - lo + 1.0) * uu[40]))
+        lo = fp[P_COUNT]
+        hi = fp[P_COUNT + 1]
+        count = int(lo + math.floor((hi - lo + 1.0) * uu[U_OBSTACLE_COUNT]))
         count = min(count, int(hi), n_obs)
         for o in range(n_obs):
-            base = 41 + 6 * o
+            base = U_OBSTACLE0 + U_PER_OBSTACLE * o
             obs_kind[b, o] = OBS_OFF
             obs_par[b, o, :] = 0.0
-            obs_par[b, o, 5] = 1.0
-            obs_par[b, o, 6] = 0.35
-            obs_par[b, o, 7] = 0.35
-            obs_par[b, o, 8] = 0.1
+            obs_par[b, o, T.OBS_RV] = _SRC_RV
+            obs_par[b, o, T.OBS_LO] = _SRC_L
+            obs_par[b, o, T.OBS_PO] = _SRC_P
+            obs_par[b, o, T.OBS_RO] = _SRC_RO
             if o >= count:
                 continue
-            tau = min(_lerp(fp[_P_TENC : _P_TENC + 2], uu[base]), horizon_s)
+            tau = min(_lerp(fp[P_TENC : P_TENC + 2], uu[base + U_OB_TIME]), horizon_s)
             rx, ry, rdx, rdy = reference_1(traj_kind[b], traj_par[b], wps[b], nwp[b], tau)
             nv = math.hypot(rdx, rdy)
             if nv > 0.0:
@@ -285,12 +313,12 @@ def _sample_kernel(idx, u, fp, n, horizon_s, qfd, theta_d, traj_kind, traj_par, 
             else:
                 nx_ = 0.0
                 ny_ = 1.0
-            lat = _lerp(fp[_P_LAT : _P_LAT + 2], uu[base + 1])
+            lat = _lerp(fp[P_LAT : P_LAT + 2], uu[base + U_OB_LATERAL])
             mx = rx + lat * nx_
             my = ry + lat * ny_
-            if uu[base + 2] < fp[_P_MOVP]:
-                sp = _lerp(fp[_P_OSPEED : _P_OSPEED + 2], uu[base + 3])
-                ang = 2.0 * math.pi * uu[base + 4]
+            if uu[base + U_OB_MOVING] < fp[P_MOVP]:
+                sp = _lerp(fp[P_OSPEED : P_OSPEED + 2], uu[base + U_OB_SPEED])
+                ang = 2.0 * math.pi * uu[base + U_OB_ANGLE]
                 vx = sp * math.cos(ang)
                 vy = sp * math.sin(ang)
                 sx = mx - vx * tau
@@ -302,13 +330,13 @@ def _sample_kernel(idx, u, fp, n, horizon_s, qfd, theta_d, traj_kind, traj_par, 
                 sx = mx
                 sy = my
                 kind_o = OBS_STATIC
-            if math.hypot(sx - x0, sy - y0) < fp[_P_MINSTART]:
+            if math.hypot(sx - x0, sy - y0) < fp[P_MINSTART]:
                 continue  # would start on the formation: this slot stays empty
             obs_kind[b, o] = kind_o
-            obs_par[b, o, 0] = sx
-            obs_par[b, o, 1] = sy
-            obs_par[b, o, 2] = vx
-            obs_par[b, o, 3] = vy
+            obs_par[b, o, T.OBS_X0] = sx
+            obs_par[b, o, T.OBS_Y0] = sy
+            obs_par[b, o, T.OBS_X1] = vx  # a linear obstacle's velocity
+            obs_par[b, o, T.OBS_Y1] = vy
 
 
 def sample(family: Family, batch: Batch, state: State, idx: np.ndarray, uniforms: np.ndarray) -> None:
@@ -318,11 +346,12 @@ def sample(family: Family, batch: Batch, state: State, idx: np.ndarray, uniforms
     uniforms = np.ascontiguousarray(uniforms, dtype=np.float64)
     if uniforms.shape != (idx.shape[0], N_UNIFORMS):
         raise ValueError(f"uniforms must have shape ({idx.shape[0]}, {N_UNIFORMS}), got {uniforms.shape}")
-    _sample_kernel(
-        idx, uniforms, family.params(), batch.n, float(family.horizon_s), batch.qfd, batch.theta_d, batch.traj_kind,
-        batch.traj_par, batch.wps, batch.nwp, batch.obs_kind, batch.obs_par, state.k, state.pos, state.psi,
-        state.vel,
-    )  # fmt: skip
+    _sample(idx, uniforms, family.params(), float(family.horizon_s), batch.arrays(), state.arrays())
+
+
+@njit(cache=True)
+def _sample(idx, u, fp, horizon_s, bt, st):
+    _sample_kernel(idx, u, fp, horizon_s, BatchArrays(*bt), StateArrays(*st))
 
 
 # --------------------------------------------------------------------------------------------------------

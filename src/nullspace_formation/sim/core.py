@@ -13,8 +13,12 @@ Shapes: ``R = N + M`` robots (the N formation robots first, then M free robots),
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
+from functools import cache
+from operator import attrgetter
+from typing import NamedTuple
 
 import numpy as np
 from numba import (
@@ -31,14 +35,19 @@ from ..physics.controller import control_1, formation_errors_1
 from ..physics.elementary import sincos
 from ..physics.geometry import wrap_angle
 from ..physics.kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step_from
+from ..physics.potential import SRC_PARAMS
 from ..physics.sensing import gauss
-from ..physics.trajectory import OBS_OFF, obstacle_1, reference_1
+from ..physics.trajectory import OBS_OFF, OBS_SOURCE, obstacle_1, reference_1
 
-#: Batches at least this large run on all threads; smaller ones on the calling thread, which is faster below a
-#: few hundred environments on these 2-core VMs (the whole step at B = 256: 0.94 million env-steps/s on one
-#: thread, 0.74 on two TBB threads; at B = 512: 0.91 and 1.34; docs/benchmarks.md). Read at call time: tests
-#: set it lower to cover the parallel path with small batches.
+#: Batches at least this large run on all threads; smaller ones on the calling thread: waking the worker
+#: threads and splitting the batch costs more than it saves while a whole batch steps in a few hundred
+#: microseconds. Read at call time: tests set it lower to cover the parallel path with small batches.
 PARALLEL_MIN_BATCH = 512
+
+
+@cache
+def _fields_getter(cls) -> attrgetter:
+    return attrgetter(*(f.name for f in fields(cls)))
 
 
 @dataclass
@@ -86,6 +95,10 @@ class Batch:
     def n_obstacles(self) -> int:
         return self.obs_kind.shape[1]
 
+    def arrays(self) -> tuple:
+        """The fields in order, as a plain tuple: how the kernels take them (see :data:`BatchArrays`)."""
+        return _fields_getter(type(self))(self)
+
     def take(self, idx) -> Batch:
         """The sub-batch of environments ``idx`` (an index array or slice)."""
         return replace(self, **{f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name != "n"})
@@ -128,6 +141,10 @@ class State:
             self.hist_psi = np.zeros((b, self.hist_pos.shape[1], r))
         if self.noise_seed is None:
             self.noise_seed = np.zeros(b, dtype=np.int64)
+
+    def arrays(self) -> tuple:
+        """The fields in order, as a plain tuple: how the kernels take them (see :data:`StateArrays`)."""
+        return _fields_getter(type(self))(self)
 
     def copy(self) -> State:
         return State(*(getattr(self, f.name).copy() for f in fields(self)))
@@ -207,6 +224,10 @@ class Evaluation:
             np.empty((b, r, 2)),
         )
 
+    def arrays(self) -> tuple:
+        """The fields in order, as a plain tuple: how the kernels take them (see :data:`EvaluationArrays`)."""
+        return _fields_getter(type(self))(self)
+
     def take(self, idx) -> Evaluation:
         return Evaluation(*(getattr(self, f.name)[idx] for f in fields(self)))
 
@@ -217,13 +238,42 @@ class Evaluation:
 
 
 # --------------------------------------------------------------------------------------------------------
+# the kernels' view of the data
+# --------------------------------------------------------------------------------------------------------
+# A kernel takes the state, the evaluation and the batch as named tuples of their arrays (``st.pos``,
+# ``ev.u_base``, ``bt.cfg``) with the fields of the dataclasses above. Python hands them over as plain tuples
+# (``arrays()``) and the outermost kernel names them (``st = StateArrays(*st_t)``): numba's dispatcher types
+# a plain tuple of arrays in C but a named tuple in Python, which made a call with the 70 arrays of an RL step
+# about 2.5 times slower than with the same arrays in plain tuples. One statement per name, under a name of its
+# own: numba's parallel lowering looks up where a named tuple that a ``prange`` body uses was made.
+def _arrays_type(cls, name: str) -> type:
+    return namedtuple(name, [f.name for f in fields(cls)], module=__name__)
+
+
+#: The kernels' named tuples of :class:`State`, :class:`Evaluation` and :class:`Batch` (the same fields).
+StateArrays = _arrays_type(State, "StateArrays")
+EvaluationArrays = _arrays_type(Evaluation, "EvaluationArrays")
+BatchArrays = _arrays_type(Batch, "BatchArrays")
+
+
+class Scratch(NamedTuple):
+    """Scratch of one ``_eval_range`` call: ``floats`` and ``bools`` of the sizes of :func:`_scratch_sizes`;
+    ``cs`` (rows, R, 2) the cosines and sines of the headings of its rows."""
+
+    floats: np.ndarray
+    bools: np.ndarray
+    cs: np.ndarray
+
+
+# --------------------------------------------------------------------------------------------------------
 # compiled kernels
 # --------------------------------------------------------------------------------------------------------
 # The per-environment kernels ``_eval_range``, ``_sense_1``, ``_advance_range`` and ``_step_range`` are
 # compiled without numba's reference counting (``_nrt=False``): they allocate nothing and only take views of
 # arrays that their caller owns for the whole call, so no count could drop to zero. With reference counting
-# on, every view such as ``pos[b]`` costs an atomic increment and decrement, which took 40 % of the step time
-# (docs/benchmarks.md); it changes no number. Their callers (``_*_ser``, ``_*_par``) allocate the scratch.
+# on, every view such as ``pos[b]`` costs an atomic increment and decrement, a large share of a step that
+# does little arithmetic per view; it changes no number. Their callers (``_*_ser``, ``_*_par``) allocate the
+# scratch. Inside a ``prange`` body every output is written by such a helper, never by the body itself.
 @njit(cache=True, inline="always")
 def _scratch_sizes(r_all, n_obs, n):
     """Sizes of the float and the bool scratch of one ``_eval_range`` call."""
@@ -236,8 +286,8 @@ def _scratch_sizes(r_all, n_obs, n):
 @njit(cache=True, inline="always")
 def private_floats(n):
     """``n`` floats of scratch for one chunk of a parallel loop, with a cache line of guard on each side: the
-    scratch of chunks on other threads never shares a cache line with it (false sharing made two threads
-    1.35x faster than one instead of 1.7x; docs/benchmarks.md)."""
+    scratch of chunks on other threads never shares a cache line with it (two threads writing to one line
+    take it from each other's cache at every write: false sharing)."""
     return np.empty(n + 16)[8 : 8 + n]
 
 
@@ -260,11 +310,25 @@ def private_trig(m, r_all):
 
 
 @njit(cache=True, inline="always")
+def private_scratch(rows, r_all, n_obs, n):
+    """The :class:`Scratch` of ``rows`` environments for one chunk of a parallel loop, with guards."""
+    nf, nb = _scratch_sizes(r_all, n_obs, n)
+    return Scratch(private_floats(nf), private_bools(nb), private_trig(rows, r_all))
+
+
+@njit(cache=True, inline="always")
+def new_scratch(rows, r_all, n_obs, n):
+    """The :class:`Scratch` of ``rows`` environments for a serial call."""
+    nf, nb = _scratch_sizes(r_all, n_obs, n)
+    return Scratch(np.empty(nf), np.empty(nb, dtype=np.bool_), np.empty((rows, r_all, 2)))
+
+
+@njit(cache=True, inline="always")
 def _closest(dx, dy, best2, far):
     """Fold the pair ``(dx, dy)`` into a running minimum distance: ``best2`` the smallest squared distance;
     ``far`` the smallest ``hypot`` of the pairs whose square overflows. (The minimum as a select, not an early
-    return: which pair is nearest changes from environment to environment; 2.5 % of the serial step,
-    docs/benchmarks.md item 25.)"""
+    return: which pair is nearest changes from environment to environment, so a branch on it would be
+    mispredicted.)"""
     d2 = dx * dx + dy * dy
     if d2 == math.inf:
         far = min(far, math.hypot(dx, dy))
@@ -272,14 +336,17 @@ def _closest(dx, dy, best2, far):
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def _eval_range(
-    lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps,
-    nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel,
-    o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, wsf, wsb, cs, have_cs,
-):  # fmt: skip
-    """Evaluate environments ``idx[lo:hi]``. ``cs`` (hi - lo, R, 2) holds ``(cos psi, sin psi)`` of the true
-    headings on entry when ``have_cs`` (``_advance_range`` computed them), and receives those of the sensed
-    headings (what the controller used) on exit; ``o_cs`` receives those of the true headings."""
+def _eval_range(lo, hi, idx, st, bt, ev, ws, have_cs):
+    """Evaluate environments ``idx[lo:hi]`` of the state ``st`` (:data:`StateArrays`) and batch ``bt``
+    (:data:`BatchArrays`) into ``ev`` (:data:`EvaluationArrays`). ``ws.cs`` (hi - lo, R, 2) holds
+    ``(cos psi, sin psi)`` of the true headings on entry when ``have_cs`` (``_advance_range`` computed them),
+    and receives those of the sensed headings (what the controller used) on exit; ``ev.cs`` receives those of
+    the true headings."""
+    k, pos, psi, vel = st.k, st.pos, st.psi, st.vel
+    n, cfg, qfd, theta_d = bt.n, bt.cfg, bt.qfd, bt.theta_d
+    traj_kind, traj_par, wps, nwp = bt.traj_kind, bt.traj_par, bt.wps, bt.nwp
+    obs_kind, obs_par, free_vnom, free_psinom = bt.obs_kind, bt.obs_par, bt.free_vnom, bt.free_psinom
+    wsf, wsb, cs = ws.floats, ws.bools, ws.cs
     r_all = pos.shape[1]
     n_obs = obs_kind.shape[1]
     m = 2 * n - 3
@@ -322,91 +389,118 @@ def _eval_range(
         dqpd[1] = dy
         dqpd[2] = 0.0
         for j in range(3):
-            o_ref[b, j] = qpd[j]
-            o_ref[b, 3 + j] = dqpd[j]
+            ev.ref[b, j] = qpd[j]
+            ev.ref[b, 3 + j] = dqpd[j]
         for o in range(n_obs):
             kind = obs_kind[b, o]
             obs_on[o] = kind != OBS_OFF
             ox, oy, ovx, ovy = obstacle_1(kind, obs_par[b, o], t)
-            o_opos[b, o, 0] = ox
-            o_opos[b, o, 1] = oy
-            o_ovel[b, o, 0] = ovx
-            o_ovel[b, o, 1] = ovy
-            for j in range(4):
-                obs_p4[o, j] = obs_par[b, o, 5 + j]
+            ev.obs_pos[b, o, 0] = ox
+            ev.obs_pos[b, o, 1] = oy
+            ev.obs_vel[b, o, 0] = ovx
+            ev.obs_vel[b, o, 1] = ovy
+            for j in range(SRC_PARAMS):  # the potential's source row [r_v, l_o, p_o, r_o]
+                obs_p4[o, j] = obs_par[b, o, OBS_SOURCE + j]
         # what the controller senses: the true state, or a delayed, noisy measurement of it; and the cosine
         # and sine of the sensed headings, computed once here for the controller and the observation
         csb = cs[q - lo]
         for i in range(r_all):
             if have_cs:
-                o_cs[b, i, 0] = csb[i, 0]
-                o_cs[b, i, 1] = csb[i, 1]
+                ev.cs[b, i, 0] = csb[i, 0]
+                ev.cs[b, i, 1] = csb[i, 1]
             else:
                 s, c = sincos(psi[b, i])
-                o_cs[b, i, 0] = c
-                o_cs[b, i, 1] = s
+                ev.cs[b, i, 0] = c
+                ev.cs[b, i, 1] = s
                 csb[i, 0] = c
                 csb[i, 1] = s
         if cfg[b, C.SENSING_ON] > 0.5:
-            _sense_1(b, k[b], pos, psi, hist_pos, hist_psi, noise_seed[b], cfg[b], obs_kind[b], obs_par[b],
-                     o_spos[b], o_spsi[b], o_sopos[b], o_sovel[b])  # fmt: skip
+            _sense_1(b, st, bt, ev)
             for i in range(r_all):
-                s, c = sincos(o_spsi[b, i])
+                s, c = sincos(ev.s_psi[b, i])
                 csb[i, 0] = c
                 csb[i, 1] = s
         else:
             for i in range(r_all):
-                o_spos[b, i, 0] = pos[b, i, 0]
-                o_spos[b, i, 1] = pos[b, i, 1]
-                o_spsi[b, i] = psi[b, i]
+                ev.s_pos[b, i, 0] = pos[b, i, 0]
+                ev.s_pos[b, i, 1] = pos[b, i, 1]
+                ev.s_psi[b, i] = psi[b, i]
             for o in range(n_obs):
                 for j in range(2):
-                    o_sopos[b, o, j] = o_opos[b, o, j]
-                    o_sovel[b, o, j] = o_ovel[b, o, j]
+                    ev.s_obs_pos[b, o, j] = ev.obs_pos[b, o, j]
+                    ev.s_obs_vel[b, o, j] = ev.obs_vel[b, o, j]
         control_1(
-            o_spos[b], csb, vel[b], n, cfg[b], qfd[b], qpd, dqpd, o_sopos[b], o_sovel[b], obs_p4, obs_on,
-            free_vnom[b], free_psinom[b], src_pos, src_vel, src_par, src_on, jf, jp, wa, wap, wv,
-            o_u[b], o_sqf[b], o_sqp[b], o_phi[b], o_dphi[b],
+            ev.s_pos[b], csb, vel[b], n, cfg[b], qfd[b], qpd, dqpd, ev.s_obs_pos[b], ev.s_obs_vel[b], obs_p4,
+            obs_on, free_vnom[b], free_psinom[b], src_pos, src_vel, src_par, src_on, jf, jp, wa, wap, wv,
+            ev.u_base[b], ev.s_qf_err[b], ev.s_qp_err[b], ev.phi[b], ev.dphidt[b],
         )  # fmt: skip
         if cfg[b, C.SENSING_ON] > 0.5:
-            formation_errors_1(pos[b], n, qfd[b], qpd, wv[0], wv[1], o_qf[b], o_qp[b])  # the true errors
+            formation_errors_1(pos[b], n, qfd[b], qpd, wv[0], wv[1], ev.qf_err[b], ev.qp_err[b])  # the true errors
         else:
             for j in range(m):
-                o_qf[b, j] = o_sqf[b, j]
+                ev.qf_err[b, j] = ev.s_qf_err[b, j]
             for j in range(3):
-                o_qp[b, j] = o_sqp[b, j]
-        # clearance over robot-obstacle and robot-robot pairs (true positions): min of the distance minus its
-        # threshold, with one square root per kind of pair (of the smallest squared distance) instead of one
-        # hypot per pair; sqrt(dx^2 + dy^2) rounds twice, so it may differ from hypot(dx, dy) in the last bit
-        b2o, far_o = math.inf, math.inf
-        b2r, far_r = math.inf, math.inf
-        for i in range(r_all):
-            for o in range(n_obs):
-                if obs_on[o]:
-                    b2o, far_o = _closest(pos[b, i, 0] - o_opos[b, o, 0], pos[b, i, 1] - o_opos[b, o, 1], b2o, far_o)
-            for j in range(i + 1, r_all):
-                b2r, far_r = _closest(pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1], b2r, far_r)
-        d_obs = math.sqrt(b2o) if b2o < math.inf else far_o
-        d_rob = math.sqrt(b2r) if b2r < math.inf else far_r
-        clear = min(d_obs - cfg[b, C.COLL_OBS], d_rob - cfg[b, C.COLL_ROB])
-        o_clear[b] = clear
-        o_coll[b] = clear < 0.0
+                ev.qp_err[b, j] = ev.s_qp_err[b, j]
+        clear = _clearance_1(pos[b], ev.obs_pos[b], obs_on, cfg[b])
+        ev.clearance[b] = clear
+        ev.collision[b] = in_collision(clear)
+
+
+@njit(cache=True, inline="always")
+def in_collision(clearance):
+    """A collision: the clearance (distance minus its threshold, :func:`_clearance_1`) below zero."""
+    return clearance < 0.0
+
+
+@njit(cache=True, inline="always")
+def pair_distance(dx, dy):
+    """The distance of a pair as the clearance measures it: ``sqrt(dx^2 + dy^2)`` (``hypot`` where the square
+    overflows). ``min(pair_distance)`` over pairs is ``sqrt`` of the smallest square (``sqrt`` rounds
+    correctly, so it keeps the order), which is how :func:`_clearance_1` takes it."""
+    d2 = dx * dx + dy * dy
+    return math.sqrt(d2) if d2 < math.inf else math.hypot(dx, dy)
+
+
+@njit(cache=True, inline="always")
+def _clearance_1(pos, obs_pos, obs_on, cfg):
+    """Clearance of one environment over its robot-obstacle and robot-robot pairs (true positions): the
+    smallest :func:`pair_distance` minus its threshold (``cfg[COLL_OBS]``, ``cfg[COLL_ROB]``); +inf with no
+    pair. One square root per kind of pair (of the smallest squared distance) instead of one per pair."""
+    r_all = pos.shape[0]
+    b2o, far_o = math.inf, math.inf
+    b2r, far_r = math.inf, math.inf
+    for i in range(r_all):
+        for o in range(obs_pos.shape[0]):
+            if obs_on[o]:
+                b2o, far_o = _closest(pos[i, 0] - obs_pos[o, 0], pos[i, 1] - obs_pos[o, 1], b2o, far_o)
+        for j in range(i + 1, r_all):
+            b2r, far_r = _closest(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], b2r, far_r)
+    d_obs = math.sqrt(b2o) if b2o < math.inf else far_o
+    d_rob = math.sqrt(b2r) if b2r < math.inf else far_r
+    return min(d_obs - cfg[C.COLL_OBS], d_rob - cfg[C.COLL_ROB])
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def _sense_1(b, kb, pos, psi, hist_pos, hist_psi, seed, cfg, obs_kind, obs_par, s_pos, s_psi, s_opos, s_ovel):
-    """Delayed (``DELAY`` steps) and noisy measurement of environment ``b`` (see :mod:`.sensing`)."""
-    r_all = pos.shape[1]
-    d = min(int(cfg[C.DELAY]), hist_pos.shape[1])
+def _sense_1(b, st, bt, ev):
+    """Delayed (``DELAY`` steps) and noisy measurement of environment ``b`` (see :mod:`.sensing`) into the
+    ``s_*`` arrays of ``ev``."""
+    kb = st.k[b]
+    seed = st.noise_seed[b]
+    cfg = bt.cfg[b]
+    obs_kind = bt.obs_kind[b]
+    obs_par = bt.obs_par[b]
+    s_pos, s_psi, s_opos, s_ovel = ev.s_pos[b], ev.s_psi[b], ev.s_obs_pos[b], ev.s_obs_vel[b]
+    r_all = st.pos.shape[1]
+    d = min(int(cfg[C.DELAY]), st.hist_pos.shape[1])
     sp = cfg[C.NOISE_POS]
     sa = cfg[C.NOISE_PSI]
     so = cfg[C.NOISE_OBS]
     dt = cfg[C.DT]
     for i in range(r_all):
         if d == 0:
-            x, y, h = pos[b, i, 0], pos[b, i, 1], psi[b, i]
+            x, y, h = st.pos[b, i, 0], st.pos[b, i, 1], st.psi[b, i]
         else:
-            x, y, h = hist_pos[b, d - 1, i, 0], hist_pos[b, d - 1, i, 1], hist_psi[b, d - 1, i]
+            x, y, h = st.hist_pos[b, d - 1, i, 0], st.hist_pos[b, d - 1, i, 1], st.hist_psi[b, d - 1, i]
         if sp > 0.0:
             x += sp * gauss(seed, kb, 3 * i)
             y += sp * gauss(seed, kb, 3 * i + 1)
@@ -435,10 +529,13 @@ def _sense_1(b, kb, pos, psi, hist_pos, hist_psi, seed, cfg, obs_kind, obs_par, 
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def _advance_range(lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, cs_in, have_cs_in, o_k, o_pos,
-                   o_psi, o_vel, o_hpos, o_hpsi, o_cs):  # fmt: skip
-    """Advance environments ``idx[lo:hi]``; ``o_cs`` (hi - lo, R, 2) receives ``(cos psi', sin psi')``. With
-    ``have_cs_in``, ``cs_in`` (B, R, 2) holds ``(cos psi, sin psi)`` of the current headings."""
+def _advance_range(lo, hi, idx, st, u_cmd, cfg, cs_in, have_cs_in, nxt, o_cs):
+    """Advance environments ``idx[lo:hi]`` of ``st`` under the commands ``u_cmd`` (B, R, 2) into ``nxt`` (both
+    :data:`StateArrays`; ``nxt.noise_seed`` is the caller's); ``o_cs`` (hi - lo, R, 2) receives
+    ``(cos psi', sin psi')``. With ``have_cs_in``, ``cs_in`` (B, R, 2) holds ``(cos psi, sin psi)`` of the
+    current headings."""
+    k, pos, psi, vel, hist_pos, hist_psi = st.k, st.pos, st.psi, st.vel, st.hist_pos, st.hist_psi
+    o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi = nxt.k, nxt.pos, nxt.psi, nxt.vel, nxt.hist_pos, nxt.hist_psi
     r_all = pos.shape[1]
     depth = hist_pos.shape[1]
     for q in range(lo, hi):
@@ -498,105 +595,80 @@ def _advance_range(lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def _step_range(
-    lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cs_in, have_cs_in, noise_seed, n, cfg, qfd, theta_d,
-    traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos,
-    o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp,
-    o_sopos, o_sovel, o_cs, wsf, wsb, cs,
-):  # fmt: skip
-    """``_advance_range`` then ``_eval_range`` at the new state, for environments ``idx[lo:hi]``; ``cs`` is
-    scratch (hi - lo, R, 2) and receives ``(cos, sin)`` of the sensed headings."""
-    _advance_range(lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, cs_in, have_cs_in, o_k, o_pos,
-                   o_psi, o_vel, o_hpos, o_hpsi, cs)  # fmt: skip
-    _eval_range(
-        lo, hi, idx, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
-        wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos,
-        o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, wsf, wsb, cs, True,
-    )  # fmt: skip
+def _step_range(lo, hi, idx, st, u_cmd, cs_in, have_cs_in, bt, nxt, ev, ws):
+    """``_advance_range`` of ``st`` into ``nxt``, then ``_eval_range`` of ``nxt`` into ``ev``, for environments
+    ``idx[lo:hi]``; ``ws.cs`` receives ``(cos, sin)`` of the sensed headings."""
+    _advance_range(lo, hi, idx, st, u_cmd, bt.cfg, cs_in, have_cs_in, nxt, ws.cs)
+    _eval_range(lo, hi, idx, nxt, bt, ev, ws, True)
 
 
 @njit(cache=True)
-def _eval_ser(
-    idx, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
-    obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs,
-):  # fmt: skip
-    nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
-    _eval_range(
-        0, idx.shape[0], idx, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind,
-        traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref,
-        o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, np.empty(nf),
-        np.empty(nb, dtype=np.bool_), np.empty((idx.shape[0], pos.shape[1], 2)), False,
-    )  # fmt: skip
+def _eval_ser(idx, st_t, bt_t, ev_t):
+    st = StateArrays(*st_t)
+    bt = BatchArrays(*bt_t)
+    ev = EvaluationArrays(*ev_t)
+    ws = new_scratch(idx.shape[0], st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
+    _eval_range(0, idx.shape[0], idx, st, bt, ev, ws, False)
 
 
 @njit(cache=True, parallel=True)
-def _eval_par(
-    k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
-    obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-    o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, nchunk,
-):  # fmt: skip
-    bsz = pos.shape[0]
-    nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+def _eval_par(st_t, bt_t, ev_t, nchunk):
+    st = StateArrays(*st_t)
+    bt = BatchArrays(*bt_t)
+    ev = EvaluationArrays(*ev_t)
+    bsz = st.pos.shape[0]
     idx = np.arange(bsz)
     for c in prange(nchunk):
         lo = c * bsz // nchunk
         hi = (c + 1) * bsz // nchunk
-        _eval_range(
-            lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par,
-            wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos,
-            o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, private_floats(nf),
-            private_bools(nb), private_trig(hi - lo, pos.shape[1]), False,
-        )  # fmt: skip
+        ws = private_scratch(hi - lo, st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
+        _eval_range(lo, hi, idx, st, bt, ev, ws, False)
 
 
 @njit(cache=True, parallel=True)
-def _advance_par(k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi,
-                 nchunk):  # fmt: skip
-    bsz = pos.shape[0]
+def _advance_par(st_t, u_cmd, cfg, nxt_t, nchunk):
+    st = StateArrays(*st_t)
+    nxt = StateArrays(*nxt_t)
+    bsz = st.pos.shape[0]
     idx = np.arange(bsz)
     for c in prange(nchunk):
         lo = c * bsz // nchunk
         hi = (c + 1) * bsz // nchunk
-        _advance_range(lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, cfg, vel, False, o_k, o_pos, o_psi,
-                       o_vel, o_hpos, o_hpsi, private_trig(hi - lo, pos.shape[1]))  # fmt: skip
+        _advance_range(lo, hi, idx, st, u_cmd, cfg, st.vel, False, nxt, private_trig(hi - lo, st.pos.shape[1]))
 
 
 @njit(cache=True)
-def _step_ser(
-    k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
-    obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
-    o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs,
-):  # fmt: skip
-    nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
-    _step_range(
-        0, pos.shape[0], np.arange(pos.shape[0]), k, pos, psi, vel, hist_pos, hist_psi, u_cmd, vel, False,
-        noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom,
-        o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear,
-        o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, np.empty(nf), np.empty(nb, dtype=np.bool_),
-        np.empty((pos.shape[0], pos.shape[1], 2)),
-    )  # fmt: skip
+def _advance_ser(st_t, u_cmd, cfg, nxt_t):
+    st = StateArrays(*st_t)
+    nxt = StateArrays(*nxt_t)
+    bsz = st.pos.shape[0]
+    _advance_range(0, bsz, np.arange(bsz), st, u_cmd, cfg, st.vel, False, nxt, np.empty(st.vel.shape))
+
+
+@njit(cache=True)
+def _step_ser(st_t, u_cmd, bt_t, nxt_t, ev_t):
+    st = StateArrays(*st_t)
+    bt = BatchArrays(*bt_t)
+    nxt = StateArrays(*nxt_t)
+    ev = EvaluationArrays(*ev_t)
+    bsz = st.pos.shape[0]
+    ws = new_scratch(bsz, st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
+    _step_range(0, bsz, np.arange(bsz), st, u_cmd, st.vel, False, bt, nxt, ev, ws)
 
 
 @njit(cache=True, parallel=True)
-def _step_par(
-    k, pos, psi, vel, hist_pos, hist_psi, u_cmd, noise_seed, n, cfg, qfd, theta_d, traj_kind, traj_par, wps, nwp,
-    obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel, o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi,
-    o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi, o_sqf, o_sqp, o_sopos, o_sovel, o_cs, nchunk,
-):  # fmt: skip
-    bsz = pos.shape[0]
-    nf, nb = _scratch_sizes(pos.shape[1], obs_kind.shape[1], n)
+def _step_par(st_t, u_cmd, bt_t, nxt_t, ev_t, nchunk):
+    st = StateArrays(*st_t)
+    bt = BatchArrays(*bt_t)
+    nxt = StateArrays(*nxt_t)
+    ev = EvaluationArrays(*ev_t)
+    bsz = st.pos.shape[0]
     idx = np.arange(bsz)
     for c in prange(nchunk):
         lo = c * bsz // nchunk
         hi = (c + 1) * bsz // nchunk
-        _step_range(
-            lo, hi, idx, k, pos, psi, vel, hist_pos, hist_psi, u_cmd, vel, False, noise_seed, n, cfg, qfd, theta_d,
-            traj_kind, traj_par, wps, nwp, obs_kind, obs_par, free_vnom, free_psinom, o_k, o_pos, o_psi, o_vel,
-            o_hpos, o_hpsi, o_u, o_qf, o_qp, o_phi, o_dphi, o_ref, o_opos, o_ovel, o_clear, o_coll, o_spos, o_spsi,
-            o_sqf, o_sqp, o_sopos, o_sovel, o_cs, private_floats(nf), private_bools(nb),
-            private_trig(hi - lo, pos.shape[1]),
-        )  # fmt: skip
+        ws = private_scratch(hi - lo, st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
+        _step_range(lo, hi, idx, st, u_cmd, st.vel, False, bt, nxt, ev, ws)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -618,10 +690,9 @@ def run_parallel(kernel: Callable, *args) -> None:
 
     By default numba gives each thread one contiguous block of ``nchunk / threads`` chunks, so on TBB a
     worker that wakes late leaves its whole block to the calling thread, which then does the step alone; one
-    chunk at a time, the late worker takes a share of what remains (docs/benchmarks.md, item 24). On OpenMP,
-    the fallback, numba's chunk sizes were slower (docs/benchmarks.md, "Why TBB"), so it keeps its default.
-    (numba's ``set_parallel_chunksize`` is set here and not inside the kernels: called there, it makes them
-    uncacheable.)"""
+    chunk at a time, the late worker takes a share of what remains. On OpenMP, the fallback, one chunk at
+    a time is slower than numba's default, so it keeps the default. (numba's ``set_parallel_chunksize`` is set here and not inside
+    the kernels: called there, it makes them uncacheable.)"""
     if not _CHUNK:
         set_parallel_chunksize(get_parallel_chunksize())  # starts numba's threads, so the layer is known
         _CHUNK.append(1 if threading_layer() == "tbb" else 0)
@@ -643,25 +714,14 @@ def check_indices(idx, size: int, what: str = "idx", error: type[Exception] = Va
     return np.ascontiguousarray(a, dtype=np.int64)
 
 
-def _batch_args(batch: Batch) -> tuple:
-    return (
-        batch.n, batch.cfg, batch.qfd, batch.theta_d, batch.traj_kind, batch.traj_par, batch.wps, batch.nwp,
-        batch.obs_kind, batch.obs_par, batch.free_vnom, batch.free_psinom,
-    )  # fmt: skip
-
-
 def evaluate(state: State, batch: Batch, out: Evaluation | None = None) -> Evaluation:
     """Run the analytical controller and the sensors at ``state``: references, obstacles, potentials,
     errors, baseline commands, clearance. Pure: ``state`` and ``batch`` are not modified."""
     ev = Evaluation.empty(batch) if out is None else out
-    args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, state.noise_seed,
-            *_batch_args(batch), ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.dphidt, ev.ref, ev.obs_pos,
-            ev.obs_vel, ev.clearance, ev.collision, ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos,
-            ev.s_obs_vel, ev.cs)  # fmt: skip
     if batch.size >= PARALLEL_MIN_BATCH:
-        run_parallel(_eval_par, *args, n_chunks(batch.size))
+        run_parallel(_eval_par, state.arrays(), batch.arrays(), ev.arrays(), n_chunks(batch.size))
     else:
-        _eval_ser(np.arange(batch.size), *args)
+        _eval_ser(np.arange(batch.size), state.arrays(), batch.arrays(), ev.arrays())
     return ev
 
 
@@ -677,13 +737,10 @@ def advance(state: State, inputs: np.ndarray, batch: Batch, out: State | None = 
         raise ValueError(f"inputs must have shape {state.vel.shape} (B, R, 2), got {inputs.shape}")
     nxt = state.empty_like() if out is None else out
     nxt.noise_seed[:] = state.noise_seed
-    args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, inputs, batch.cfg)
-    out_args = (nxt.k, nxt.pos, nxt.psi, nxt.vel, nxt.hist_pos, nxt.hist_psi)
     if batch.size >= PARALLEL_MIN_BATCH:
-        run_parallel(_advance_par, *args, *out_args, n_chunks(batch.size))
+        run_parallel(_advance_par, state.arrays(), inputs, batch.cfg, nxt.arrays(), n_chunks(batch.size))
     else:
-        _advance_range(0, batch.size, np.arange(batch.size), *args, state.vel, False, *out_args,
-                       np.empty(state.vel.shape))  # fmt: skip
+        _advance_ser(state.arrays(), inputs, batch.cfg, nxt.arrays())
     return nxt
 
 
@@ -706,10 +763,7 @@ def step(
     nxt = state.empty_like() if out_state is None else out_state
     nxt.noise_seed[:] = state.noise_seed
     ev = Evaluation.empty(batch) if out_eval is None else out_eval
-    args = (state.k, state.pos, state.psi, state.vel, state.hist_pos, state.hist_psi, inputs, nxt.noise_seed,
-            *_batch_args(batch), nxt.k, nxt.pos, nxt.psi, nxt.vel, nxt.hist_pos, nxt.hist_psi, ev.u_base,
-            ev.qf_err, ev.qp_err, ev.phi, ev.dphidt, ev.ref, ev.obs_pos, ev.obs_vel, ev.clearance, ev.collision,
-            ev.s_pos, ev.s_psi, ev.s_qf_err, ev.s_qp_err, ev.s_obs_pos, ev.s_obs_vel, ev.cs)  # fmt: skip
+    args = (state.arrays(), inputs, batch.arrays(), nxt.arrays(), ev.arrays())
     if batch.size >= PARALLEL_MIN_BATCH:
         run_parallel(_step_par, *args, n_chunks(batch.size))
     else:
@@ -798,6 +852,30 @@ def rollout(
         if progress is not None:
             progress(k + 1)
     return lg
+
+
+def collision_thresholds(cfg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The collision thresholds of configuration rows ``cfg`` (..., CFG_SIZE): ``(robot-obstacle centre,
+    robot-robot)`` in m, as the clearance subtracts them (copies)."""
+    return cfg[..., C.COLL_OBS].copy(), cfg[..., C.COLL_ROB].copy()
+
+
+def distances(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """:func:`pair_distance` of every element of ``dx``, ``dy`` (same shape): the distances of pairs as the
+    core's clearance measures them."""
+    dx = np.ascontiguousarray(dx, dtype=np.float64)
+    dy = np.ascontiguousarray(dy, dtype=np.float64)
+    if dx.shape != dy.shape:
+        raise ValueError(f"dx and dy must have the same shape, got {dx.shape} and {dy.shape}")
+    out = np.empty(dx.shape)
+    _pair_distances(dx.reshape(-1), dy.reshape(-1), out.reshape(-1))
+    return out
+
+
+@njit(cache=True)
+def _pair_distances(dx, dy, out):
+    for i in range(dx.shape[0]):
+        out[i] = pair_distance(dx[i], dy[i])
 
 
 def world_velocity(state: State, batch: Batch) -> np.ndarray:

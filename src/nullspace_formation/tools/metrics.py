@@ -14,7 +14,9 @@ Definitions (DESIGN §5; thresholds from each scenario's ``[collision]`` table, 
 * **collision event**: a rising edge of one pair's in-collision flag, i.e. the pair *entering* collision;
   a pair already in collision at ``t = 0`` counts as one event. A pair that stays in collision for several
   samples is one event; leaving and re-entering is two.
-* **clearance**: distance minus threshold; ``min_clearance`` its minimum over pairs and samples.
+* **distance** of a pair and **clearance**: the core's (:func:`~nullspace_formation.sim.core.pair_distance`,
+  its thresholds :func:`~nullspace_formation.sim.core.collision_thresholds`): distance minus threshold;
+  ``min_clearance`` its minimum over pairs and samples, the smallest of the core's ``clearance``.
 * **phi windows**: maximal runs of consecutive samples with the formation's potential
   ``phi = sum_i phi_i > 0`` (robots 1..N); reported as ``[t_first, t_last]`` of the samples in the run.
 * **error statistics** per variable: ``peak`` = max ``|e|`` over the samples with ``t >= t_from``,
@@ -28,8 +30,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ..physics import config as C
-from ..sim.core import Batch, Log
+from ..sim.core import Batch, Log, collision_thresholds, distances, in_collision
 
 #: Pair kinds.
 ROBOT_OBSTACLE, ROBOT_ROBOT = 0, 1
@@ -65,8 +66,8 @@ class Pairs:
 
     @property
     def inside(self) -> np.ndarray:
-        """(T+1, B, P) bool: the pair is in collision (distance < threshold) and valid."""
-        return (self.distance < self.threshold[None]) & self.valid[None]
+        """(T+1, B, P) bool: the pair is in collision (as the core: clearance < 0) and valid."""
+        return in_collision(self.clearance) & self.valid[None]
 
     def index(self, label: str) -> int:
         return self.labels.index(label)
@@ -74,7 +75,7 @@ class Pairs:
 
 def thresholds(batch: Batch) -> tuple[np.ndarray, np.ndarray]:
     """Per-environment collision thresholds ``(robot-obstacle, robot-robot)``, each (B,) in m."""
-    return batch.cfg[:, C.COLL_OBS].copy(), batch.cfg[:, C.COLL_ROB].copy()
+    return collision_thresholds(batch.cfg)
 
 
 def pair_distances(log: Log, obstacle_distance, robot_distance) -> Pairs:
@@ -107,12 +108,12 @@ def pair_distances(log: Log, obstacle_distance, robot_distance) -> Pairs:
     rr = ~ro
     if ro.any():
         d = log.pos[:, :, ia_a[ro], :] - log.obs_pos[:, :, ib_a[ro], :]
-        dist[:, :, ro] = np.hypot(d[..., 0], d[..., 1])
+        dist[:, :, ro] = distances(d[..., 0], d[..., 1])
         thr[:, ro] = thr_o[:, None]
         valid[:, ro] = log.obs_on[:, ib_a[ro]]
     if rr.any():
         d = log.pos[:, :, ia_a[rr], :] - log.pos[:, :, ib_a[rr], :]
-        dist[:, :, rr] = np.hypot(d[..., 0], d[..., 1])
+        dist[:, :, rr] = distances(d[..., 0], d[..., 1])
         thr[:, rr] = thr_r[:, None]
     return Pairs(labels, kind_a, ia_a, ib_a, dist, thr, valid)
 
