@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 
+from ..rl.snapshot import SNAPSHOT_VERSION, EnvSnapshot, check_snapshot
 from ..rl.task import FormationTask
 
 
@@ -188,6 +189,32 @@ class NullSpaceFormationEnv(gym.Env):
             self._viewer = None
         self._renderer = None
         self._closed = True
+
+    # ---------------------------------------------------------------------------------------------------
+    # snapshots (rl/snapshot.py); copy.deepcopy and pickle
+    def get_state(self) -> EnvSnapshot:
+        """An :class:`~nullspace_formation.rl.snapshot.EnvSnapshot` of everything that determines what the env
+        does next (copies): :meth:`set_state` of it, then the same actions, gives the same observations,
+        rewards, flags and info bit for bit, also across ``reset()`` (the snapshot holds ``np_random``)."""
+        return EnvSnapshot(SNAPSHOT_VERSION, self.task.get_state(), self.np_random.bit_generator.state,
+                           self.np_random_seed, self._needs_reset)  # fmt: skip
+
+    def set_state(self, snapshot: EnvSnapshot) -> None:
+        """Continue from ``snapshot`` (:meth:`get_state` of this env or of one with the same scenario and
+        arguments); ValueError naming the mismatch otherwise (scenario, N, K, settings, episode length)."""
+        if self._closed:
+            raise RuntimeError("NullSpaceFormationEnv: set_state() called on a closed environment")
+        check_snapshot(snapshot, EnvSnapshot, "NullSpaceFormationEnv")
+        self.task.set_state(snapshot.task)
+        state = snapshot.np_random_state
+        bit_generator = getattr(np.random, state["bit_generator"])()
+        bit_generator.state = state
+        self.np_random = np.random.Generator(bit_generator)  # (gymnasium then reports np_random_seed as -1)
+        self._needs_reset = snapshot.needs_reset
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the renderer's matplotlib figure and the human window are not state: the next render() makes them
+        return {**self.__dict__, "_renderer": None, "_viewer": None}
 
 
 def seeded_generators(seed: int | list[int | None] | None, num_envs: int) -> list[np.random.Generator]:

@@ -18,8 +18,10 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ..rl.snapshot import SNAPSHOT_VERSION, VectorEnvSnapshot, check_snapshot
 from ..rl.streams import Streams
 from ..rl.task import FormationTask, with_masks
+from ..sim.core import check_indices
 from .env import seeded_generators
 
 
@@ -103,3 +105,32 @@ class NullSpaceFormationVectorEnv(VectorEnv):
 
     def close_extras(self, **kwargs: Any) -> None:
         self._renderer = None
+
+    # ---------------------------------------------------------------------------------------------------
+    # snapshots (rl/snapshot.py); copy.deepcopy and pickle
+    def get_state(self, indices: Any = None) -> VectorEnvSnapshot:
+        """A :class:`~nullspace_formation.rl.snapshot.VectorEnvSnapshot` (copies) of sub-environments
+        ``indices`` (default all, in order): their task rows, their random streams and their pending
+        autoresets. :meth:`set_state` of it, then the same actions, gives the same numbers bit for bit."""
+        idx = np.arange(self.num_envs) if indices is None else check_indices(indices, self.num_envs, "indices")
+        return VectorEnvSnapshot(SNAPSHOT_VERSION, self.task.get_state(idx), self._streams.get_state(idx),
+                                 self._autoreset[idx], self._needs_reset)  # fmt: skip
+
+    def set_state(self, snapshot: VectorEnvSnapshot, indices: Any = None) -> None:
+        """Restore sub-environments ``indices`` (default all) from ``snapshot``: one row per index, in order,
+        or one row written into every index (to branch many copies off one state). ValueError naming the
+        mismatch when the snapshot is of another scenario, N, K, settings, episode length or number of
+        sub-environments. Restoring every sub-environment also restores whether the env needs a ``reset()``."""
+        if self.closed:
+            raise RuntimeError("NullSpaceFormationVectorEnv: set_state() called on a closed environment")
+        check_snapshot(snapshot, VectorEnvSnapshot, "NullSpaceFormationVectorEnv")
+        self.task.set_state(snapshot.task, indices)  # checks the indices and the snapshot first
+        idx = np.arange(self.num_envs) if indices is None else check_indices(indices, self.num_envs, "indices")
+        self._streams.set_state(np.broadcast_to(snapshot.streams, (idx.size, 4)), idx)
+        self._autoreset[idx] = snapshot.autoreset
+        if idx.size == self.num_envs:
+            self._needs_reset = snapshot.needs_reset
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the renderer's matplotlib figure is not state: the next render() makes it
+        return {**self.__dict__, "_renderer": None}

@@ -99,6 +99,22 @@ class Streams:
     def __len__(self) -> int:
         return self.state.shape[0]
 
+    def get_state(self, idx: np.ndarray | None = None) -> np.ndarray:
+        """A copy of the PCG64 states of streams ``idx`` (default all): (len(idx), 4) uint64."""
+        if idx is None:
+            return self.state.copy()
+        return self.state[check_indices(idx, self.state.shape[0], "stream indices", IndexError)]
+
+    def set_state(self, state: np.ndarray, idx: np.ndarray | None = None) -> None:
+        """Streams ``idx`` (default all) continue from ``state`` (len(idx), 4) uint64, as :meth:`get_state`
+        returned it."""
+        rows = np.arange(self.state.shape[0]) if idx is None else check_indices(idx, self.state.shape[0],
+                                                                                 "stream indices", IndexError)
+        state = np.asarray(state)
+        if state.shape != (rows.size, 4) or state.dtype != np.uint64:
+            raise ValueError(f"stream states must be ({rows.size}, 4) uint64, got {state.dtype} {state.shape}")
+        self.state[rows] = state
+
     def episode_draws(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(u, seeds)`` of streams ``idx``, as :func:`~nullspace_formation.rl.task.episode_draws` on their
         generators: ``u`` (len(idx), N_UNIFORMS) uniforms in [0, 1), ``seeds`` (len(idx),) int64."""

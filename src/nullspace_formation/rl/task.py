@@ -10,7 +10,7 @@ the same generator.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -22,6 +22,7 @@ from ..scenarios.family import N_UNIFORMS, Family, load_any
 from ..scenarios.scenario import Scenario
 from ..sim.core import Evaluation, check_indices
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size
+from .snapshot import SNAPSHOT_VERSION, TaskSnapshot, check_snapshot, scenario_key
 from .streams import Streams
 from .transition import Restarts, clip_actions, restart, transition
 
@@ -274,6 +275,75 @@ class FormationTask:
         if self.batch.n_free:
             out["free_robot_positions"] = own(st.pos[s, n:])
         return out
+
+    # ---------------------------------------------------------------------------------------------------
+    # snapshots (rl/snapshot.py): the core objects through their take / assign methods only
+    _OUTPUTS = ("horizon", "elapsed", "obs", "inputs", "reward", "terms", "terminated", "truncated")
+
+    def _settings(self) -> tuple:
+        return (self.action_mode, self.residual_scale, tuple(self.weights.tolist()), self.terminate_on_collision)
+
+    def get_state(self, indices: Any = None) -> TaskSnapshot:
+        """A :class:`~.snapshot.TaskSnapshot` (copies) of environments ``indices`` (default all, in order):
+        :meth:`set_state` of it, then the same steps, gives the same numbers bit for bit."""
+        idx = np.arange(self.num_envs) if indices is None else check_indices(indices, self.num_envs, "indices")
+        return TaskSnapshot(
+            version=SNAPSHOT_VERSION, scenario=self.source.name, scenario_key=self._scenario_key, n=self.n,
+            n_nearest_obstacles=self.k_obs, settings=self._settings(),
+            # an index array (not a slice) makes every array a copy
+            state=self.state.take(idx), ev=self.ev.take(idx), batch=self.batch.take(idx),
+            **{name: getattr(self, name)[idx] for name in self._OUTPUTS},
+        )  # fmt: skip
+
+    def set_state(self, snapshot: TaskSnapshot, indices: Any = None) -> None:
+        """Restore environments ``indices`` (default all) from ``snapshot``: one row per index, in order, or
+        one row written into every index; the rows may come from other environments of a task like this one.
+        ValueError naming the mismatch when the snapshot is of another scenario, N, K, settings, episode
+        length or number of environments."""
+        check_snapshot(snapshot, TaskSnapshot, "FormationTask")
+        if indices is None:
+            idx = np.arange(self.num_envs)
+            if snapshot.num_envs != self.num_envs:
+                raise ValueError(f"the snapshot holds {snapshot.num_envs} environments, this task has "
+                                 f"{self.num_envs} (pass indices to restore some of them)")  # fmt: skip
+        else:
+            idx = check_indices(indices, self.num_envs, "indices")
+            if snapshot.num_envs not in (1, idx.size):
+                raise ValueError(f"the snapshot holds {snapshot.num_envs} environments, indices select {idx.size} "
+                                 "(a snapshot of one environment can be written into any number)")  # fmt: skip
+            if np.unique(idx).size != idx.size:
+                raise ValueError(f"indices must not repeat, got {idx}")
+        self._check_compatible(snapshot)
+        if np.any(snapshot.horizon != self.horizon[idx]):
+            raise ValueError(f"the snapshot's episode length (horizon {snapshot.horizon} steps) differs from "
+                             f"this task's ({self.horizon[idx]})")  # fmt: skip
+        if self.fresh_outputs:  # arrays handed out earlier stay as they are
+            self.detach()
+        self.batch.assign(idx, snapshot.batch)
+        self.state.assign(idx, snapshot.state)
+        self.ev.assign(idx, snapshot.ev)
+        for name in self._OUTPUTS[1:]:
+            getattr(self, name)[idx] = getattr(snapshot, name)
+
+    def _check_compatible(self, snapshot: TaskSnapshot) -> None:
+        """ValueError naming the first difference between ``snapshot``'s scenario, N, K or settings and this
+        task's."""
+        if snapshot.n != self.n:
+            raise ValueError(f"the snapshot has N = {snapshot.n} robots, this task N = {self.n}")
+        if snapshot.n_nearest_obstacles != self.k_obs:
+            raise ValueError(f"the snapshot has K = {snapshot.n_nearest_obstacles} observed obstacle slots "
+                             f"(n_nearest_obstacles), this task K = {self.k_obs}")  # fmt: skip
+        if snapshot.scenario_key != self._scenario_key:
+            raise ValueError(f"the snapshot is of scenario {snapshot.scenario!r} ({snapshot.scenario_key}), this "
+                             f"task runs {self.source.name!r} ({self._scenario_key})")  # fmt: skip
+        names = ("action_mode", "residual_scale", "reward weights", "terminate_on_collision")
+        for name, theirs, ours in zip(names, snapshot.settings, self._settings(), strict=True):
+            if theirs != ours:
+                raise ValueError(f"the snapshot has {name} = {theirs!r}, this task {ours!r}")
+
+    @cached_property
+    def _scenario_key(self) -> str:
+        return scenario_key(self.source)
 
 
 def episode_draws(rngs: list[np.random.Generator]) -> tuple[np.ndarray, np.ndarray]:
