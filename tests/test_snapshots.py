@@ -15,7 +15,7 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
-from envtools import ENV_ID, same
+from envtools import ENV_ID
 
 from nullspace_formation.frontends.env import NullSpaceFormationEnv
 from nullspace_formation.frontends.vector import NullSpaceFormationVectorEnv
@@ -72,6 +72,26 @@ def run_vec(venv, acts):
     return out, sum(int(np.sum(o[2] | o[3])) for o in out)
 
 
+def difference(a, b, where="") -> str | None:
+    """Where two (nested tuples, lists, dicts of) outputs first differ, bit for bit; None if nowhere."""
+    if isinstance(a, dict):
+        if not isinstance(b, dict) or a.keys() != b.keys():
+            return f"{where}: keys {list(a)} != {list(b) if isinstance(b, dict) else type(b).__name__}"
+        return next((d for k in a if (d := difference(a[k], b[k], f"{where}[{k!r}]"))), None)
+    if isinstance(a, (list, tuple)):
+        if not isinstance(b, (list, tuple)) or len(a) != len(b):
+            return f"{where}: lengths {len(a)} != {len(b) if isinstance(b, (list, tuple)) else type(b).__name__}"
+        return next((d for i, (x, y) in enumerate(zip(a, b, strict=True)) if (d := difference(x, y, f"{where}[{i}]"))),
+                    None)  # fmt: skip
+    return None if np.array_equal(np.asarray(a), np.asarray(b)) else f"{where}: {a!r} != {b!r}"
+
+
+def assert_same(a, b) -> None:
+    """Bit-for-bit equality, reported as the first difference (not the whole runs)."""
+    diff = difference(a, b)
+    assert diff is None, diff
+
+
 def test_the_test_family_has_noise_delay_and_dynamics():
     cfg = FormationTask(1, short_realistic()).batch.cfg[0]
     assert cfg[C.SENSING_ON] == 1 and cfg[C.NOISE_POS] > 0 and cfg[C.NOISE_OBS] > 0 and cfg[C.DELAY] >= 1
@@ -81,8 +101,7 @@ def test_the_test_family_has_noise_delay_and_dynamics():
 def test_single_env_restores_mid_episode_bit_for_bit():
     env = make_env()
     env.reset(seed=3)
-    for a in actions(env.action_space, 7, seed=1):
-        env.step(a)
+    run_single(env, actions(env.action_space, 7, seed=1))
     snap = env.get_state()
     acts = actions(env.action_space, 100)
     first, ends = run_single(env, acts)
@@ -90,14 +109,14 @@ def test_single_env_restores_mid_episode_bit_for_bit():
 
     env.set_state(snap)  # the same env, which has run on
     again, _ = run_single(env, acts)
-    assert same(again, first)
+    assert_same(again, first)
 
     other = make_env()  # a fresh env of the same arguments, from a pickled snapshot
     other.set_state(pickle.loads(pickle.dumps(snap)))
-    assert same(run_single(other, acts)[0], first)
+    assert_same(run_single(other, acts)[0], first)
 
     env.set_state(snap)  # a snapshot is not changed by the steps after it: it restores again
-    assert same(run_single(env, acts)[0], first)
+    assert_same(run_single(env, acts)[0], first)
 
 
 def test_single_env_snapshot_before_reset_and_at_episode_end():
@@ -117,7 +136,7 @@ def test_single_env_snapshot_before_reset_and_at_episode_end():
     env.set_state(snap)  # back at the episode end: step() needs a reset() again, which draws as before
     with pytest.raises(RuntimeError, match="reset"):
         env.step(acts[0])
-    assert same(env.reset(), after)
+    assert_same(env.reset(), after)
 
     fresh = make_env()
     unstarted = fresh.get_state()
@@ -130,29 +149,30 @@ def test_single_env_snapshot_before_reset_and_at_episode_end():
 def test_deepcopy_and_pickle_of_the_single_env_continue_bit_for_bit():
     env = make_env(render_mode="rgb_array")
     env.reset(seed=11)
-    for a in actions(env.action_space, 12, seed=2):
-        env.step(a)
+    run_single(env, actions(env.action_space, 12, seed=2))
     frame = env.render()  # the renderer exists now: it is not part of a copy
     clones = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
     acts = actions(env.action_space, 60)
     ref, ends = run_single(env, acts)
     assert ends >= 2
     for clone in clones:
-        assert same(run_single(clone, acts)[0], ref)
+        assert_same(run_single(clone, acts)[0], ref)
     assert clones[0].render().shape == frame.shape
 
     wrapped = gym.make(ENV_ID, **KW)  # gym.make's wrappers (order enforcing, the passive checker) as well
     wrapped.reset(seed=11)
     clone = pickle.loads(pickle.dumps(copy.deepcopy(wrapped)))
     a = actions(wrapped.action_space, 5)
-    assert same([wrapped.step(x) for x in a], [clone.step(x) for x in a])
+    assert_same([wrapped.step(x) for x in a], [clone.step(x) for x in a])
 
 
 def test_vector_env_restores_across_autoresets_bit_for_bit():
     venv = make_vec()
     venv.reset(seed=[1, 20, 300, 4000])
-    for a in actions(venv.action_space, HORIZON, seed=3):  # the step that ends the first episodes
-        venv.step(a)
+    for a in actions(venv.action_space, 2 * HORIZON, seed=3):  # up to a step that ends episodes
+        _, _, term, trunc, _ = venv.step(a)
+        if np.any(term | trunc):
+            break
     snap = venv.get_state()
     assert snap.autoreset.any(), "the snapshot must be taken with autoresets pending"
     acts = actions(venv.action_space, 80)
@@ -162,11 +182,11 @@ def test_vector_env_restores_across_autoresets_bit_for_bit():
     before = first[-1][0].copy()
     venv.set_state(snap)
     assert np.array_equal(first[-1][0], before), "arrays returned before set_state are left as they were"
-    assert same(run_vec(venv, acts)[0], first)
+    assert_same(run_vec(venv, acts)[0], first)
 
     other = make_vec()  # never reset: a full restore starts it
     other.set_state(pickle.loads(pickle.dumps(snap)))
-    assert same(run_vec(other, acts)[0], first)
+    assert_same(run_vec(other, acts)[0], first)
 
 
 def test_vector_env_rows_restore_into_other_rows():
@@ -185,7 +205,7 @@ def test_vector_env_rows_restore_into_other_rows():
     other.set_state(one, np.arange(4))
     out, _ = run_vec(other, [np.repeat(a[2:3], 4, axis=0) for a in acts])
     for i in range(4):
-        assert same([tuple(_row(x, i) for x in step) for step in out], [tuple(_row(x, 2) for x in step) for step in ref])
+        assert_same([tuple(_row(x, i) for x in step) for step in out], [tuple(_row(x, 2) for x in step) for step in ref])
 
     # rows 1 and 3 swapped; rows 0 and 2 of this env continue their own episodes
     other = make_vec()
@@ -197,9 +217,9 @@ def test_vector_env_rows_restore_into_other_rows():
     swapped = [np.asarray(a)[[0, 3, 2, 1]] for a in acts]
     out, _ = run_vec(other, swapped)
     for i, j in ((1, 3), (3, 1)):
-        assert same([tuple(_row(x, i) for x in step) for step in out], [tuple(_row(x, j) for x in step) for step in ref])
+        assert_same([tuple(_row(x, i) for x in step) for step in out], [tuple(_row(x, j) for x in step) for step in ref])
     for i in (0, 2):
-        assert same([tuple(_row(x, i) for x in step) for step in out], [tuple(_row(x, i) for x in step) for step in mine])
+        assert_same([tuple(_row(x, i) for x in step) for step in out], [tuple(_row(x, i) for x in step) for step in mine])
 
 
 def _row(x, i):
@@ -220,7 +240,7 @@ def test_deepcopy_and_pickle_of_the_vector_env_continue_bit_for_bit():
     ref, ends = run_vec(venv, acts)
     assert ends >= 4
     for clone in clones:
-        assert same(run_vec(clone, acts)[0], ref)
+        assert_same(run_vec(clone, acts)[0], ref)
 
 
 def test_task_snapshot_is_a_copy_and_restores_the_task():
@@ -244,7 +264,7 @@ def test_task_snapshot_is_a_copy_and_restores_the_task():
     for ref in outs:
         restart[:] = task.terminated | task.truncated
         task.step(a, restart=restart, rngs=streams)
-        assert same((task.obs, task.reward, task.infos()), ref)
+        assert_same((task.obs, task.reward, task.infos()), ref)
 
 
 def test_mismatched_snapshots_raise_naming_the_mismatch():
@@ -290,7 +310,7 @@ def test_mismatched_snapshots_raise_naming_the_mismatch():
     ref = run_vec(copy.deepcopy(venv), a)[0]
     with pytest.raises(ValueError):
         venv.set_state(make_vec(4, residual_scale=0.5).get_state())
-    assert same(run_vec(venv, a)[0], ref)
+    assert_same(run_vec(venv, a)[0], ref)
 
 
 def test_snapshot_types():
