@@ -187,7 +187,8 @@ def test_metrics_agree_with_core(result):
     for key in R.RUNS:
         run = runs[key]
         pairs = metrics.batch_pairs(run.log, run.batch)
-        assert metrics.min_clearance(pairs)[0] == pytest.approx(float(run.log.clearance.min()), abs=1e-12)
+        # the same pair distance and thresholds as the core: the same number, bit for bit
+        assert metrics.min_clearance(pairs)[0] == float(run.log.clearance.min())
         inside_any = pairs.inside[:, 0].any(axis=1)
         assert np.array_equal(inside_any, run.log.collision[:, 0])
 
