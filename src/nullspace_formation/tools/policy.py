@@ -4,7 +4,9 @@ normalisation ``NAME.vecnormalize.pkl`` (SB3's ``VecNormalize`` statistics), as 
 from __future__ import annotations
 
 import json
+import os
 import re
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,63 +74,178 @@ def sidecars(path: str | Path) -> tuple[Path, Path]:
     return meta, norm
 
 
+def write_atomic(path: str | Path, write: Callable[[Path], None]) -> None:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``.
+
+    ``os.replace`` within one directory is atomic: an interrupted save leaves the previous file (or none),
+    never a truncated one. The temporary name ends like ``path`` (SB3 appends ``.zip`` to names without it)."""
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix="".join(p.suffixes) or ".tmp", dir=p.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def save_policy(model, vecnorm, path: str | Path, env_kwargs: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
-    """Save ``model`` to ``path`` with its env kwargs and (if any) the VecNormalize statistics."""
+    """Save ``model`` to ``path`` with its env kwargs and (if any) the VecNormalize statistics.
+
+    Each file is written atomically (:func:`write_atomic`); the model last, so that a ``.zip`` on disk always
+    has its sidecars."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    model.save(p)
     meta_path, norm_path = sidecars(p)
     obs_size = int(np.prod(model.observation_space.shape))
     meta = {"env_kwargs": env_kwargs, "observation_size": obs_size,
-            "action_size": int(np.prod(model.action_space.shape)), **(extra or {})}  # fmt: skip
-    meta_path.write_text(json.dumps(meta, indent=1, default=str))
+            "action_size": int(np.prod(model.action_space.shape)), "vecnormalize": vecnorm is not None,
+            **(extra or {})}  # fmt: skip
+    write_atomic(meta_path, lambda t: t.write_text(json.dumps(meta, indent=1, default=str)))
     if vecnorm is not None:
-        vecnorm.save(str(norm_path))
+        write_atomic(norm_path, lambda t: vecnorm.save(str(t)))
+    write_atomic(p, lambda t: model.save(t))
+
+
+def read_meta(meta_path: Path, model_path: Path) -> dict[str, Any]:
+    """The sidecar json of ``model_path``: its env kwargs and sizes; errors name the file and the problem."""
+    if not meta_path.is_file():
+        raise FileNotFoundError(f"{meta_path}: missing (train.py writes it beside {model_path.name}: the env kwargs)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{meta_path}: not a readable sidecar json ({exc})") from exc
+    if not isinstance(meta, dict) or not isinstance(meta.get("env_kwargs"), dict):
+        raise ValueError(f"{meta_path}: expected a json object with an 'env_kwargs' object")
+    for key in ("observation_size", "action_size"):
+        v = meta.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+            raise ValueError(f"{meta_path}: {key}: expected a positive integer, got {v!r}")
+    return meta
+
+
+def load_model(path: Path, meta_path: Path | None = None, meta: dict[str, Any] | None = None, **kwargs):
+    """``PPO.load(path)``; a file that is not an SB3 zip, or whose spaces contradict its sidecar, is an error
+    naming it."""
+    from stable_baselines3 import PPO
+
+    try:
+        model = PPO.load(path, device="cpu", **kwargs)
+    except Exception as exc:  # a truncated or foreign zip fails deep inside SB3 / zipfile / torch
+        raise ValueError(f"{path}: cannot load the SB3 model ({type(exc).__name__}: {exc})") from exc
+    if meta is not None:
+        got = (int(np.prod(model.observation_space.shape)), int(np.prod(model.action_space.shape)))
+        claimed = (meta.get("observation_size", got[0]), meta.get("action_size", got[1]))
+        if claimed != got:
+            raise ValueError(f"{meta_path}: claims {claimed[0]} observations and {claimed[1]} actions, but "
+                             f"{path.name} observes {got[0]} and acts on {got[1]} (a sidecar of another N?)")  # fmt: skip
+    return model
+
+
+def load_vecnormalize(norm_path: Path, venv):
+    """``VecNormalize.load``; a missing or unreadable file is an error naming it."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if not norm_path.is_file():
+        raise FileNotFoundError(f"{norm_path}: missing (the model's observation normalisation; train.py "
+                                "saves it beside every model and checkpoint)")  # fmt: skip
+    try:
+        return VecNormalize.load(str(norm_path), venv)
+    except Exception as exc:  # pickle raises EOFError, UnpicklingError, ValueError... on a bad file
+        raise ValueError(f"{norm_path}: cannot load the VecNormalize statistics ({type(exc).__name__}: {exc})") from exc
+
+
+def float64_actor(model, path: Path) -> Callable[[np.ndarray], np.ndarray]:
+    """The deterministic actions of ``model`` (an SB3 ``ActorCriticPolicy`` with a Gaussian head, e.g. PPO's
+    ``MlpPolicy``), computed in float64 on a float64 copy of its network.
+
+    Why: float32 matrix products round differently on different CPUs (MKL picks another kernel on AVX2 and
+    AVX-512 machines, summing in another order), by up to 2.4e-7 in the first action; the closed loop then
+    amplifies that to 1e-3 relative in an episode's metrics. In float64 the same kernels differ by ~1e-15,
+    which stays ~1e-12 after an episode (docs/scoring.md, "Reproducibility"). The result is what
+    ``model.predict(x, deterministic=True)`` returns (the Gaussian's mean clipped to the action box) up to
+    float32 rounding."""
+    import copy
+
+    import torch as th
+    from gymnasium import spaces
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    pol = model.policy
+    ok = (isinstance(pol, ActorCriticPolicy) and isinstance(pol.action_dist, DiagGaussianDistribution)
+          and not pol.squash_output and isinstance(pol.observation_space, spaces.Box)
+          and isinstance(pol.action_space, spaces.Box))  # fmt: skip
+    if not ok:
+        raise ValueError(f"{path}: scoring supports SB3 actor-critic policies with a Gaussian action head on Box "
+                         f"spaces (PPO/A2C MlpPolicy), got {type(pol).__name__}")  # fmt: skip
+    net = copy.deepcopy(pol).double().eval()
+    shape = pol.observation_space.shape
+    low = pol.action_space.low.astype(np.float64)
+    high = pol.action_space.high.astype(np.float64)
+
+    def actions(x: np.ndarray) -> np.ndarray:
+        with th.no_grad():
+            t = th.as_tensor(np.asarray(x, dtype=np.float64).reshape(-1, *shape))
+            # for a Box observation SB3's preprocessing is only a cast to float32, which is the point to skip
+            latent = net.mlp_extractor.forward_actor(net.pi_features_extractor(t))
+            mean = net.action_net(latent).numpy()
+        return np.clip(mean, low, high)
+
+    return actions
+
+
+def float64_normaliser(norm) -> Callable[[np.ndarray], np.ndarray]:
+    """``norm.normalize_obs`` (SB3 ``VecNormalize``) without its final cast to float32: the same formula,
+    ``clip((obs - mean) / sqrt(var + epsilon), -clip_obs, clip_obs)``, in float64 (elementwise IEEE
+    operations, the same on every CPU)."""
+    if norm is None or not norm.norm_obs:
+        return lambda x: np.asarray(x, dtype=np.float64)
+    mean = np.asarray(norm.obs_rms.mean, dtype=np.float64)
+    scale = np.sqrt(np.asarray(norm.obs_rms.var, dtype=np.float64) + norm.epsilon)
+    clip = float(norm.clip_obs)
+    return lambda x: np.clip((np.asarray(x, dtype=np.float64) - mean) / scale, -clip, clip)
 
 
 def load_sb3_policy(path: str | Path):
-    """A :class:`PolicySpec` acting with the SB3 model at ``path``."""
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecNormalize
-
+    """A :class:`PolicySpec` acting with the SB3 model at ``path`` (float64 inference: :func:`float64_actor`)."""
     from ..frontends.sb3 import make_vec_env
 
     p = Path(path)
     meta_path, norm_path = sidecars(p)
-    if not meta_path.exists():
-        raise FileNotFoundError(f"{meta_path}: missing (train.py writes it beside {p.name}: the env kwargs)")
-    meta = json.loads(meta_path.read_text())
+    meta = read_meta(meta_path, p)
     env_kwargs = dict(meta["env_kwargs"])
-    model = PPO.load(p, device="cpu")
+    model = load_model(p, meta_path, meta)
     norm = None
-    if norm_path.exists():
+    if meta.get("vecnormalize", True):  # absent in files written before the key: train.py always saved one
         if meta.get("policy_kind") == "shared_agents":
             from ..frontends.sb3_agents import make_agent_vec_env
 
             dummy = make_agent_vec_env(1, **env_kwargs)
         else:
             dummy = make_vec_env(1, **env_kwargs)
-        norm = VecNormalize.load(str(norm_path), dummy)
+        norm = load_vecnormalize(norm_path, dummy)
         norm.training = False
         norm.norm_reward = False
     want = int(np.prod(model.observation_space.shape))
+    actor = float64_actor(model, p)
+    normalise = float64_normaliser(norm)
     if meta.get("policy_kind") == "shared_agents":
-        return _shared_agent_spec(p, model, env_kwargs, norm, want)
+        return _shared_agent_spec(p, actor, normalise, env_kwargs, want)
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
         if obs.shape[1] != want:
             raise ValueError(f"{p}: the policy observes {want} values, the task gives {obs.shape[1]} "
                              f"(another N or n_nearest_obstacles?)")  # fmt: skip
-        x = norm.normalize_obs(obs) if norm is not None else obs
-        a, _ = model.predict(x, deterministic=True)
-        return a
+        return actor(normalise(obs))
 
     # what the policy's actions and observations depend on; the suite gives the scenario, the scorer the rewards
     acting = {k: v for k, v in env_kwargs.items() if k in ("action_mode", "residual_scale", "n_nearest_obstacles")}
     return PolicySpec(p.stem, act, acting)
 
 
-def _shared_agent_spec(p: Path, model, env_kwargs: dict[str, Any], norm, want: int):
+def _shared_agent_spec(p: Path, actor, normalise, env_kwargs: dict[str, Any], want: int):
     """A shared-parameter policy over agents (``examples/shared_policy_ppo.py``): one model acts for every robot."""
     from ..rl.observation import agent_observe
 
@@ -137,10 +254,7 @@ def _shared_agent_spec(p: Path, model, env_kwargs: dict[str, Any], norm, want: i
         b, n, d = aobs.shape
         if d != want:
             raise ValueError(f"{p}: the policy observes {want} values per agent, the task gives {d}")
-        x = aobs.reshape(b * n, d)
-        x = norm.normalize_obs(x) if norm is not None else x
-        a, _ = model.predict(x, deterministic=True)
-        return a.reshape(b, 2 * n)
+        return actor(normalise(aobs.reshape(b * n, d))).reshape(b, 2 * n)
 
     acting = {k: v for k, v in env_kwargs.items() if k in ("action_mode", "residual_scale", "n_nearest_obstacles")}
     return PolicySpec(p.stem, act, acting)

@@ -29,6 +29,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import platform
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +50,13 @@ SCORING_SEED_START = 1_000_000
 SUCCESS_WINDOW_S = 10.0
 SUCCESS_TOL_M = 0.1
 COLLISION_WEIGHT = 100.0
+#: Across CPUs (and math-library builds) a scorecard reproduces with every outcome flag equal and every other
+#: metric within this relative tolerance (docs/scoring.md, "Reproducibility"); on one machine, bit for bit.
+CROSS_CPU_RTOL = 1e-6
+#: ... or within this absolute tolerance, for metrics near zero (a clearance, a difference of means).
+CROSS_CPU_ATOL = 1e-9
+#: per-episode values that must agree exactly on every CPU
+OUTCOME_FLAGS = ("collided", "success")
 
 #: metric -> True if higher is better
 METRICS: dict[str, bool] = {
@@ -200,6 +210,58 @@ def run_episodes(entry: SuiteEntry, seeds: list[int], policy: PolicySpec, env_kw
     return rows
 
 
+def machine_record() -> dict[str, Any]:
+    """What made a scorecard: the CPU, the platform, the Python and library versions."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    libs: dict[str, str | None] = {"python": platform.python_version()}
+    for dist in ("numpy", "numba", "torch", "stable-baselines3", "gymnasium"):
+        try:
+            libs[dist] = version(dist)
+        except PackageNotFoundError:
+            libs[dist] = None
+    return {"cpu": cpu, "cpu_count": os.cpu_count(), "platform": platform.platform(), "byteorder": sys.byteorder,
+            "versions": libs}  # fmt: skip
+
+
+def scorecard_differences(got: dict[str, Any], want: dict[str, Any], rtol: float = CROSS_CPU_RTOL,
+                          atol: float = CROSS_CPU_ATOL) -> list[str]:  # fmt: skip
+    """How the scorecard ``got`` fails to reproduce ``want`` (both :func:`score` results): an empty list when
+    they have the same episodes, every :data:`OUTCOME_FLAGS` value equal and every other metric and summary
+    number within ``rtol`` (relative) or ``atol`` (absolute). ``rtol = atol = 0`` asks for bit-for-bit."""
+    out = []
+
+    def close(a: float, b: float) -> bool:
+        return a == b or abs(a - b) <= max(atol, rtol * max(abs(a), abs(b)))
+
+    for side in ("policy_episodes", "baseline_episodes"):
+        g, w = got[side], want[side]
+        if [(r["entry"], r["seed"]) for r in g] != [(r["entry"], r["seed"]) for r in w]:
+            out.append(f"{side}: other entries or seeds")
+            continue
+        for rg, rw in zip(g, w, strict=True):
+            for k, v in rw.items():
+                if k in ("entry", "seed"):
+                    continue
+                bad = rg[k] != v if k in OUTCOME_FLAGS else not close(float(rg[k]), float(v))
+                if bad:
+                    out.append(f"{side} {rw['entry']} seed {rw['seed']}: {k} {rg[k]!r} != {v!r}")
+    for m, sw in want["summary"].items():
+        sg = got["summary"][m]
+        for k in ("policy", "baseline", "diff"):
+            if not close(sg[k], sw[k]):
+                out.append(f"summary {m}.{k}: {sg[k]!r} != {sw[k]!r}")
+    return out
+
+
 def primary_cost(row: dict[str, float]) -> float:
     """``100 * collided + rms_shape_m + rms_shape_rad + rms_centroid_m + rms_theta_rad`` (lower is better)."""
     return (COLLISION_WEIGHT * row["collided"] + row["rms_shape_m"] + row["rms_shape_rad"] + row["rms_centroid_m"]
@@ -255,7 +317,11 @@ def score(policy: str, suite: str, episodes: int | None = None, seeds: str | Non
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    if out:
+        check_out_file(out)
     st = load_suite(suite)
+    if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, int)):
+        raise ValueError(f"--episodes must be an integer, got {episodes!r}")
     if episodes is not None and episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
     start, count = parse_seeds(seeds, episodes if episodes is not None else st.episodes)
@@ -280,13 +346,32 @@ def score(policy: str, suite: str, episodes: int | None = None, seeds: str | Non
         "policy": pol.name, "suite": st.name, "suite_file": st.source, "seeds": [start, count],
         "entries": [e.label for e in st.entries], "episodes_per_entry": count, "primary_cost":
         primary_cost.__doc__, "summary": summary, "policy_episodes": rows_p, "baseline_episodes": rows_b,
+        "machine": machine_record(),
     }  # fmt: skip
     if show:
         console.print(summary_table(result))
     if out:
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(json.dumps(result, indent=1))
     return result
+
+
+def check_out_file(out: str | Path) -> None:
+    """``--out FILE``: not a directory, in a directory that exists or can be made and that this process can
+    write into (checked before any episode runs)."""
+    import tempfile
+
+    p = Path(out)
+    if p.is_dir():
+        raise ValueError(f"--out {p}: is a directory (expected a FILE.json)")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=p.parent)
+        os.close(fd)
+        os.unlink(probe)
+        if p.exists() and not os.access(p, os.W_OK):
+            raise PermissionError(13, "permission denied")
+    except OSError as exc:
+        raise ValueError(f"--out {p}: cannot write there ({exc.strerror or exc})") from exc
 
 
 def _horizon_s(e: SuiteEntry) -> float:
