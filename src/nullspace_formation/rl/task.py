@@ -24,8 +24,7 @@ from ..sim.core import Evaluation, check_indices
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size
 from .streams import Streams
 from .transition import Restarts, clip_actions, restart, transition
-
-ACTION_MODES = ("residual", "direct")
+from .validation import ACTION_MODES, WEIGHTS, check_task_kwargs  # noqa: F401 (ACTION_MODES is re-exported)
 
 
 class FormationTask:
@@ -40,8 +39,9 @@ class FormationTask:
             scenario's robot table. Actions are clipped to ``[-1, 1]``; the actuator limits, when on, clip
             ``U`` in the core.
         residual_scale: fraction of ``U_max`` that a residual of 1 adds.
-        n_robots: N for a family (3-6 in the registered env); for a fixed scenario it must match.
-        w_shape, w_posture, w_effort, w_collision, w_proximity: reward weights (see :mod:`.observation`).
+        n_robots: N for a family (3-6); for a fixed scenario it must match.
+        w_shape, w_posture, w_effort, w_collision, w_proximity: reward weights, finite and >= 0 (see
+            :mod:`.observation`).
         terminate_on_collision: end the episode (terminated) at the first collision.
         n_nearest_obstacles: K obstacle slots in the observation.
         fresh_outputs: each :meth:`step` writes into new arrays (state, evaluation, ``obs``, ``reward``,
@@ -68,17 +68,15 @@ class FormationTask:
         n_nearest_obstacles: int = 4,
         fresh_outputs: bool = False,
     ) -> None:
-        if int(num_envs) < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
-        if not np.isfinite(residual_scale) or residual_scale < 0:
-            raise ValueError(f"residual_scale must be finite and >= 0, got {residual_scale}")
-        if int(n_nearest_obstacles) < 0:
-            raise ValueError(f"n_nearest_obstacles must be >= 0, got {n_nearest_obstacles}")
-        weights = np.array([w_shape, w_posture, w_effort, w_collision, w_proximity], dtype=np.float64)
-        if not np.all(np.isfinite(weights)):
-            raise ValueError(f"reward weights must be finite, got {weights.tolist()}")
+        # every argument checked before any work (rl/validation.py): no coercion, documented ranges
+        kw = check_task_kwargs({"num_envs": num_envs, "action_mode": action_mode, "residual_scale": residual_scale,
+                                "n_robots": n_robots, "w_shape": w_shape, "w_posture": w_posture,
+                                "w_effort": w_effort, "w_collision": w_collision, "w_proximity": w_proximity,
+                                "terminate_on_collision": terminate_on_collision,
+                                "n_nearest_obstacles": n_nearest_obstacles, "fresh_outputs": fresh_outputs})  # fmt: skip
+        num_envs, residual_scale, n_robots = kw["num_envs"], kw["residual_scale"], kw["n_robots"]
+        terminate_on_collision, n_nearest_obstacles = kw["terminate_on_collision"], kw["n_nearest_obstacles"]
+        weights = np.array([kw[w] for w in WEIGHTS], dtype=np.float64)
         self.num_envs = int(num_envs)
         src = load_any("random" if scenario is None else scenario)
         if isinstance(src, Family):

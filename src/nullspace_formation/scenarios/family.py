@@ -46,7 +46,9 @@ from .scenario import (
     Sensing,
     _check_positive,
     _Ctx,
+    check_timing,
     default_shape,
+    in_range,
     read_toml,
     scenario_from_dict,
 )
@@ -55,7 +57,8 @@ from .scenario import (
 N_UNIFORMS = 96
 #: Waypoints of a ``waypoints`` reference drawn by a family.
 FAMILY_WAYPOINTS = 5
-MAX_ROBOTS = 8
+#: The largest N of a family (docs/env.md: 3 to 6).
+MAX_ROBOTS = 6
 MAX_FAMILY_OBSTACLES = 8
 
 
@@ -372,18 +375,50 @@ def family_from_dict(data: dict, source: str = "<memory>") -> Family:
     if reference.speed[0] <= 0 or reference.radius[0] <= 0 or reference.wavelength[0] <= 0 \
             or reference.lemniscate_size[0] <= 0:  # fmt: skip
         raise ctx.fail("reference", "speed, radius, wavelength and lemniscate_size must be > 0")
+    for key, rkey in _RANGE_KEYS.items():
+        sec, name = key.split(".")
+        v = getattr({"reference": reference, "obstacles": obstacles, "start": start}[sec], name)
+        for i, x in enumerate(v if isinstance(v, tuple) else (v,)):
+            in_range(ctx, abs(x) if rkey in ("angle_deg",) else x, rkey, f"{key}[{i}]" if isinstance(v, tuple) else key)
     sections = {}
     for name, cls in OPTION_SECTIONS:
         obj = ctx.simple(cls, data.get(name, {}), name)
         _check_positive(ctx, obj, name)
         sections[name] = obj
+    horizon, dt = check_timing(ctx, data)
+    # the kernel drops an obstacle that would start within min_start_distance_m of the reference start; the
+    # robots start within (formation radius + scatter) of it, so this keeps every obstacle clear at t = 0
+    need = formation_radius(MAX_ROBOTS) + start.scatter_m + sections["collision"].obstacle_distance
+    if obstacles.min_start_distance_m < need:
+        raise ctx.fail("obstacles.min_start_distance_m",
+                       f"must be >= {need:.3g} m (the largest formation's radius {formation_radius(MAX_ROBOTS):.3g} "
+                       f"+ start.scatter_m + collision.obstacle_distance), else an obstacle can start on a robot; "
+                       f"got {obstacles.min_start_distance_m!r}")  # fmt: skip
     return Family(
         name=ctx.string(data.get("name", Path(source).stem), "name"),
         description=ctx.string(data.get("description", ""), "description"),
-        horizon_s=ctx.number(data.get("horizon_s", 50.0), "horizon_s", positive=True),
-        dt=ctx.number(data.get("dt", 0.1), "dt", positive=True), n_robots=int(n), start=start,
+        horizon_s=horizon, dt=dt, n_robots=int(n), start=start,
         reference=reference, obstacles=obstacles, source=source, **sections,
     )  # fmt: skip
+
+
+#: family range fields -> their key in scenario.RANGES (angles are checked by magnitude)
+_RANGE_KEYS = {"reference.speed": "speed", "reference.amplitude": "amplitude", "reference.wavelength": "length",
+               "reference.radius": "length", "reference.lemniscate_size": "length", "reference.segment": "length",
+               "reference.turn_deg": "angle_deg", "reference.theta_deg": "angle_deg", "obstacles.speed": "speed",
+               "obstacles.lateral_offset_m": "coordinate", "obstacles.encounter_time_s": "time",
+               "obstacles.min_start_distance_m": "length", "start.scatter_m": "scatter",
+               "start.heading_spread_deg": "heading_spread"}  # fmt: skip
+
+
+def formation_radius(n: int) -> float:
+    """The largest distance from the centroid to a slot of the default N-robot formation (m)."""
+    rho, beta = default_shape(n)
+    pts = [(0.0, 0.0), (rho[0], 0.0)] + [(r * math.cos(-math.radians(b)), r * math.sin(-math.radians(b)))
+                                         for r, b in zip(rho[1:], beta, strict=True)]  # fmt: skip
+    cx = sum(p[0] for p in pts) / n
+    cy = sum(p[1] for p in pts) / n
+    return max(math.hypot(p[0] - cx, p[1] - cy) for p in pts)
 
 
 def load_any(name_or_path) -> Scenario | Family:

@@ -1,4 +1,5 @@
-"""Scenarios as data: dataclasses, TOML loading with validation, and their conversion to a core batch.
+"""Scenarios as data: dataclasses, TOML loading with validation (the accepted ranges: :data:`RANGES`, documented
+in docs/env.md, "Scenario files: accepted values"), and their conversion to a core batch.
 
 A scenario file (``envs/*.toml``) has top-level ``name``, ``description``, ``horizon_s``, ``dt`` and the
 tables below; every field has a default except the formation's start. Unknown fields and bad values raise
@@ -298,23 +299,88 @@ class _Ctx:
         return cls(**kw)
 
 
-_POSITIVE = {
-    "controller": ("k_f", "k_p", "k_phi", "lambda_j", "lambda_phi"),
-    "robot": ("a", "u_max", "w_max"),
-    "potential": ("r_v", "l_o", "p_o"),
-    "collision": ("obstacle_distance", "robot_distance"),
+#: Accepted ranges ``(low, high)`` of the numbers of scenario and family files, inclusive; documented in
+#: docs/env.md ("Scenario files: accepted values"). They admit every file under envs/ and the paper's values
+#: (docs/design.md) with wide margins and refuse what makes no physical sense (a control point at 1e-300 m, an
+#: obstacle at 1e300 m/s), which would give inf rewards or one-step episodes.
+RANGES: dict[str, tuple[float, float]] = {
+    "horizon_s": (0.01, 1e5),
+    "dt": (1e-3, 1.0),
+    "controller.k_f": (1e-3, 100.0), "controller.k_p": (1e-3, 100.0), "controller.k_phi": (1e-3, 1e3),
+    "controller.lambda_j": (1e-12, 1.0), "controller.lambda_phi": (1e-6, 10.0),
+    "robot.a": (0.01, 2.0), "robot.u_max": (0.01, 10.0), "robot.w_max": (0.01, 50.0), "robot.substeps": (1, 1000),
+    "potential.eps": (0.0, 10.0), "potential.r_v": (1e-3, 100.0), "potential.l_o": (1e-3, 100.0),
+    "potential.p_o": (1e-3, 100.0), "potential.r_o": (0.0, 100.0),
+    "collision.obstacle_distance": (1e-3, 10.0), "collision.robot_distance": (1e-3, 10.0),
+    "sensing.position_std": (0.0, 10.0), "sensing.heading_std": (0.0, math.pi),
+    "sensing.obstacle_position_std": (0.0, 10.0), "sensing.delay_steps": (0, 1000), "sensing.seed": (0, 2**63 - 1),
+    "coordinate": (-1e6, 1e6),  # any position, waypoint, centre or start (m)
+    "speed": (0.0, 10.0),  # any robot, obstacle or reference speed (m/s); velocity components: within +-speed
+    "length": (1e-3, 1e4),  # a formation distance rho, a radius, an amplitude (m)
+    "rate": (-100.0, 100.0),  # a reference's angular frequency omega (rad/s)
+    "angle_deg": (-3600.0, 3600.0),  # headings and posture angles (deg)
+    "amplitude": (0.0, 1e4),  # |amplitude| of a sinusoid or lemniscate (m)
+    "phase": (-1e6, 1e6),  # a reference's phase (rad)
+    "scatter": (0.0, 10.0),  # a family's start scatter (m)
+    "time": (0.0, 1e5),  # a family's encounter times (s)
+    "heading_spread": (0.0, 180.0),  # a family's start heading spread (deg)
+    "variants.obstacle_speed_scale": (0.0, 100.0),
 }
+#: trajectory field -> (its RANGES key, signed); unsigned fields are checked by their magnitude
+_TRAJ_RANGE = {"x0": ("coordinate", True), "y0": ("coordinate", True), "cx": ("coordinate", True),
+               "cy": ("coordinate", True), "speed": ("speed", False), "vx": ("speed", False), "vy": ("speed", False),
+               "amplitude": ("amplitude", False), "omega": ("rate", True), "phase": ("phase", True),
+               "radius": ("length", True)}  # fmt: skip
 _POSITIVE_INT = {"robot": ("substeps",)}
 
 
+def in_range(ctx: _Ctx, v: float, key: str, where: str | None = None) -> float:
+    """``v`` if ``RANGES[key][0] <= v <= RANGES[key][1]``, else a :class:`ScenarioError` naming ``where``."""
+    lo, hi = RANGES[key]
+    if not lo <= v <= hi:
+        raise ctx.fail(where or key, f"must be in [{lo:g}, {hi:g}], got {v!r}")
+    return v
+
+
+def _coords(ctx: _Ctx, p: tuple[float, float], where: str) -> tuple[float, float]:
+    for c in range(2):
+        in_range(ctx, p[c], "coordinate", f"{where}[{c}]")
+    return p
+
+
 def _check_positive(ctx: _Ctx, obj, section: str) -> None:
-    for name in _POSITIVE.get(section, ()) + _POSITIVE_INT.get(section, ()):
-        if getattr(obj, name) <= 0:
-            raise ctx.fail(f"{section}.{name}", f"must be > 0, got {getattr(obj, name)}")
-    if section == "sensing":
-        for f in fields(obj):
-            if getattr(obj, f.name) < 0:
-                raise ctx.fail(f"sensing.{f.name}", f"must be >= 0, got {getattr(obj, f.name)}")
+    """The option table ``section`` (built by ``_Ctx.simple``) within :data:`RANGES`."""
+    for f in fields(obj):
+        key = f"{section}.{f.name}"
+        if key in RANGES:
+            in_range(ctx, getattr(obj, f.name), key)
+    if section == "robot":
+        th = obj.theta
+        if th[0] <= 0 or th[1] <= 0 or th[3] <= 0 or th[5] <= 0:
+            raise ctx.fail("robot.theta", "th1, th2, th4 and th6 must be > 0")
+        for i, v in enumerate(th):
+            if abs(v) > 100.0:
+                raise ctx.fail(f"robot.theta[{i}]", f"must be in [-100, 100], got {v!r}")
+
+
+def check_start(ctx: _Ctx, scenario: Scenario) -> None:
+    """Nothing in collision at t = 0: an obstacle within ``collision.obstacle_distance`` of a robot, or two
+    robots (formation or free) within ``collision.robot_distance``, would end the episode at its first step."""
+    robots = list(scenario.formation.positions) + [fr.position for fr in scenario.free_robots]
+    names = [f"formation.positions[{i}]" for i in range(scenario.n)]
+    names += [f"free_robots[{j}].position" for j in range(len(scenario.free_robots))]
+    d_obs, d_rob = scenario.collision.obstacle_distance, scenario.collision.robot_distance
+    for i, p in enumerate(robots):
+        for j in range(i + 1, len(robots)):
+            d = math.hypot(p[0] - robots[j][0], p[1] - robots[j][1])
+            if d < d_rob:
+                raise ctx.fail(names[j], f"starts {d:.3g} m from {names[i]}, closer than collision.robot_distance "
+                                         f"= {d_rob:g} m (in collision at t = 0)")  # fmt: skip
+        for o, ob in enumerate(scenario.obstacles):
+            d = math.hypot(p[0] - ob.position[0], p[1] - ob.position[1])
+            if d < d_obs:
+                raise ctx.fail(f"obstacles[{o}].position", f"starts {d:.3g} m from {names[i]}, closer than "
+                                                           f"collision.obstacle_distance = {d_obs:g} m (in collision at t = 0)")  # fmt: skip
 
 
 OPTION_SECTIONS = (("controller", Controller), ("robot", Robot), ("potential", Potential), ("collision", Collision),
@@ -337,15 +403,23 @@ def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
     if not isinstance(raw, list) or len(raw) < 3:
         raise ctx.fail("formation.positions", f"expected a list of N >= 3 [x, y] pairs, got {raw!r}")
     positions = tuple(ctx.point(p, f"formation.positions[{i}]") for i, p in enumerate(raw))
+    for i, p in enumerate(positions):
+        for c in range(2):
+            in_range(ctx, p[c], "coordinate", f"formation.positions[{i}][{c}]")
     n = len(positions)
     headings = ctx.numbers(ft.get("headings_deg", [0.0] * n), "formation.headings_deg", length=n)
     rho_def, beta_def = default_shape(n)
     rho = ctx.numbers(ft.get("rho", list(rho_def)), "formation.rho", length=n - 1, positive=True)
     beta = ctx.numbers(ft.get("beta_deg", list(beta_def)), "formation.beta_deg", length=n - 2)
+    for i, r in enumerate(rho):
+        in_range(ctx, r, "length", f"formation.rho[{i}]")
+    for i, h in enumerate(headings):
+        in_range(ctx, h, "angle_deg", f"formation.headings_deg[{i}]")
     for i, bv in enumerate(beta):
         if not -180.0 < bv <= 180.0:
             raise ctx.fail(f"formation.beta_deg[{i}]", f"must be in (-180, 180], got {bv}")
-    theta = ctx.number(ft.get("theta_deg", 0.0), "formation.theta_deg")
+    theta = in_range(ctx, ctx.number(ft.get("theta_deg", 0.0), "formation.theta_deg"), "angle_deg",
+                     "formation.theta_deg")  # fmt: skip
     formation = Formation(positions, headings, rho, beta, theta)
     # ---- trajectory
     tt = data.get("trajectory", {})
@@ -360,13 +434,19 @@ def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
             if key == "loop":
                 params.append((key, 1.0 if ctx.boolean(tt[key], "trajectory.loop") else 0.0))
             else:
-                params.append((key, ctx.number(tt[key], f"trajectory.{key}")))
+                v = ctx.number(tt[key], f"trajectory.{key}")
+                rkey, signed = _TRAJ_RANGE[key]
+                in_range(ctx, v if signed else abs(v), rkey, f"trajectory.{key}")
+                params.append((key, v))
     points: tuple = ()
     if kind == "waypoints":
         pts = tt.get("points")
         if not isinstance(pts, list) or len(pts) < 2:
             raise ctx.fail("trajectory.points", f"expected a list of >= 2 [x, y] points, got {pts!r}")
         points = tuple(ctx.point(p, f"trajectory.points[{i}]") for i, p in enumerate(pts))
+        for i, p in enumerate(points):
+            for c in range(2):
+                in_range(ctx, p[c], "coordinate", f"trajectory.points[{i}][{c}]")
     trajectory = Trajectory(kind, tuple(params), points)
     # ---- obstacles
     obstacles = []
@@ -380,20 +460,23 @@ def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
             raise ctx.fail(f"{w}.position", "missing")
         motion = ctx.string(ot.get("motion", "patrol" if "patrol_to" in ot else
                                    "linear" if "velocity" in ot else "static"), f"{w}.motion", tuple(OBS_KINDS))  # fmt: skip
-        kw: dict[str, Any] = {"position": ctx.point(ot["position"], f"{w}.position"), "motion": motion}
+        kw: dict[str, Any] = {"position": _coords(ctx, ctx.point(ot["position"], f"{w}.position"), f"{w}.position"),
+                              "motion": motion}  # fmt: skip
         if "velocity" in ot:
             kw["velocity"] = ctx.point(ot["velocity"], f"{w}.velocity")
+            in_range(ctx, math.hypot(*kw["velocity"]), "speed", f"{w}.velocity (its norm)")
         if "patrol_to" in ot:
-            kw["patrol_to"] = ctx.point(ot["patrol_to"], f"{w}.patrol_to")
+            kw["patrol_to"] = _coords(ctx, ctx.point(ot["patrol_to"], f"{w}.patrol_to"), f"{w}.patrol_to")
         if motion == "patrol" and "patrol_to" not in kw:
             raise ctx.fail(f"{w}.patrol_to", "missing (motion = 'patrol' needs the far end)")
         if "speed" in ot:
-            kw["speed"] = ctx.number(ot["speed"], f"{w}.speed", nonneg=True)
+            kw["speed"] = in_range(ctx, ctx.number(ot["speed"], f"{w}.speed", nonneg=True), "speed", f"{w}.speed")
         for key in ("r_v", "l_o", "p_o"):
             if key in ot:
-                kw[key] = ctx.number(ot[key], f"{w}.{key}", positive=True)
+                kw[key] = in_range(ctx, ctx.number(ot[key], f"{w}.{key}", positive=True), f"potential.{key}",
+                                   f"{w}.{key}")  # fmt: skip
         if "r_o" in ot:
-            kw["r_o"] = ctx.number(ot["r_o"], f"{w}.r_o", nonneg=True)
+            kw["r_o"] = in_range(ctx, ctx.number(ot["r_o"], f"{w}.r_o", nonneg=True), "potential.r_o", f"{w}.r_o")
         obstacles.append(Obstacle(**kw))
     # ---- free robots
     free = []
@@ -405,12 +488,12 @@ def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
         ctx.table(rt, w, {f.name for f in fields(FreeRobot)})
         if "position" not in rt:
             raise ctx.fail(f"{w}.position", "missing")
-        kw = {"position": ctx.point(rt["position"], f"{w}.position")}
+        kw = {"position": _coords(ctx, ctx.point(rt["position"], f"{w}.position"), f"{w}.position")}
         for key in ("heading_deg", "nominal_heading_deg"):
             if key in rt:
-                kw[key] = ctx.number(rt[key], f"{w}.{key}")
+                kw[key] = in_range(ctx, ctx.number(rt[key], f"{w}.{key}"), "angle_deg", f"{w}.{key}")
         if "speed" in rt:
-            kw["speed"] = ctx.number(rt["speed"], f"{w}.speed", nonneg=True)
+            kw["speed"] = in_range(ctx, ctx.number(rt["speed"], f"{w}.speed", nonneg=True), "speed", f"{w}.speed")
         free.append(FreeRobot(**kw))
     # ---- option tables
     sections = {}
@@ -418,9 +501,6 @@ def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
         obj = ctx.simple(cls, data.get(name, {}), name)
         _check_positive(ctx, obj, name)
         sections[name] = obj
-    if sections["robot"].theta[0] <= 0 or sections["robot"].theta[1] <= 0 or sections["robot"].theta[3] <= 0 \
-            or sections["robot"].theta[5] <= 0:  # fmt: skip
-        raise ctx.fail("robot.theta", "th1, th2, th4 and th6 must be > 0")
     # ---- variants
     variants = []
     vl = data.get("variants", [])
@@ -433,20 +513,34 @@ def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
             raise ctx.fail(f"{w}.name", "missing")
         kw = {"name": ctx.string(vt["name"], f"{w}.name")}
         if "obstacle_speed_scale" in vt:
-            kw["obstacle_speed_scale"] = ctx.number(vt["obstacle_speed_scale"], f"{w}.obstacle_speed_scale",
-                                                    nonneg=True)  # fmt: skip
+            kw["obstacle_speed_scale"] = in_range(ctx, ctx.number(vt["obstacle_speed_scale"], f"{w}.obstacle_speed_scale",
+                                                                  nonneg=True), "variants.obstacle_speed_scale",
+                                                  f"{w}.obstacle_speed_scale")  # fmt: skip
+            fastest = max([o.speed for o in obstacles] + [math.hypot(*o.velocity) for o in obstacles] + [0.0])
+            in_range(ctx, fastest * kw["obstacle_speed_scale"], "speed",
+                     f"{w}.obstacle_speed_scale (the fastest obstacle, scaled)")  # fmt: skip
         if "use_dphidt" in vt:
             kw["use_dphidt"] = ctx.boolean(vt["use_dphidt"], f"{w}.use_dphidt")
         variants.append(Variant(**kw))
-    horizon = ctx.number(data.get("horizon_s", 50.0), "horizon_s", positive=True)
-    dt = ctx.number(data.get("dt", 0.1), "dt", positive=True)
-    return Scenario(
+    horizon, dt = check_timing(ctx, data)
+    scenario = Scenario(
         formation=formation,
         name=ctx.string(data.get("name", Path(source).stem), "name"),
         description=ctx.string(data.get("description", ""), "description"),
         horizon_s=horizon, dt=dt, trajectory=trajectory, obstacles=tuple(obstacles), free_robots=tuple(free),
         variants=tuple(variants), source=source, **sections,
     )  # fmt: skip
+    check_start(ctx, scenario)
+    return scenario
+
+
+def check_timing(ctx: _Ctx, data: dict) -> tuple[float, float]:
+    """``horizon_s`` and ``dt`` in :data:`RANGES`, and at least one step of ``dt`` in the horizon."""
+    horizon = in_range(ctx, ctx.number(data.get("horizon_s", 50.0), "horizon_s", positive=True), "horizon_s")
+    dt = in_range(ctx, ctx.number(data.get("dt", 0.1), "dt", positive=True), "dt")
+    if dt > horizon:
+        raise ctx.fail("dt", f"{dt:g} s is longer than horizon_s = {horizon:g} s (an episode needs a step)")
+    return horizon, dt
 
 
 def default_shape(n: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -477,11 +571,17 @@ def read_toml(name_or_path: str | os.PathLike, folder: Path | None = None, what:
     if not p.exists():
         have = sorted(q.stem for q in folder.glob("*.toml")) if folder.exists() else []
         raise ScenarioError(f"{name_or_path}: no such {what} (looked in {folder}; have {have})")
+    if p.is_dir():
+        raise ScenarioError(f"{p}: is a directory, not a {what}")
     try:
         with open(p, "rb") as fh:
             return tomllib.load(fh), p
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p}: invalid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{p}: not a text file (not UTF-8 at byte {exc.start}): expected a TOML {what}") from exc
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read the {what}: {exc.strerror or exc}") from exc
 
 
 def load(name_or_path: str | os.PathLike) -> Scenario:
