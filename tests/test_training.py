@@ -154,21 +154,178 @@ def test_resume_from_a_checkpoint_continues_with_its_normalisation(run, tmp_path
     assert train(cfg2, progress=False)["timesteps"] == 3072 + 512
 
 
-def test_resume_with_another_n_fails_naming_the_sizes(run, tmp_path, capsys):
+def test_resume_with_another_n_fails_naming_the_flag(run, tmp_path, capsys):
     _, out, _ = run
     cfg = TrainConfig(out=str(tmp_path), resume=str(out / "best_model.zip"), **dict(SMOKE, n_robots=4))
     with pytest.raises(ValueError) as exc:
         train(cfg, progress=False)
     msg = str(exc.value)
-    assert "observes 55 values" in msg and f"has {obs_size(4, 4)} and 8" in msg and "N = 4" in msg
-    assert "best_model.zip" in msg
-    # a checkpoint without a sidecar (the model's own spaces are used) fails the same way, through nsf train
+    assert "--n-robots 4 (the checkpoint has None)" in msg and "best_model.zip" in msg
+    # a checkpoint (its sidecar is the run's env.json), through nsf train
     ckpt = out / "checkpoints" / "ppo_1024_steps.zip"
     rc = nsf(["train", "--resume", str(ckpt), "--n-robots", "5", "--timesteps", "64", "--n-envs", "2",
               "--out", str(tmp_path / "x"), "--no-progress"])  # fmt: skip
     assert rc == 2
     err = capsys.readouterr().err
-    assert "observes 55 values" in err and f"has {obs_size(5, 4)} and 10" in err and "N = 5" in err
+    assert "--n-robots 5 (the checkpoint has None)" in err and "env.json" in err
+    assert not (tmp_path / "x").exists()  # refused before any work
+
+
+def _checkpoint_with_settings(run, tmp_path, **env) -> Path:
+    """The run's 1024-step checkpoint in a folder of its own, its env.json claiming other (size-neutral) env
+    settings: what a run trained with those flags would have saved."""
+    import shutil
+
+    _, out, _ = run
+    ck = tmp_path / "ck"
+    ck.mkdir()
+    for name in ("ppo_1024_steps.zip", "ppo_vecnormalize_1024_steps.pkl", "env.json"):
+        shutil.copy(out / "checkpoints" / name, ck / name)
+    meta = json.loads((ck / "env.json").read_text())
+    meta["env_kwargs"].update(env)
+    (ck / "env.json").write_text(json.dumps(meta))
+    return ck / "ppo_1024_steps.zip"
+
+
+DEMO_WEIGHTS = {"residual_scale": 0.5, "w_posture": 5.0, "w_proximity": 5.0, "w_collision": 20.0}
+
+
+def test_resume_keeps_the_checkpoints_env_settings(run, tmp_path):
+    """docs/training.md's resume example (`--resume CKPT --timesteps N --out DIR`, no env flags) continues
+    with the checkpoint's reward weights and residual scale, not the defaults."""
+    ckpt = _checkpoint_with_settings(run, tmp_path, **DEMO_WEIGHTS)
+    rc = nsf(["train", "--resume", str(ckpt), "--timesteps", "256", "--n-envs", "2", "--n-steps", "128",
+              "--batch-size", "128", "--eval-every", "100000", "--eval-episodes", "1", "--out", str(tmp_path / "more"),
+              "--no-progress"])  # fmt: skip
+    assert rc == 0
+    for f in ("final_model.json", "checkpoints/env.json"):
+        kw = json.loads((tmp_path / "more" / f).read_text())["env_kwargs"]
+        assert {k: kw[k] for k in DEMO_WEIGHTS} == DEMO_WEIGHTS, f
+    summary = json.loads((tmp_path / "more" / "summary.json").read_text())
+    assert summary["config"]["w_proximity"] == 5.0 and summary["config"]["scenario"] == "random"
+    assert summary["timesteps"] == 1024 + 256 and summary["interrupted"] is False
+
+
+def test_resume_refuses_flags_that_contradict_the_checkpoint(run, tmp_path, capsys):
+    ckpt = _checkpoint_with_settings(run, tmp_path, **DEMO_WEIGHTS)
+    rc = nsf(["train", "--resume", str(ckpt), "--residual-scale", "0.9", "--scenario", "realistic",
+              "--w-proximity", "5", "--out", str(tmp_path / "x"), "--no-progress"])  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--residual-scale 0.9 (the checkpoint has 0.5)" in err
+    assert "--scenario 'realistic' (the checkpoint has 'random')" in err
+    assert "--w-proximity" not in err  # agrees with the checkpoint: fine
+    assert str(ckpt.with_name("env.json")) in err and not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("damage", ["missing", "truncated"])
+def test_resume_without_a_good_normalisation_file_is_an_error(run, tmp_path, damage):
+    ckpt = _checkpoint_with_settings(run, tmp_path)
+    pkl = ckpt.with_name("ppo_vecnormalize_1024_steps.pkl")
+    if damage == "missing":
+        pkl.unlink()
+    else:
+        pkl.write_bytes(pkl.read_bytes()[:200])
+    cfg = TrainConfig(out=str(tmp_path / "x"), resume=str(ckpt), **dict(SMOKE, timesteps=64))
+    with pytest.raises((FileNotFoundError, ValueError), match="ppo_vecnormalize_1024_steps.pkl") as exc:
+        train(cfg, progress=False)
+    assert ("missing" if damage == "missing" else "cannot load the VecNormalize") in str(exc.value)
+
+
+def test_files_are_written_atomically(run, tmp_path):
+    """An interrupted write (here a KeyboardInterrupt inside the writer) leaves the previous file intact and no
+    temporary file behind; a finished run leaves no temporary file either."""
+    from nullspace_formation.tools.policy import write_atomic
+
+    _, out, _ = run
+    assert not [p for p in out.rglob(".*") if p.is_file()]
+    target = tmp_path / "model.zip"
+    target.write_bytes(b"old")
+
+    def half(tmp: Path) -> None:
+        tmp.write_bytes(b"half-writ")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_atomic(target, half)
+    assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]
+    write_atomic(target, lambda tmp: tmp.write_bytes(b"new"))
+    assert target.read_bytes() == b"new" and sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]
+
+
+def test_ctrl_c_saves_a_checkpoint_and_the_summary(tmp_path):
+    """SIGINT to a running train.py: exit code 130, no traceback, a final checkpoint (with its statistics),
+    final_model.zip and summary.json saying interrupted."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "train.py"), "--scenario", "random", "--timesteps", "10000000", "--n-envs", "2",
+           "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--net-arch", "16", "--eval-every", "100000000",
+           "--eval-episodes", "1", "--checkpoint-every", "128", "--out", str(out), "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+    try:
+        deadline = time.monotonic() + 900
+        while not (out / "checkpoints" / "ppo_256_steps.zip").exists():
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no checkpoint written"
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "interrupted at" in stderr, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and 256 <= summary["timesteps"] < 10_000_000
+    last = Path(summary["last_checkpoint"])
+    assert last.is_file() and last.name == f"ppo_{summary['timesteps']}_steps.zip"
+    assert last.with_name(f"ppo_vecnormalize_{summary['timesteps']}_steps.pkl").is_file()
+    assert PPO.load(out / "final_model.zip", device="cpu").num_timesteps == summary["timesteps"]
+    spec = load_sb3_policy(out / "final_model.zip")  # with its sidecars
+    assert spec.env_kwargs["residual_scale"] == 0.3
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [(["--eval-every", "0"], "--eval-every must be >= 1"),
+     (["--checkpoint-every", "-1"], "--checkpoint-every must be >= 1"),
+     (["--net-arch", "0"], "--net-arch: expected one or more layer sizes >= 1"),
+     (["--n-robots", "7"], "n_robots must be an integer in [3, 6]"),
+     (["--w-collision", "-1"], "w_collision must be finite and >= 0"),
+     (["--learning-rate", "0"], "--learning-rate must be in (0, inf]"),
+     (["--gamma", "1.5"], "--gamma must be in (0, 1]"),
+     (["--action-mode", "residul"], "action_mode must be one of"),
+     (["--terminate-on-collision", "maybe"], "expected true or false, got 'maybe'")],
+)  # fmt: skip
+def test_bad_training_arguments_fail_before_any_work(tmp_path, capsys, args, needle):
+    out = tmp_path / "never"
+    with pytest.raises(SystemExit) as ex:
+        _train_script().main([*args, "--out", str(out), "--no-progress"])
+    assert ex.value.code == 2
+    assert needle in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("where", ["a_file", "under_a_file"])
+def test_an_unusable_out_fails_before_any_work(tmp_path, capsys, where):
+    (tmp_path / "f").write_text("x")
+    out = tmp_path / "f" if where == "a_file" else tmp_path / "f" / "run"
+    assert nsf(["train", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out}" in err and ("is not a directory" in err or "not writable" in err)
+
+
+def _train_script():
+    sys.path.insert(0, str(ROOT))
+    try:
+        import train as train_script
+    finally:
+        sys.path.remove(str(ROOT))
+    return train_script
 
 
 def test_resume_from_a_missing_file_names_it(tmp_path):

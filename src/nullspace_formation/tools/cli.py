@@ -121,7 +121,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
     try:
         score(args.policy, args.suite, episodes=args.episodes, seeds=args.seeds, out=args.out,
               show=not args.quiet)  # fmt: skip
-    except (ScenarioError, ValueError, FileNotFoundError) as exc:
+    except (ScenarioError, ValueError, TypeError, FileNotFoundError) as exc:
         print(f"nsf score: error: {exc}", file=sys.stderr)
         return 2
     if args.out:
@@ -131,14 +131,21 @@ def _cmd_score(args: argparse.Namespace) -> int:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from ..scenarios.scenario import ScenarioError
-    from .training import config_from_args, train
+    from .training import EXIT_INTERRUPTED, config_from_args, given_fields, train
 
     try:
         cfg = config_from_args(args)
-        train(cfg, progress=not args.no_progress)
-    except (ScenarioError, ValueError, FileNotFoundError) as exc:
+        summary = train(cfg, progress=not args.no_progress, given=given_fields(args))
+    except (ScenarioError, ValueError, TypeError, FileNotFoundError) as exc:
         print(f"nsf train: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("nsf train: interrupted before training started", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if summary["interrupted"]:
+        print(f"nsf train: interrupted at {summary['timesteps']} steps; saved {summary['last_checkpoint']}",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_INTERRUPTED
     return 0
 
 

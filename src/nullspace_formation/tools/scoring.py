@@ -43,7 +43,7 @@ from ..frontends.env import seeded_generators
 from ..rl.task import FormationTask
 from ..scenarios.family import load_any
 from ..scenarios.scenario import Scenario, ScenarioError, _Ctx, envs_dir, read_toml
-from .policy import PolicySpec, make_policy
+from .policy import PolicySpec, make_policy, write_atomic
 
 VALIDATION_SEED_START = 500_000
 SCORING_SEED_START = 1_000_000
@@ -351,7 +351,7 @@ def score(policy: str, suite: str, episodes: int | None = None, seeds: str | Non
     if show:
         console.print(summary_table(result))
     if out:
-        Path(out).write_text(json.dumps(result, indent=1))
+        write_atomic(out, lambda t: t.write_text(json.dumps(result, indent=1)))
     return result
 
 

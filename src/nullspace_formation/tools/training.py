@@ -4,22 +4,29 @@ PPO runs on :func:`nullspace_formation.frontends.sb3.make_vec_env` (all environm
 ``VecNormalize`` and ``VecMonitor``. The policy starts as the analytical baseline: in residual mode a zero
 action is the paper's controller, SB3's orthogonal init already gives the action head a gain of 0.01, this
 module also zeroes its bias and scales its weights by ``head_scale``, and the log-std starts at
-``log_std_init`` (default -2.0, std 0.14). Callbacks: SB3's ``CheckpointCallback`` (with the VecNormalize
+``log_std_init`` (default -2.0, std 0.14). Callbacks: :class:`AtomicCheckpoints` (with the VecNormalize
 statistics) and :class:`BaselineEvalCallback`, which scores the current policy against the baseline on the
 validation seeds (paired, with a bootstrap CI of the primary cost), logs it to tensorboard and keeps the
-best model. Resuming from a checkpoint checks its observation and action sizes first.
+best model. Every file is written atomically (a temporary file, then a rename). Resuming takes the env
+settings from the checkpoint's sidecar json and refuses flags that contradict them; Ctrl-C saves a final
+checkpoint and the summary.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import signal
+import tempfile
 import time
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Collection, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .policy import PolicySpec, make_policy
+from .policy import PolicySpec, make_policy, read_meta, write_atomic
 from .scoring import (
     SCORING_SEED_START,
     VALIDATION_SEED_START,
@@ -29,6 +36,13 @@ from .scoring import (
 )
 
 TRAINING_SEED_LIMIT = VALIDATION_SEED_START
+#: The TrainConfig fields that are env settings: on resume they come from the checkpoint's sidecar.
+ENV_FIELDS = ("scenario", "n_robots", "action_mode", "residual_scale", "w_shape", "w_posture", "w_collision",
+              "w_proximity", "terminate_on_collision")  # fmt: skip
+#: PPO settings that a resumed run takes from its flags when they are given (else from the checkpoint).
+PPO_FIELDS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range", "ent_coef")
+#: The exit code of a run ended by Ctrl-C (128 + SIGINT, the shell's convention).
+EXIT_INTERRUPTED = 130
 
 
 @dataclass
@@ -108,16 +122,97 @@ class TrainConfig:
         return TrainConfig(**data)
 
     def validate(self) -> None:
+        """Check every field before any work starts; errors name the field (as its flag)."""
+        from ..rl.validation import check_task_kwargs
+
+        def flag(name: str) -> str:
+            return "--" + name.replace("_", "-")
+
+        for f in fields(self):
+            v = getattr(self, f.name)
+            want = {"int": int, "float": (int, float), "bool": bool, "str": str}.get(f.type)
+            if f.type.endswith("| None") and v is None:
+                continue
+            want = want or {"int | None": int, "str | None": str}.get(f.type)
+            if want is not None and (not isinstance(v, want) or (want is not bool and isinstance(v, bool))):
+                raise ValueError(f"{flag(f.name)}: expected {f.type}, got {v!r}")
+            if f.type == "float" and not math.isfinite(v):
+                raise ValueError(f"{flag(f.name)}: expected a finite number, got {v!r}")
         if not 0 <= self.seed < TRAINING_SEED_LIMIT:
             raise ValueError(f"seed must be in [0, {TRAINING_SEED_LIMIT}) (validation and scoring seeds start there)")
         if self.seed + self.n_envs > TRAINING_SEED_LIMIT:
             raise ValueError("seed + n_envs must stay below the validation seeds")
-        for name in ("timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_episodes"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_episodes", "eval_every",
+                     "checkpoint_every"):  # fmt: skip
+            if getattr(self, name) < 1:
+                raise ValueError(f"{flag(name)} must be >= 1, got {getattr(self, name)}")
         if VALIDATION_SEED_START + self.eval_episodes > SCORING_SEED_START:
             raise ValueError(f"eval_episodes must be <= {SCORING_SEED_START - VALIDATION_SEED_START} "
                              "(validation seeds must stay below the scoring seeds)")  # fmt: skip
+        arch = self.net_arch
+        if (not isinstance(arch, tuple) or not arch
+                or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in arch)):  # fmt: skip
+            raise ValueError(f"--net-arch: expected one or more layer sizes >= 1, got {arch!r}")
+        ranges = {"learning_rate": (0.0, False, math.inf), "gamma": (0.0, False, 1.0),
+                  "gae_lambda": (0.0, True, 1.0), "clip_range": (0.0, False, math.inf),
+                  "ent_coef": (0.0, True, math.inf), "head_scale": (0.0, True, math.inf)}  # fmt: skip
+        for name, (lo, closed, hi) in ranges.items():
+            v = getattr(self, name)
+            if not ((v >= lo if closed else v > lo) and v <= hi):
+                raise ValueError(f"{flag(name)} must be in {'[' if closed else '('}{lo:g}, {hi:g}], got {v!r}")
+        check_task_kwargs(self.env_kwargs())
+
+
+def check_out_dir(out: str | Path) -> None:
+    """``--out``: a directory that exists or can be made, and that this process can write into."""
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"--out {p}: exists and is not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"--out {p}: not writable ({exc.strerror or exc})") from exc
+
+
+def given_fields(args) -> set[str]:
+    """The TrainConfig fields set explicitly, by a flag or by a key of ``--config``."""
+    given = {f.name for f in fields(TrainConfig) if getattr(args, f.name, None) is not None}
+    if getattr(args, "config", None):
+        from ..scenarios.scenario import tomllib
+
+        given |= set(tomllib.loads(Path(args.config).read_text()))
+    return given
+
+
+def resume_config(cfg: TrainConfig, given: Collection[str] | None = None) -> tuple[TrainConfig, dict[str, Any]]:
+    """The run ``cfg`` resumes: its env settings are the checkpoint's (its sidecar json), and an explicitly
+    ``given`` field that contradicts them is an error naming every such flag. ``given`` defaults to the fields
+    that differ from their defaults. Returns the config and the checkpoint's full env kwargs."""
+    from .policy import sidecars
+
+    model_path = Path(cfg.resume)
+    if not model_path.is_file():
+        raise FileNotFoundError(f"{model_path}: no such checkpoint")
+    meta_path, _ = sidecars(model_path)
+    meta = read_meta(meta_path, model_path)
+    saved = dict(meta["env_kwargs"])
+    if given is None:
+        given = {f.name for f in fields(TrainConfig) if getattr(cfg, f.name) != f.default}
+    defaults = {f.name: f.default for f in fields(TrainConfig)}
+    wrong, updates = [], {}
+    for name in ENV_FIELDS:
+        theirs = saved.get(name, None if name == "n_robots" else defaults[name])
+        mine = getattr(cfg, name)
+        if name in given and mine != theirs:
+            wrong.append(f"--{name.replace('_', '-')} {mine!r} (the checkpoint has {theirs!r})")
+        updates[name] = theirs
+    if wrong:
+        raise ValueError(f"{model_path}: resuming keeps the checkpoint's env settings ({meta_path}); these flags "
+                         f"contradict them: {', '.join(wrong)}. Drop them, or train a new run without --resume")  # fmt: skip
+    return replace(cfg, **updates), saved
 
 
 def init_residual_head(model, head_scale: float) -> float:
@@ -188,8 +283,7 @@ class BaselineEvalCallback:
                     self.best = pc["policy"]
                     save_policy(self.model, venv, out / "best_model.zip", env_kwargs,
                                 {"timesteps": rec["timesteps"], "validation": rec, "config": asdict(cfg)})  # fmt: skip
-                (out / "eval_log.json").write_text(json.dumps({"history": self.history,
-                                                               "first_beat_wall_s": self.first_beat_s}, indent=1))  # fmt: skip
+                _write_json(out / "eval_log.json", {"history": self.history, "first_beat_wall_s": self.first_beat_s})
                 if console is not None:
                     console.print(f"[eval] {rec['timesteps']:>8d} steps  primary cost {pc['policy']:.4f} vs "
                                   f"baseline {pc['baseline']:.4f}  diff {pc['diff']:+.4f} "
@@ -199,45 +293,105 @@ class BaselineEvalCallback:
         return _Callback()
 
 
-def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
-    """Train a residual PPO policy; returns a summary (also written to ``OUT/summary.json``)."""
+class AtomicCheckpoints:
+    """Factory of an SB3 callback that saves ``PREFIX_N_steps.zip`` and ``PREFIX_vecnormalize_N_steps.pkl``
+    every ``every`` steps (the names of SB3's ``CheckpointCallback``), each written atomically and the
+    statistics first: a checkpoint's ``.zip`` on disk always has its ``.pkl``."""
+
+    def __new__(cls, folder: Path, every: int, prefix: str = "ppo"):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class _Callback(BaseCallback):
+            def __init__(self) -> None:
+                super().__init__()
+                self._last = 0
+
+            def _on_step(self) -> bool:
+                if self.num_timesteps - self._last >= every:
+                    self._last = self.num_timesteps
+                    self.save()
+                return True
+
+            def save(self, model=None) -> Path:
+                model = self.model if model is None else model
+                steps = model.num_timesteps
+                path = folder / f"{prefix}_{steps}_steps.zip"
+                venv = model.get_vec_normalize_env()
+                if venv is not None:
+                    write_atomic(folder / f"{prefix}_vecnormalize_{steps}_steps.pkl", lambda t: venv.save(str(t)))
+                write_atomic(path, lambda t: model.save(t))
+                return path
+
+        return _Callback()
+
+
+@contextmanager
+def _no_interrupts() -> Iterator[None]:
+    """Defer Ctrl-C while the final files are written (a second Ctrl-C then cannot cut the save short)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    write_atomic(path, lambda t: t.write_text(json.dumps(data, indent=1, default=str)))
+
+
+def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None = None) -> dict[str, Any]:
+    """Train a residual PPO policy; returns a summary (also written to ``OUT/summary.json``).
+
+    ``given``: the fields set explicitly (see :func:`resume_config`; by default those that differ from
+    their defaults). Ctrl-C ends the run early: the model so far is saved as a checkpoint and as
+    ``final_model.zip``, and the summary has ``"interrupted": true``."""
     from rich.console import Console
     from rich.table import Table
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from ..frontends.sb3 import make_vec_env
-    from .policy import save_policy, sidecars
+    from .policy import RUN_META, load_model, load_vecnormalize, save_policy, sidecars
 
     cfg.validate()
+    saved_env: dict[str, Any] = {}
+    if cfg.resume:
+        cfg, saved_env = resume_config(cfg, given)
+        given = set(given) if given is not None else {f.name for f in fields(TrainConfig)
+                                                      if getattr(cfg, f.name) != f.default}  # fmt: skip
+    check_out_dir(cfg.out)
     console = Console()
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    env_kwargs = cfg.env_kwargs()
+    env_kwargs = {**saved_env, **cfg.env_kwargs()}
     base = VecMonitor(make_vec_env(cfg.n_envs, seed=cfg.seed, **env_kwargs))
     if cfg.resume:
         model_path = Path(cfg.resume)
-        if not model_path.is_file():
-            raise FileNotFoundError(f"{model_path}: no such checkpoint")
         meta_path, norm_path = sidecars(model_path)  # also finds CheckpointCallback's file names
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        meta = read_meta(meta_path, model_path)
+        model = load_model(model_path, meta_path, meta)
         want_obs = int(base.observation_space.shape[0])
         want_act = int(base.action_space.shape[0])
-        got_obs = meta.get("observation_size")
-        got_act = meta.get("action_size")
-        model = PPO.load(model_path, device="cpu")
-        got_obs = int(model.observation_space.shape[0]) if got_obs is None else got_obs
-        got_act = int(model.action_space.shape[0]) if got_act is None else got_act
+        got_obs, got_act = int(model.observation_space.shape[0]), int(model.action_space.shape[0])
         if (got_obs, got_act) != (want_obs, want_act):
             raise ValueError(
                 f"{model_path}: checkpoint observes {got_obs} values and acts on {got_act}, this run's env has "
                 f"{want_obs} and {want_act} (N = {want_act // 2}); resume with the checkpoint's n_robots and "
                 f"n_nearest_obstacles"
             )
-        venv = VecNormalize.load(str(norm_path), base) if norm_path.exists() else VecNormalize(base)
+        arch = model.policy_kwargs.get("net_arch")
+        if "net_arch" in given and arch is not None and list(arch) != list(cfg.net_arch):
+            raise ValueError(f"{model_path}: --net-arch {list(cfg.net_arch)} contradicts the checkpoint's {arch}")
+        venv = load_vecnormalize(norm_path, base)
         venv.training = True
-        model = PPO.load(model_path, env=venv, device="cpu", tensorboard_log=str(out / "tb"))
+        ppo = {k: getattr(cfg, k) for k in PPO_FIELDS if k in given}  # the flags given win over the saved values
+        model = load_model(model_path, env=venv, tensorboard_log=str(out / "tb"), **ppo)
         reset = False
     else:
         venv = VecNormalize(base, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=cfg.gamma)
@@ -249,36 +403,51 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         )  # fmt: skip
         init_residual_head(model, cfg.head_scale)
         reset = True
-    from .policy import RUN_META
 
-    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-    (out / "checkpoints" / RUN_META).write_text(json.dumps({
+    ckpt_dir = out / "checkpoints"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    _write_json(ckpt_dir / RUN_META, {
         "env_kwargs": env_kwargs, "observation_size": int(base.observation_space.shape[0]),
-        "action_size": int(base.action_space.shape[0])}, indent=1))  # fmt: skip
+        "action_size": int(base.action_space.shape[0]), "vecnormalize": True})  # fmt: skip
     evalcb = BaselineEvalCallback(cfg, out, env_kwargs, console=console if progress else None)
-    ckpt = CheckpointCallback(save_freq=max(1, cfg.checkpoint_every // cfg.n_envs), save_path=str(out / "checkpoints"),
-                              name_prefix="ppo", save_vecnormalize=True)  # fmt: skip
+    ckpt = AtomicCheckpoints(ckpt_dir, cfg.checkpoint_every)
     t0 = time.time()
-    model.learn(cfg.timesteps, callback=CallbackList([ckpt, evalcb]), progress_bar=progress,
-                reset_num_timesteps=reset, tb_log_name="ppo")  # fmt: skip
+    interrupted = False
+    try:
+        model.learn(cfg.timesteps, callback=CallbackList([ckpt, evalcb]), progress_bar=progress,
+                    reset_num_timesteps=reset, tb_log_name="ppo")  # fmt: skip
+    except KeyboardInterrupt:
+        interrupted = True
     wall = time.time() - t0
-    final = evalcb.evaluate()
-    save_policy(model, venv, out / "final_model.zip", env_kwargs, {"timesteps": int(model.num_timesteps),
-                                                                  "config": asdict(cfg)})  # fmt: skip
-    summary = {"config": asdict(cfg), "timesteps": int(model.num_timesteps), "wall_s": wall,
-               "env_steps_per_s": cfg.timesteps / wall if wall > 0 else None, "final_validation": final,
-               "best_validation_primary_cost": evalcb.best, "first_beat_wall_s": evalcb.first_beat_s,
-               "best_model": str(out / "best_model.zip"), "final_model": str(out / "final_model.zip")}  # fmt: skip
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
-    t = Table(title=f"residual PPO on {cfg.scenario} - validation seeds {VALIDATION_SEED_START}:{cfg.eval_episodes}")
-    for c in ("timesteps", "wall (s)", "env steps/s", "policy cost", "baseline cost", "diff [95% CI]", "verdict"):
-        t.add_column(c, justify="right")
-    t.add_row(f"{summary['timesteps']:,}", f"{wall:.0f}", f"{summary['env_steps_per_s']:.0f}",
-              f"{final['primary_cost']:.4f}", f"{final['baseline_primary_cost']:.4f}",
-              f"{final['diff']:+.4f} [{final['ci95'][0]:+.4f}, {final['ci95'][1]:+.4f}]", final["verdict"])  # fmt: skip
+    with _no_interrupts():
+        if interrupted:  # no final evaluation: the user asked to stop; keep what was learnt
+            final = evalcb.history[-1] if evalcb.history else None
+            last_ckpt = str(ckpt.save(model))
+        else:
+            final = evalcb.evaluate()
+            last_ckpt = None
+        save_policy(model, venv, out / "final_model.zip", env_kwargs, {"timesteps": int(model.num_timesteps),
+                                                                      "config": asdict(cfg)})  # fmt: skip
+        summary = {"config": asdict(cfg), "timesteps": int(model.num_timesteps), "wall_s": wall,
+                   "env_steps_per_s": cfg.timesteps / wall if wall > 0 and not interrupted else None,
+                   "interrupted": interrupted, "final_validation": final,
+                   "best_validation_primary_cost": evalcb.best, "first_beat_wall_s": evalcb.first_beat_s,
+                   "best_model": str(out / "best_model.zip") if (out / "best_model.zip").exists() else None,
+                   "final_model": str(out / "final_model.zip"), "last_checkpoint": last_ckpt}  # fmt: skip
+        _write_json(out / "summary.json", summary)
     if progress:
-        console.print(t)
-        console.print(f"best model: {out / 'best_model.zip'}   final model: {out / 'final_model.zip'}")
+        if interrupted:
+            console.print(f"[yellow]interrupted[/] at {summary['timesteps']:,} steps: saved {last_ckpt} and "
+                          f"{out / 'final_model.zip'}; resume with --resume {last_ckpt}")  # fmt: skip
+        elif final is not None:
+            t = Table(title=f"residual PPO on {cfg.scenario} - validation seeds {VALIDATION_SEED_START}:{cfg.eval_episodes}")
+            for c in ("timesteps", "wall (s)", "env steps/s", "policy cost", "baseline cost", "diff [95% CI]", "verdict"):
+                t.add_column(c, justify="right")
+            t.add_row(f"{summary['timesteps']:,}", f"{wall:.0f}", f"{summary['env_steps_per_s']:.0f}",
+                      f"{final['primary_cost']:.4f}", f"{final['baseline_primary_cost']:.4f}",
+                      f"{final['diff']:+.4f} [{final['ci95'][0]:+.4f}, {final['ci95'][1]:+.4f}]", final["verdict"])  # fmt: skip
+            console.print(t)
+            console.print(f"best model: {out / 'best_model.zip'}   final model: {out / 'final_model.zip'}")
     return summary
 
 
@@ -290,8 +459,7 @@ def add_arguments(parser) -> None:
         if f.name == "net_arch":
             parser.add_argument(flag, type=int, nargs="+", default=None, help="hidden layer sizes")
         elif f.type == "bool":
-            parser.add_argument(flag, type=lambda s: s.lower() in ("1", "true", "yes"), default=None,
-                                help=f"true/false, default {f.default}")
+            parser.add_argument(flag, type=parse_bool, default=None, help=f"true/false, default {f.default}")
         elif f.type in ("int", "int | None"):
             parser.add_argument(flag, type=int, default=None, help=f"default {f.default}")
         elif f.type == "float":
@@ -299,6 +467,18 @@ def add_arguments(parser) -> None:
         else:
             parser.add_argument(flag, type=str, default=None, help=f"default {f.default}")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def parse_bool(text: str) -> bool:
+    """``true/false`` (also ``1/0``, ``yes/no``); anything else is an error, never a silent False."""
+    import argparse
+
+    v = text.strip().lower()
+    if v in ("1", "true", "yes"):
+        return True
+    if v in ("0", "false", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
 def config_from_args(args) -> TrainConfig:
