@@ -77,10 +77,23 @@ def main() -> None:
     ap.add_argument("--seeds", default="1000000:128")
     ap.add_argument("--card", default=None, help="a committed scorecard json to compare with as well")
     ap.add_argument("--keep", default=None, metavar="DIR", help="keep the four scorecards (json) in DIR")
+    ap.add_argument("--compare", nargs=2, metavar=("A.json", "B.json"),
+                    help="only compare two scorecards (e.g. a card before and after re-scoring) and exit")
     ap.add_argument("--child", nargs=2, metavar=("PRECISION", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         child(args.policy, args.suite, args.seeds, *args.child)
+        return
+    if args.compare:
+        a, b = (json.loads(Path(f).read_text()) for f in args.compare)
+        rel = max_rel(b, a)
+        print(f"{args.compare[0]} -> {args.compare[1]}: outcome flags flipped {flips(b, a)}")
+        print("largest relative difference per episode metric: "
+              + ", ".join(f"{m} {v:.1e}" for m, v in rel.items()))  # fmt: skip
+        for m, sa in a["summary"].items():
+            sb = b["summary"][m]
+            if (sa["policy"], sa["diff"]) != (sb["policy"], sb["diff"]):
+                print(f"  {m}: policy {sa['policy']!r} -> {sb['policy']!r}, diff {sa['diff']!r} -> {sb['diff']!r}")
         return
     from rich.console import Console
     from rich.table import Table

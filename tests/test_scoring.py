@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -315,22 +316,138 @@ def test_seed_ranges_are_disjoint(tmp_path):
     assert [r["entry"] for r in cb.baseline_rows] == ["random", "random"]
 
 
+ROOT = Path(__file__).resolve().parents[1]
+PPO_ZIP = ROOT / "baselines" / "ppo_realistic" / "ppo_realistic.zip"
+
+
+def same_machine(a: dict, b: dict) -> bool:
+    """Whether two scorecards' ``machine`` records name the same CPU and the same library versions."""
+    ma, mb = a.get("machine") or {}, b.get("machine") or {}
+    return bool(ma) and ma.get("cpu") == mb.get("cpu") and ma.get("versions") == mb.get("versions")
+
+
 def test_committed_ppo_policy_loads_and_scores():
-    """The trained policy committed in baselines/ scores as its scorecard says. The same batch of 128 episodes:
-    torch's matrix products round differently for other batch sizes, so only the same batch reproduces the
-    card's numbers to the last digits."""
-    import json
-    from pathlib import Path
+    """The trained policy committed in baselines/ scores as its scorecard says: bit for bit on the machine and
+    library versions that made the card (recorded in it), elsewhere with every outcome flag equal and every
+    metric within the cross-CPU tolerance of docs/scoring.md. The same batch of 128 episodes: matrix products
+    round differently for other batch sizes."""
+    from nullspace_formation.tools.scoring import CROSS_CPU_ATOL, CROSS_CPU_RTOL, score, scorecard_differences
 
-    from nullspace_formation.tools.scoring import score
-
-    root = Path(__file__).resolve().parents[1]
-    model = root / "baselines" / "ppo_realistic" / "ppo_realistic.zip"
-    card = json.loads((root / "baselines" / "realistic" / "ppo_realistic.json").read_text())
-    res = score(str(model), "realistic", seeds="1000000:128", show=False)
+    card = json.loads((ROOT / "baselines" / "realistic" / "ppo_realistic.json").read_text())
+    res = score(str(PPO_ZIP), "realistic", seeds="1000000:128", show=False)
     assert len(res["policy_episodes"]) == len(card["policy_episodes"]) == 128
-    assert res["summary"]["primary_cost"]["diff"] == pytest.approx(card["summary"]["primary_cost"]["diff"], rel=1e-9)
-    for got, want in zip(res["policy_episodes"], card["policy_episodes"], strict=True):
-        assert got["seed"] == want["seed"]
-        for k in ("primary_cost", "collided", "rms_centroid_m", "min_clearance_m"):
-            assert got[k] == pytest.approx(want[k], rel=1e-9, abs=1e-12), k
+    assert set(res["machine"]) >= {"cpu", "platform", "versions"} and res["machine"]["versions"]["torch"]
+    assert card["machine"]["versions"]["stable-baselines3"]  # the card records what made it
+    tol = (0.0, 0.0) if same_machine(res, card) else (CROSS_CPU_RTOL, CROSS_CPU_ATOL)
+    assert scorecard_differences(res, card, *tol) == []
+    # the comparison can fail: one outcome flag flipped, or a metric moved by 10x the tolerance
+    flipped = json.loads(json.dumps(res))
+    flipped["policy_episodes"][5]["success"] = 1.0 - flipped["policy_episodes"][5]["success"]
+    assert any("success" in d for d in scorecard_differences(flipped, card))
+    moved = json.loads(json.dumps(res))
+    moved["policy_episodes"][7]["rms_shape_m"] *= 1 + 10 * CROSS_CPU_RTOL
+    assert any("rms_shape_m" in d for d in scorecard_differences(moved, card))
+
+
+_OTHER_PATH = """
+import json, sys
+import numpy as np
+from stable_baselines3 import PPO
+from nullspace_formation.tools.policy import float64_actor
+from nullspace_formation.tools.scoring import score
+m = PPO.load(sys.argv[1], device="cpu")
+x = np.random.default_rng(0).normal(size=(128, m.observation_space.shape[0])).astype(np.float32)
+res = score(sys.argv[1], "realistic", seeds="1000000:16", show=False)
+print(json.dumps({"a32": m.predict(x, deterministic=True)[0].tolist(),
+                  "a64": float64_actor(m, sys.argv[1])(x).tolist(), "score": res}))
+"""
+
+
+def test_scores_agree_when_the_math_library_takes_another_code_path():
+    """``MKL_CBWR=COMPATIBLE`` makes MKL use its generic kernels, as another CPU would use its own: SB3's
+    float32 actions move (by ~1e-7, as between an AVX2 and an AVX-512 CPU), the float64 inference used for
+    scoring by ~1e-15, and 16 scored episodes stay within the cross-CPU tolerance with every flag equal."""
+    import os
+    import subprocess
+    import sys
+
+    torch = pytest.importorskip("torch")
+    if not torch.backends.mkl.is_available():
+        pytest.skip("torch without MKL: MKL_CBWR selects nothing")
+    from stable_baselines3 import PPO
+
+    from nullspace_formation.tools.policy import float64_actor
+    from nullspace_formation.tools.scoring import score, scorecard_differences
+
+    env = {**os.environ, "MKL_CBWR": "COMPATIBLE"}
+    out = subprocess.run([sys.executable, "-c", _OTHER_PATH, str(PPO_ZIP)], env=env, capture_output=True, text=True,
+                         check=True).stdout  # fmt: skip
+    other = json.loads(out.strip().splitlines()[-1])
+    m = PPO.load(PPO_ZIP, device="cpu")
+    x = np.random.default_rng(0).normal(size=(128, m.observation_space.shape[0])).astype(np.float32)
+    a32 = m.predict(x, deterministic=True)[0]
+    a64 = float64_actor(m, PPO_ZIP)(x)
+    assert np.any(a32 != np.array(other["a32"], dtype=np.float32))  # the other code path really differs ...
+    assert np.abs(a32 - np.array(other["a32"])).max() < 1e-5
+    assert np.abs(a64 - np.array(other["a64"])).max() < 1e-13  # ... by ~1e-15 in float64
+    np.testing.assert_allclose(a64, a32, rtol=0, atol=1e-5)  # float64 inference is the model's policy
+    res = score(str(PPO_ZIP), "realistic", seeds="1000000:16", show=False)
+    assert scorecard_differences(other["score"], res) == []
+
+
+def _copy_policy(tmp_path) -> Path:
+    import shutil
+
+    for ext in (".zip", ".json", ".vecnormalize.pkl"):
+        shutil.copy(PPO_ZIP.with_suffix("").with_name("ppo_realistic" + ext), tmp_path / ("p" + ext))
+    return tmp_path / "p.zip"
+
+
+@pytest.mark.parametrize(
+    "damage, needles",
+    [("truncated_zip", ["p.zip", "cannot load the SB3 model"]),
+     ("truncated_pkl", ["p.vecnormalize.pkl", "cannot load the VecNormalize"]),
+     ("missing_pkl", ["p.vecnormalize.pkl", "missing"]),
+     ("broken_json", ["p.json", "not a readable sidecar json"]),
+     ("json_not_an_object", ["p.json", "env_kwargs"]),
+     ("json_other_n", ["p.json", "claims 64 observations and 8 actions", "observes 55 and acts on 6"]),
+     ("missing_json", ["p.json", "missing"])],
+)  # fmt: skip
+def test_damaged_policy_files_name_the_file_and_the_problem(tmp_path, capsys, damage, needles):
+    path = _copy_policy(tmp_path)
+    pkl, js = tmp_path / "p.vecnormalize.pkl", tmp_path / "p.json"
+    if damage == "truncated_zip":
+        path.write_bytes(path.read_bytes()[:5000])
+    elif damage == "truncated_pkl":
+        pkl.write_bytes(pkl.read_bytes()[:300])
+    elif damage == "missing_pkl":
+        pkl.unlink()
+    elif damage == "broken_json":
+        js.write_text(js.read_text()[:40])
+    elif damage == "json_not_an_object":
+        js.write_text("[1, 2]")
+    elif damage == "json_other_n":
+        meta = json.loads(js.read_text())
+        js.write_text(json.dumps(dict(meta, observation_size=64, action_size=8)))
+    else:
+        js.unlink()
+    out = tmp_path / "s.json"
+    assert main(["score", "--policy", str(path), "--suite", "paper", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("nsf score: error:")
+    for needle in needles:
+        assert needle in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("where", ["a_directory", "under_a_file"])
+def test_unwritable_out_fails_before_any_episode(tmp_path, capsys, monkeypatch, where):
+    from nullspace_formation.tools import scoring
+
+    calls = []
+    monkeypatch.setattr(scoring, "run_episodes", lambda *a, **k: calls.append(1) or [])
+    (tmp_path / "f").write_text("x")
+    out = tmp_path if where == "a_directory" else tmp_path / "f" / "s.json"
+    assert main(["score", "--policy", "zero", "--suite", "paper", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out}" in err and calls == []
