@@ -216,6 +216,13 @@ def test_resume_refuses_flags_that_contradict_the_checkpoint(run, tmp_path, caps
     assert "--scenario 'realistic' (the checkpoint has 'random')" in err
     assert "--w-proximity" not in err  # agrees with the checkpoint: fine
     assert str(ckpt.with_name("env.json")) in err and not (tmp_path / "x").exists()
+    # an explicit --allow-env-change true fine-tunes on the changed env (the committed policy's stage 2 did)
+    rc = nsf(["train", "--resume", str(ckpt), "--w-posture", "20", "--allow-env-change", "true", "--timesteps", "256",
+              "--n-envs", "2", "--n-steps", "128", "--batch-size", "128", "--eval-every", "100000",
+              "--eval-episodes", "1", "--out", str(tmp_path / "y"), "--no-progress"])  # fmt: skip
+    assert rc == 0
+    kw = json.loads((tmp_path / "y" / "final_model.json").read_text())["env_kwargs"]
+    assert kw["w_posture"] == 20.0 and kw["w_proximity"] == 5.0 and kw["residual_scale"] == 0.5
 
 
 @pytest.mark.parametrize("damage", ["missing", "truncated"])

@@ -79,6 +79,7 @@ class TrainConfig:
     eval_episodes: int = 32
     checkpoint_every: int = 50_000
     resume: str | None = None
+    allow_env_change: bool = False
 
     def env_kwargs(self) -> dict[str, Any]:
         kw: dict[str, Any] = {"scenario": self.scenario, "action_mode": self.action_mode,
@@ -190,7 +191,8 @@ def given_fields(args) -> set[str]:
 def resume_config(cfg: TrainConfig, given: Collection[str] | None = None) -> tuple[TrainConfig, dict[str, Any]]:
     """The run ``cfg`` resumes: its env settings are the checkpoint's (its sidecar json), and an explicitly
     ``given`` field that contradicts them is an error naming every such flag. ``given`` defaults to the fields
-    that differ from their defaults. Returns the config and the checkpoint's full env kwargs."""
+    that differ from their defaults; with ``allow_env_change`` the given values win instead. Returns the
+    config and the env kwargs to train on (the checkpoint's, with the allowed changes)."""
     from .policy import sidecars
 
     model_path = Path(cfg.resume)
@@ -208,10 +210,14 @@ def resume_config(cfg: TrainConfig, given: Collection[str] | None = None) -> tup
         mine = getattr(cfg, name)
         if name in given and mine != theirs:
             wrong.append(f"--{name.replace('_', '-')} {mine!r} (the checkpoint has {theirs!r})")
+            if cfg.allow_env_change:
+                saved[name] = mine
+                continue
         updates[name] = theirs
-    if wrong:
+    if wrong and not cfg.allow_env_change:
         raise ValueError(f"{model_path}: resuming keeps the checkpoint's env settings ({meta_path}); these flags "
-                         f"contradict them: {', '.join(wrong)}. Drop them, or train a new run without --resume")  # fmt: skip
+                         f"contradict them: {', '.join(wrong)}. Drop them, or add --allow-env-change true to "
+                         "continue on the changed env (e.g. fine-tuning with other reward weights)")  # fmt: skip
     return replace(cfg, **updates), saved
 
 
