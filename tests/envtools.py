@@ -45,3 +45,9 @@ def obs_layout(n: int, k: int) -> dict[str, int]:
     """Offsets of the observation blocks (see nullspace_formation.rl.observation)."""
     m = 2 * n - 3
     return {"m": m, "robots": m + 5, "slots": m + 5 + 9 * n, "size": m + 5 + 9 * n + 5 * k}
+
+
+def not_numeric(info: dict[str, Any]) -> list[str]:
+    """The keys of ``info`` whose value is not a number or a numeric array (bools count as numeric): nested
+    dicts, strings and objects, which RL libraries cannot batch."""
+    return [k for k, v in info.items() if np.asarray(v).dtype.kind not in "biuf"]

@@ -10,12 +10,13 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from envtools import ENV_ID, crowded_family, head_on_scenario, obs_layout, same
+from envtools import ENV_ID, crowded_family, head_on_scenario, not_numeric, obs_layout, same
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 from nullspace_formation.frontends.env import NullSpaceFormationEnv
 from nullspace_formation.frontends.vector import NullSpaceFormationVectorEnv
 from nullspace_formation.rl.observation import REWARD_TERMS, obs_size
+from nullspace_formation.rl.task import REWARD_INFO_KEYS
 from nullspace_formation.scenarios import batching
 from nullspace_formation.scenarios.family import load_any
 from nullspace_formation.scenarios.scenario import ScenarioError, load
@@ -237,7 +238,9 @@ def _check_info(info, n, n_obs, n_free=0):
         assert np.shape(info[key]) == shape, key
     assert np.asarray(info["collision"]).dtype == bool
     assert np.asarray(info["obstacle_active"]).dtype == bool
-    assert set(info["reward_terms"]) == set(REWARD_TERMS)
+    # one flat key per reward term, and only numbers and numeric arrays (every RL library batches them)
+    assert [k for k in info if k.startswith("reward_")] == [f"reward_{t}" for t in REWARD_TERMS]
+    assert not_numeric(info) == []
     if n_free:
         assert np.shape(info["free_robot_positions"]) == (n_free, 2)
     else:
@@ -252,7 +255,7 @@ def test_info_keys_and_shapes(scenario, n, n_obs, n_free):
     env = make(scenario=scenario)
     obs, info = env.reset(seed=1)
     _check_info(info, n, n_obs, n_free)
-    assert all(float(v) == 0.0 for v in info["reward_terms"].values())
+    assert all(float(info[k]) == 0.0 for k in REWARD_INFO_KEYS)
     assert float(info["time"]) == 0.0
     lay = obs_layout(n, 4)
     env.action_space.seed(0)  # unseeded, 3 of 400 sampled actions collide in paper_exp2 within 29 steps
@@ -263,7 +266,7 @@ def test_info_keys_and_shapes(scenario, n, n_obs, n_free):
         assert not (terminated or truncated), (k, info["collision"])
         _check_info(info, n, n_obs, n_free)
         assert float(info["time"]) == pytest.approx(0.1 * k)
-        assert sum(info["reward_terms"].values()) == pytest.approx(reward, rel=1e-12, abs=1e-12)
+        assert sum(info[k] for k in REWARD_INFO_KEYS) == pytest.approx(reward, rel=1e-12, abs=1e-12)
         assert isinstance(reward, float)
         # info and observation tell the same story (no sensing noise here)
         c = info["positions"].mean(axis=0)
@@ -340,7 +343,7 @@ def test_direct_mode_commands_are_the_action():
             j = lay["robots"] + 9 * i
             assert obs[j + 4 : j + 6] == pytest.approx(ac[2 * i : 2 * i + 2], abs=1e-6)
         effort = -0.01 * np.mean(ac[0::2] ** 2 + ac[1::2] ** 2)
-        assert info["reward_terms"]["effort"] == pytest.approx(effort, rel=1e-9)
+        assert info["reward_effort"] == pytest.approx(effort, rel=1e-9)
     # a zero direct action leaves the robots where they are
     before = env.unwrapped.task.infos(0)["positions"]
     _, _, _, _, info = env.step(np.zeros(6))
@@ -357,11 +360,11 @@ def test_terminate_on_collision(terminate):
         _, r, te, tr, info = env.step(zero)
         if info["collision"]:
             break
-        assert not te and info["reward_terms"]["collision"] == 0.0
+        assert not te and info["reward_collision"] == 0.0
     else:
         pytest.fail("the head-on obstacle never hit the formation")
     assert 10 <= k <= 20 and info["clearance"] < 0  # robot 2, 1 m away, is hit after 1.3 s
-    assert info["reward_terms"]["collision"] == -10.0 and r <= -10.0
+    assert info["reward_collision"] == -10.0 and r <= -10.0
     assert te is terminate and not tr
     if not terminate:  # the episode goes on through the collision
         _, _, te, tr, info = env.step(zero)

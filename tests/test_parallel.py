@@ -6,7 +6,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from envtools import ENV_ID, head_on_scenario, obs_layout, same
+from envtools import ENV_ID, head_on_scenario, not_numeric, obs_layout, same
 
 pettingzoo = pytest.importorskip("pettingzoo")
 from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
@@ -195,9 +195,10 @@ def test_agent_observation_content(n):
         u = env.task.inputs[0, i]
         assert infos[a]["effort"] == pytest.approx((u[0] / 0.75) ** 2 + (u[1] / 1.75) ** 2)
         assert infos[a]["phi"] == env.task.ev.phi[0, i]
-        assert set(infos[a]["reward_terms"]) == set(REWARD_TERMS)
+        assert [k for k in infos[a] if k.startswith("reward_")] == [f"reward_{t}" for t in REWARD_TERMS]
+        assert not_numeric(infos[a]) == []  # flat numbers and numeric arrays: every library can batch them
     assert len(obstacles) >= 2
-    team_effort = infos["robot_0"]["reward_terms"]["effort"]
+    team_effort = infos["robot_0"]["reward_effort"]
     assert team_effort == pytest.approx(-0.01 * np.mean([infos[a]["effort"] for a in env.possible_agents]))
 
 

@@ -170,11 +170,9 @@ def test_vector_info_arrays_are_read_only_and_writing_them_cannot_change_the_run
     env = gym.make_vec("NullSpaceFormation-v0", num_envs=4, vectorization_mode="vector_entry_point", scenario="bench_3obs")
     env.reset(seed=3)
     obs, _, _, _, info = env.step(np.zeros((4, env.single_action_space.shape[0])))
-    for key in ("positions", "headings", "baseline_action", "phi", "shape_error", "reward_terms"):
-        arrays = info[key].values() if isinstance(info[key], dict) else [info[key]]
-        for v in arrays:
-            with pytest.raises(ValueError, match="read-only"):
-                v[...] = 0.0
+    for key in ("positions", "headings", "baseline_action", "phi", "shape_error", "reward_shape", "reward_effort"):
+        with pytest.raises(ValueError, match="read-only"):
+            info[key][...] = 0.0
     # the masks are one array shared by every key, step and env of this B: read-only for good
     assert info["_positions"] is info["_phi"] and info["_positions"].all()
     with pytest.raises(ValueError, match="WRITEABLE"):

@@ -1,8 +1,9 @@
 """The native vector env (issue 3): ``gym.make_vec(..., vectorization_mode="vector_entry_point")``.
 
-The key test: B sub-environments seeded s_1..s_B are, step for step and across many episode ends
+The key tests: B sub-environments seeded s_1..s_B are, step for step and across many episode ends
 (truncations and collisions), bit for bit the B single envs ``gym.make`` seeded alike, with gymnasium's
-NEXT_STEP autoreset (the step after an episode ends returns the reset observation, reward 0, not done).
+NEXT_STEP autoreset (the step after an episode ends returns the reset observation, reward 0, not done); and,
+in each of gymnasium's autoreset modes, bit for bit gymnasium's ``SyncVectorEnv`` over those single envs.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from envtools import ENV_ID, crowded_family, same
+from envtools import ENV_ID, crowded_family, not_numeric, same
 from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -107,6 +108,101 @@ def _unbatch(vinfo, i):
     return out
 
 
+# episodes that end inside the test window: by collision (crowded obstacles, direct random actions) and by
+# truncation (short step limits); the second case adds the pose history of the sensing delay
+AUTORESET_CASES = {
+    # name: (env kwargs, max_episode_steps, steps, seed)
+    "crowded-direct-collisions": ({"scenario": crowded_family(), "action_mode": "direct"}, 30, 100, 11),
+    "realistic-n4": ({"scenario": "realistic", "n_robots": 4, "residual_scale": 1.0}, 20, 70, 50),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("mode", list(AutoresetMode), ids=lambda m: m.name)
+@pytest.mark.parametrize("case", list(AUTORESET_CASES))
+def test_autoreset_modes_are_sync_vector_env_bit_for_bit(case, mode):
+    """``gym.make_vec(..., autoreset_mode=mode)`` gives, step for step across episode ends, what gymnasium's
+    ``SyncVectorEnv(..., autoreset_mode=mode)`` over single envs seeded alike gives: observations, rewards,
+    flags, and the info with its keys, masks, dtypes and values (``final_obs`` / ``final_info`` in SAME_STEP;
+    in DISABLED the ended sub-environments are reset with ``reset_mask``)."""
+    kwargs, horizon, steps, seed = AUTORESET_CASES[case]
+    venv = make_vec(max_episode_steps=horizon, autoreset_mode=mode, **kwargs)
+    sync = SyncVectorEnv([lambda: gym.make(ENV_ID, max_episode_steps=horizon, **kwargs) for _ in range(B)],
+                         autoreset_mode=mode)  # fmt: skip
+    assert venv.autoreset_mode is mode and venv.metadata["autoreset_mode"] is mode
+    assert sync.metadata["autoreset_mode"] is mode
+    _same_results(venv.reset(seed=seed), sync.reset(seed=seed))
+    rng = np.random.default_rng(7)
+    ends = np.zeros(B, dtype=int)
+    terminations = finals = 0
+    for _ in range(steps):
+        act = rng.uniform(-1.0, 1.0, venv.action_space.shape).astype(np.float32)
+        v, s = venv.step(act), sync.step(act)
+        _same_results(v, s)
+        done = s[2] | s[3]
+        ends += done
+        terminations += int(s[2].sum())
+        finals += "final_obs" in v[4]
+        if mode is AutoresetMode.DISABLED and done.any():
+            _same_results(venv.reset(options={"reset_mask": done.copy()}),
+                          sync.reset(options={"reset_mask": done.copy()}))  # fmt: skip
+    assert ends.min() >= 2, "every sub-environment must cross several episode ends"
+    if case.startswith("crowded"):
+        assert terminations >= 10
+    assert (finals > 0) == (mode is AutoresetMode.SAME_STEP)
+    venv.close()
+    sync.close()
+
+
+def _same_results(v, s):
+    """The native env's reset or step results ``v`` are bit for bit ``SyncVectorEnv``'s ``s``."""
+    assert len(v) == len(s)
+    for a, b in zip(v[:-1], s[:-1], strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    _same_info(v[-1], s[-1])
+
+
+def _same_info(vi, si):
+    """The same keys and masks; where a mask is True, the same dtypes, shapes and values (where it is False,
+    SyncVectorEnv holds zeros and the native env, after a ``reset_mask``, the sub-environment's values)."""
+    assert set(vi) == set(si)
+    for k, sv in si.items():
+        vv = vi[k]
+        if k.startswith("_"):
+            assert vv.dtype == sv.dtype == bool and np.array_equal(vv, sv), k
+        elif isinstance(sv, dict):
+            _same_info(vv, sv)
+        elif sv.dtype == object:  # final_obs: the observation arrays, None where no episode ended
+            assert vv.dtype == object and vv.shape == sv.shape
+            for x, y, m in zip(vv, sv, si[f"_{k}"], strict=True):
+                assert (x.dtype == y.dtype and np.array_equal(x, y)) if m else (x is None and y is None), k
+        else:
+            m = si[f"_{k}"]
+            assert vv.dtype == sv.dtype and vv.shape == sv.shape, k
+            assert np.array_equal(vv[m], sv[m]), k
+
+
+def test_autoreset_mode_errors():
+    with pytest.raises(ValueError, match="autoreset_mode must be one of"):
+        make_vec(num_envs=2, autoreset_mode="sometimes")
+    assert make_vec(num_envs=2, autoreset_mode="SameStep").autoreset_mode is AutoresetMode.SAME_STEP
+    assert make_vec(num_envs=2).autoreset_mode is AutoresetMode.NEXT_STEP
+    venv = make_vec(num_envs=4, max_episode_steps=3, autoreset_mode=AutoresetMode.DISABLED)
+    venv.reset(seed=0)
+    zero = np.zeros((4, 6))
+    for _ in range(3):
+        *_, tr, _ = venv.step(zero)
+    assert tr.all()
+    with pytest.raises(RuntimeError, match=r"sub-environments \[0, 1, 2, 3\] ended; reset them"):
+        venv.step(zero)
+    venv.reset(options={"reset_mask": np.array([True, True, False, False])})
+    with pytest.raises(RuntimeError, match=r"sub-environments \[2, 3\] ended"):
+        venv.step(zero)
+    with pytest.raises(ValueError, match="bool array of shape"):
+        venv.reset(options={"reset_mask": np.array([1, 1, 0, 0])})
+    venv.reset(options={"reset_mask": np.array([False, False, True, True])})
+    venv.step(zero)
+
+
 def test_int_seed_is_seed_plus_index():
     a, b = make_vec(), make_vec()
     obs_a, _ = a.reset(seed=30)
@@ -143,7 +239,8 @@ def test_info_is_batched_as_gymnasium_does():
     assert vi["positions"].shape == (4, n, 2) and vi["baseline_action"].shape == (4, 2 * n)
     assert vi["obstacle_positions"].shape == (4, 4, 2) and vi["collision"].shape == (4,)
     assert vi["_positions"].dtype == bool and vi["_positions"].all()
-    assert set(vi["reward_terms"]) == set(REWARD_TERMS) | {f"_{k}" for k in REWARD_TERMS}
+    assert [k for k in vi if k.startswith("reward_")] == [f"reward_{t}" for t in REWARD_TERMS]
+    assert not_numeric(vi) == []  # flat numeric arrays: what every RL library can batch
 
 
 def _compare_batched_infos(vi, si):
@@ -194,6 +291,14 @@ def test_reset_mask_resets_only_the_masked_envs():
     assert np.array_equal(obs1[~mask], obs[~mask])
     assert not np.array_equal(obs1[mask], obs0[mask])  # new episodes from the continuing generators
     assert np.all(info["time"][mask] == 0.0) and np.all(info["time"][~mask] > 0.0)
+    assert np.array_equal(info["_time"], mask)  # as gymnasium: the info is the reset sub-environments'
+    # a seed with a mask seeds the masked sub-environments only (seed + i), as SyncVectorEnv does
+    twin = make_vec(num_envs=4)
+    obs2, _ = venv.reset(seed=10, options={"reset_mask": mask})
+    assert np.array_equal(obs2[mask], twin.reset(seed=10)[0][mask])
+    twin.reset(seed=0)  # the unmasked sub-environments go on with their generators, seeded 0 + i
+    obs3, _ = venv.reset(options={"reset_mask": ~mask})
+    assert np.array_equal(obs3[~mask], twin.reset(options={"reset_mask": ~mask})[0][~mask])
 
 
 def test_vector_render():

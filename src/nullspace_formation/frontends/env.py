@@ -69,8 +69,9 @@ class NullSpaceFormationEnv(gym.Env):
     + w_proximity * max(0, 1 - clearance / 0.2 m))``
 
     with defaults ``w_shape = 1``, ``w_posture = 1``, ``w_effort = 0.01``, ``w_collision = 10``,
-    ``w_proximity = 0`` (distances in m, angles in rad). ``info["reward_terms"]`` holds the five weighted
-    terms (their sum is the reward). The rewards are costs (<= 0): with ``terminate_on_collision=True`` an
+    ``w_proximity = 0`` (distances in m, angles in rad). ``info["reward_shape"]``, ``info["reward_posture"]``,
+    ``info["reward_effort"]``, ``info["reward_collision"]`` and ``info["reward_proximity"]`` hold the five
+    weighted terms (their sum is the reward). The rewards are costs (<= 0): with ``terminate_on_collision=True`` an
     early end also ends the costs, so a learner can find ending the episode attractive; ``train.py`` trains
     with ``terminate_on_collision=False`` and the collision penalty on every step in contact.
 
@@ -97,8 +98,10 @@ class NullSpaceFormationEnv(gym.Env):
     empty slots are False), ``baseline_action`` (2N,) the analytical controller's command
     ``(u_1, omega_1, ...)`` in m/s and rad/s, ``shape_error`` (2N-3,), ``posture_error`` (3,), ``phi`` (N,)
     each robot's potential, ``clearance`` (m, smallest distance minus its collision threshold),
-    ``collision`` (bool), ``reward_terms`` (dict), and ``free_robot_positions`` (M, 2) when the scenario
-    has free robots.
+    ``collision`` (bool), the weighted reward terms ``reward_shape``, ``reward_posture``, ``reward_effort``,
+    ``reward_collision``, ``reward_proximity`` (all 0 at reset), and ``free_robot_positions`` (M, 2) when the
+    scenario has free robots. Every value is a number or a numeric array (no nested dicts), so that any
+    RL library can batch it.
 
     ## Arguments
 
@@ -118,7 +121,8 @@ class NullSpaceFormationEnv(gym.Env):
 
     - v0: initial version (core: DESIGN §1-§6; interface: DESIGN §7). Later in v0, without changing a
       number: the native vector env returns its arrays without copying, and its ``info`` arrays are
-      read-only views.
+      read-only views; the reward terms are flat info keys (``reward_shape``, ...) instead of the nested
+      ``reward_terms`` dict; the native vector env takes ``autoreset_mode``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}

@@ -30,7 +30,8 @@ index (offsets)                 meaning                                         
 ==============================  ==========================================================  ============
 
 Rewards: one shared team reward, the gymnasium env's (every agent gets it). ``infos[agent]`` carries the
-team's terms (``reward_terms``) and the agent's own: ``effort`` (its ``(u/u_max)^2 + (omega/omega_max)^2``),
+team's weighted terms (``reward_shape``, ``reward_posture``, ``reward_effort``, ``reward_collision``,
+``reward_proximity``) and the agent's own: ``effort`` (its ``(u/u_max)^2 + (omega/omega_max)^2``),
 ``phi`` (its potential), ``position``, ``heading``, ``baseline_action`` (its ``(u_c, omega_c)``), plus the
 shared ``clearance``, ``collision``, ``shape_error``, ``posture_error``. A collision (when
 ``terminate_on_collision``) terminates every agent; the horizon truncates every agent.
@@ -55,7 +56,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from ..rl.observation import OBS_CLIP, agent_obs_size, agent_observe
-from ..rl.task import FormationTask
+from ..rl.task import REWARD_INFO_KEYS, FormationTask
 
 
 class NullSpaceFormationParallelEnv(ParallelEnv):
@@ -145,8 +146,9 @@ class NullSpaceFormationParallelEnv(ParallelEnv):
                 "position": team["positions"][i], "heading": team["headings"][i], "phi": team["phi"][i],
                 "baseline_action": team["baseline_action"][2 * i : 2 * i + 2], "effort": float(eff),
                 "clearance": team["clearance"], "collision": team["collision"], "shape_error": team["shape_error"],
-                "posture_error": team["posture_error"], "reward_terms": team["reward_terms"], "time": team["time"],
+                "posture_error": team["posture_error"], "time": team["time"],
             }  # fmt: skip
+            out[a].update((k, team[k]) for k in REWARD_INFO_KEYS)
         return out
 
     def render(self):

@@ -1,13 +1,21 @@
 """The native vector env: B environments stepped by one batched call of the core.
 
 ``gym.make_vec("NullSpaceFormation-v0", num_envs=B, vectorization_mode="vector_entry_point")`` returns a
-:class:`NullSpaceFormationVectorEnv`. It autoresets in gymnasium's default mode, ``NEXT_STEP``: the step
-after a sub-environment terminates or truncates resets it (ignoring its action) and returns its first
-observation with reward 0 and ``terminated = truncated = False``; those new episodes start inside the same
-compiled pass as the other sub-environments' step (:class:`~nullspace_formation.rl.transition.Restarts`). Each
-sub-environment draws its episodes from its own generator, kept as a row of one
-:class:`~nullspace_formation.rl.streams.Streams` array. Sub-environment ``i`` of an env seeded ``s`` behaves bit
-for bit as a single ``NullSpaceFormation-v0`` seeded ``s + i``.
+:class:`NullSpaceFormationVectorEnv`. Each sub-environment draws its episodes from its own generator, kept as a
+row of one :class:`~nullspace_formation.rl.streams.Streams` array. Sub-environment ``i`` of an env seeded ``s``
+behaves bit for bit as a single ``NullSpaceFormation-v0`` seeded ``s + i`` under gymnasium's ``SyncVectorEnv``
+with the same autoreset mode (``autoreset_mode=`` of ``gym.make_vec``, one of gymnasium's ``AutoresetMode``):
+
+- ``NEXT_STEP`` (default): the step after a sub-environment terminates or truncates resets it (ignoring its
+  action) and returns its first observation with reward 0 and ``terminated = truncated = False``; those new
+  episodes start inside the same compiled pass as the other sub-environments' step
+  (:class:`~nullspace_formation.rl.transition.Restarts`).
+- ``SAME_STEP``: the step that ends an episode resets the sub-environment and returns the new episode's first
+  observation and info, with the last ones in ``info["final_obs"]`` (an object array, None where no episode
+  ended) and ``info["final_info"]`` (batched, zeros where no episode ended), masked by ``info["_final_obs"]``
+  and ``info["_final_info"]``; the reward and flags are the ending step's.
+- ``DISABLED``: no reset in ``step``; reset the sub-environments that ended with
+  ``reset(options={"reset_mask": mask})`` before stepping them again.
 """
 
 from __future__ import annotations
@@ -31,13 +39,17 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         max_episode_steps: truncation length; default the scenario's horizon (``gym.make_vec`` passes the
             registered value, the default family's horizon).
         render_mode: ``"rgb_array"`` renders sub-environment 0 (``render_env`` picks another).
+        autoreset_mode: an ``AutoresetMode`` or its value (``"NextStep"``, ``"SameStep"``, ``"Disabled"``);
+            the env's ``autoreset_mode`` and ``metadata["autoreset_mode"]``.
         **kwargs: as :class:`~nullspace_formation.frontends.env.NullSpaceFormationEnv`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, render_mode: str | None = None,
-                 scenario: Any = None, **kwargs: Any) -> None:  # fmt: skip
+                 scenario: Any = None, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 **kwargs: Any) -> None:  # fmt: skip
+        self.autoreset_mode = _autoreset_mode(autoreset_mode)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         # fresh arrays every step: what step() returns is never written again, so it is returned without copies
@@ -53,9 +65,9 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         self.single_action_space = self.task.single_action_space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.metadata = dict(self.metadata, render_fps=round(1.0 / self.task.dt))
+        self.metadata = dict(self.metadata, render_fps=round(1.0 / self.task.dt), autoreset_mode=self.autoreset_mode)
         self._streams = Streams(seeded_generators(None, self.num_envs))  # one generator per sub-environment
-        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: to restart; DISABLED: to be reset
         self._needs_reset = True
         self._renderer = None
         self.closed = False
@@ -63,19 +75,28 @@ class NullSpaceFormationVectorEnv(VectorEnv):
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         if self.closed:
             raise RuntimeError("NullSpaceFormationVectorEnv: reset() called on a closed environment")
-        if seed is not None:
-            self._streams = Streams(seeded_generators(seed, self.num_envs))
-        idx = np.arange(self.num_envs)
+        mask = None
         if options is not None and "reset_mask" in options:
-            mask = np.asarray(options["reset_mask"], dtype=bool)
-            if mask.shape != (self.num_envs,):
-                raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {mask.shape}")
-            idx = idx[mask]
+            mask = np.asarray(options["reset_mask"])
+            if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
+                raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), got "
+                                 f"{mask.dtype} {mask.shape}")  # fmt: skip
+            idx = np.flatnonzero(mask)
+        else:
+            idx = np.arange(self.num_envs)
+        if seed is not None:
+            gens = seeded_generators(seed, self.num_envs)
+            if mask is None:
+                self._streams = Streams(gens)
+            else:  # as SyncVectorEnv: only the masked sub-environments take their seeds
+                for i in idx:
+                    self._streams.set(int(i), gens[i])
         self.task.detach()  # leave the arrays returned by earlier calls as they were
         self.task.reset_envs(idx, self._streams)
         self._autoreset[idx] = False
         self._needs_reset = False
-        return self.task.obs, with_masks(self.task.infos(), self.num_envs)
+        # the info of the sub-environments reset (gymnasium's masks); the other rows hold their current values
+        return self.task.obs, with_masks(self.task.infos(), self.num_envs, mask)
 
     def step(self, actions: Any):
         if self.closed:
@@ -86,11 +107,51 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         if a.shape != self.action_space.shape:  # the task names (2N,) for B = 1, and would accept it
             raise ValueError(f"actions must have shape {self.action_space.shape}, got {a.shape}")
         t = self.task
-        # NEXT_STEP autoreset: the sub-environments that ended last step start their new episode in this step,
-        # in the same compiled pass
-        t.step(a, restart=self._autoreset, rngs=self._streams)
-        self._autoreset = t.terminated | t.truncated
-        return t.obs, t.reward, t.terminated, t.truncated, with_masks(t.infos(), self.num_envs)
+        mode = self.autoreset_mode
+        if mode is AutoresetMode.NEXT_STEP:
+            # the sub-environments that ended last step start their new episode in this step, in the same
+            # compiled pass
+            t.step(a, restart=self._autoreset, rngs=self._streams)
+            self._autoreset = t.terminated | t.truncated
+            return t.obs, t.reward, t.terminated, t.truncated, with_masks(t.infos(), self.num_envs)
+        if mode is AutoresetMode.DISABLED:
+            if self._autoreset.any():
+                raise RuntimeError(f"NullSpaceFormationVectorEnv (autoreset_mode=DISABLED): sub-environments "
+                                   f"{np.flatnonzero(self._autoreset).tolist()} ended; reset them with "
+                                   f"reset(options={{'reset_mask': mask}}) before stepping")  # fmt: skip
+            t.step(a)
+            self._autoreset = t.terminated | t.truncated
+            return t.obs, t.reward, t.terminated, t.truncated, with_masks(t.infos(), self.num_envs)
+        return self._step_same(a)
+
+    def _step_same(self, a: np.ndarray):
+        """SAME_STEP: step, keep the last observation and info of the episodes that ended, restart them."""
+        t = self.task
+        t.step(a)
+        reward, terminated, truncated = t.reward, t.terminated, t.truncated
+        done = terminated | truncated
+        idx = np.flatnonzero(done)
+        if idx.size == 0:
+            return t.obs, reward, terminated, truncated, with_masks(t.infos(), self.num_envs)
+        # This step's arrays are new (fresh_outputs) and not handed out yet, so the restart may write into them
+        # in place once the ended rows are copied out: the final observation and info (in gymnasium's layout,
+        # zeros where no episode ended), and the reward and flags, which the restart sets to 0 and False.
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for i in idx:
+            final_obs[i] = t.obs[i].copy()
+        final_info = {}
+        for k, v in t.infos().items():
+            z = np.zeros_like(v)
+            z[idx] = v[idx]
+            final_info[k] = z
+        t.reward, t.terminated, t.truncated = reward.copy(), terminated.copy(), truncated.copy()
+        t.reset_envs(idx, self._streams)
+        info = with_masks(t.infos(), self.num_envs)
+        mask = np.array(done)
+        mask.flags.writeable = False
+        info["final_obs"], info["_final_obs"] = final_obs, mask
+        info["final_info"], info["_final_info"] = with_masks(final_info, self.num_envs, done), mask
+        return t.obs, reward, terminated, truncated, info
 
     def render(self):
         if self.render_mode is None:
@@ -103,3 +164,14 @@ class NullSpaceFormationVectorEnv(VectorEnv):
 
     def close_extras(self, **kwargs: Any) -> None:
         self._renderer = None
+
+
+def _autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
+    """``mode`` as an ``AutoresetMode``: the enum, its value (``"SameStep"``) or its name (``"SAME_STEP"``)."""
+    if isinstance(mode, AutoresetMode):
+        return mode
+    for m in AutoresetMode:
+        if mode in (m.value, m.name):
+            return m
+    raise ValueError(f"autoreset_mode must be one of {[m.value for m in AutoresetMode]} (gymnasium's "
+                     f"AutoresetMode), got {mode!r}")  # fmt: skip

@@ -26,6 +26,9 @@ from .streams import Streams
 from .transition import Restarts, clip_actions, restart, transition
 
 ACTION_MODES = ("residual", "direct")
+#: The info keys of the weighted reward terms, one per entry of ``REWARD_TERMS`` (``reward_shape``, ...): flat
+#: numeric keys, so that every RL library can batch the info (no nested dicts).
+REWARD_INFO_KEYS = tuple(f"reward_{name}" for name in REWARD_TERMS)
 
 
 class FormationTask:
@@ -269,8 +272,9 @@ class FormationTask:
             "phi": own(ev.phi[s, :n]),
             "clearance": own(ev.clearance[s]),
             "collision": own(ev.collision[s]),
-            "reward_terms": {name: own(self.terms[s, j]) for j, name in enumerate(REWARD_TERMS)},
         }
+        for j, key in enumerate(REWARD_INFO_KEYS):
+            out[key] = own(self.terms[s, j])
         if self.batch.n_free:
             out["free_robot_positions"] = own(st.pos[s, n:])
         return out
@@ -297,13 +301,23 @@ def _read_only(x: np.ndarray) -> np.ndarray:
 
 def info_at(infos: dict[str, Any], i: int) -> dict[str, Any]:
     """The info of environment ``i`` from batched :meth:`FormationTask.infos`."""
-    return {k: (info_at(v, i) if isinstance(v, dict) else v[i]) for k, v in infos.items()}
+    return {k: v[i] for k, v in infos.items()}
 
 
-def with_masks(infos: dict[str, Any], num_envs: int) -> dict[str, Any]:
-    """Gymnasium's vector ``info`` layout: every key beside a ``_key`` boolean mask (all True here; one
-    read-only array, shared by the keys and by the steps of an env of ``num_envs``)."""
-    return _with_mask(infos, _all_true(num_envs))
+def with_masks(infos: dict[str, Any], num_envs: int, mask: np.ndarray | None = None) -> dict[str, Any]:
+    """Gymnasium's vector ``info`` layout: every key beside a ``_key`` boolean mask, the sub-environments that
+    report it. ``mask`` None: all of them (one read-only array, shared by the keys and by the steps of an env of
+    ``num_envs``); otherwise a read-only copy of ``mask`` (B,), shared by the keys."""
+    if mask is None:
+        mask = _all_true(num_envs)
+    else:
+        mask = np.array(mask, dtype=bool)
+        mask.flags.writeable = False
+    out: dict[str, Any] = {}
+    for k, v in infos.items():
+        out[k] = v
+        out[f"_{k}"] = mask
+    return out
 
 
 @lru_cache(maxsize=16)
@@ -312,11 +326,3 @@ def _all_true(num_envs: int) -> np.ndarray:
     base = np.ones(num_envs, dtype=bool)
     base.flags.writeable = False
     return base.view()
-
-
-def _with_mask(infos: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in infos.items():
-        out[k] = _with_mask(v, mask) if isinstance(v, dict) else v
-        out[f"_{k}"] = mask
-    return out
