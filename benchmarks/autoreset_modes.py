@@ -9,7 +9,9 @@ beforehand, the whole step): ``NEXT_STEP`` starts the new episodes inside the st
 compiled call; ``DISABLED`` is timed with the user's ``reset(options={"reset_mask": ...})`` after each step in
 which an episode ended (what a learner of that mode pays). Each point runs in its own subprocess; the modes
 take turns in each round, so that a load that comes and goes on a shared machine falls on all of them. The
-table reports the best and the median over the rounds.
+table reports the best and the median over the rounds of the wall-clock rate, and the median of the rate per
+CPU-second of the process (all its threads): the cost of a step, which other processes on a shared machine
+disturb less than the wall clock.
 """
 
 from __future__ import annotations
@@ -20,11 +22,12 @@ import os
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import cpu_model, load_average  # noqa: E402
-from throughput import POOL, _time, fmt_rate  # noqa: E402
+from throughput import POOL, fmt_rate  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV_ID = "NullSpaceFormation-v0"
@@ -38,8 +41,10 @@ def run_point(cfg: dict) -> dict:
     import nullspace_formation  # noqa: F401  (registers the env)
 
     bsz, mode = cfg["B"], cfg["mode"]
+    # NEXT_STEP is the default: passing no kwarg for it lets the script time a build without autoreset_mode too
+    kw = {} if mode == "NextStep" else {"autoreset_mode": mode}
     env = gym.make_vec(ENV_ID, num_envs=bsz, vectorization_mode="vector_entry_point", scenario=cfg["scenario"],
-                       action_mode="residual", autoreset_mode=mode)  # fmt: skip
+                       action_mode="residual", **kw)  # fmt: skip
     env.reset(seed=0)
     pool = np.random.default_rng(0).uniform(-1, 1, (POOL,) + env.action_space.shape).astype(np.float32)
     it = [0]
@@ -52,8 +57,15 @@ def run_point(cfg: dict) -> dict:
             if done.any():
                 env.reset(options={"reset_mask": done})
 
-    rates = _time(step, bsz, cfg["seconds"], 1)
-    return {"rate": rates[0]}
+    for _ in range(5):  # warm-up: cache load, first touch
+        step()
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
+    while time.perf_counter() - t0 < cfg["seconds"]:
+        for _ in range(4):
+            step()
+        n += 4
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"rate": n * bsz / wall, "cpu_rate": n * bsz / cpu}
 
 
 def spawn(cfg: dict) -> dict:
@@ -72,22 +84,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=5, help="rounds; each times every mode once")
     ap.add_argument("--seconds", type=float, default=1.5, help="seconds per timed point")
     ap.add_argument("--scenario", default="bench_3obs", help="scenario or family under envs/")
+    ap.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
         print(json.dumps(run_point(json.loads(args.worker))))
         return 0
     print(f"CPU: {cpu_model()}; load average before: {load_average()}")
-    print("| B | autoreset_mode | best env-steps/s | median env-steps/s |")
-    print("|---|---|---|---|")
+    print("| B | autoreset_mode | best env-steps/s | median env-steps/s | median env-steps per CPU-s |")
+    print("|---|---|---|---|---|")
     for bsz in (int(b) for b in args.batch_sizes.split(",")):
-        rates: dict[str, list[float]] = {m: [] for m in MODES}
+        modes = args.modes.split(",")
+        if not set(modes) <= set(MODES):
+            ap.error(f"--modes: each of {MODES}, got {modes}")
+        res: dict[str, list[dict]] = {m: [] for m in modes}
         for _ in range(args.rounds):
-            for mode in MODES:
+            for mode in modes:
                 cfg = {"B": bsz, "mode": mode, "seconds": args.seconds, "scenario": args.scenario}
-                rates[mode].append(spawn(cfg)["rate"])
-        for mode in MODES:
-            print(f"| {bsz} | {mode} | {fmt_rate(max(rates[mode]))} | {fmt_rate(statistics.median(rates[mode]))} |")
+                res[mode].append(spawn(cfg))
+        for mode in modes:
+            wall = [r["rate"] for r in res[mode]]
+            cpu = statistics.median(r["cpu_rate"] for r in res[mode])
+            print(f"| {bsz} | {mode} | {fmt_rate(max(wall))} | {fmt_rate(statistics.median(wall))} | {fmt_rate(cpu)} |")
     print(f"load average after: {load_average()}")
     return 0
 
