@@ -64,6 +64,9 @@ def profile(batch: int, steps: int, repeats: int, threads: int) -> dict[str, flo
     import gymnasium as gym
 
     acc = ACC
+    from nullspace_formation import configure_threads
+
+    configure_threads()  # before set_num_threads starts numba's threads
     numba.set_num_threads(threads)
     env = gym.make_vec("NullSpaceFormation-v0", num_envs=batch, vectorization_mode="vector_entry_point",
                        scenario="bench_3obs")  # fmt: skip

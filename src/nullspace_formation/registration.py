@@ -1,17 +1,16 @@
-"""Registers ``NullSpaceFormation-v0`` with gymnasium (imported by ``import nullspace_formation``)."""
+"""Registers ``NullSpaceFormation-v0`` with gymnasium (imported by ``import nullspace_formation``).
+
+Registered without ``max_episode_steps``: the env truncates each episode at its scenario's own horizon
+(``horizon_s / dt`` steps, e.g. 500 for ``envs/random.toml``, 500 for ``paper_exp1``), so ``gym.make`` adds
+no ``TimeLimit`` and ``env.spec.max_episode_steps`` is None. An explicit ``gym.make(...,
+max_episode_steps=n)`` still wraps the env in gymnasium's ``TimeLimit`` of ``n`` steps.
+"""
 
 from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
 ENV_ID = "NullSpaceFormation-v0"
-
-
-def default_horizon_steps() -> int:
-    """``max_episode_steps`` of the registered env: the horizon of the default family ``envs/random.toml``."""
-    from .scenarios.family import load_any
-
-    return load_any("random").horizon_steps
 
 
 def register_envs() -> None:
@@ -21,5 +20,4 @@ def register_envs() -> None:
         id=ENV_ID,
         entry_point="nullspace_formation.frontends.env:NullSpaceFormationEnv",
         vector_entry_point="nullspace_formation.frontends.vector:NullSpaceFormationVectorEnv",
-        max_episode_steps=default_horizon_steps(),
     )

@@ -86,9 +86,10 @@ class NullSpaceFormationEnv(gym.Env):
 
     - Termination: a collision (a robot's control point closer than 0.35 m to an obstacle centre, or two
       robots closer than 0.4 m), when ``terminate_on_collision`` (default True).
-    - Truncation: the scenario's horizon (500 steps of 0.1 s for the default family); the registered
-      ``max_episode_steps`` is the default family's horizon. A collision on the last step sets both flags
-      (as gymnasium's ``TimeLimit`` does).
+    - Truncation: the scenario's horizon (``horizon_s / dt`` steps: 500 steps of 0.1 s for the default
+      family), by the env itself: the env is registered without ``max_episode_steps``, so ``gym.make`` adds
+      no ``TimeLimit`` unless you pass ``max_episode_steps=`` (a shorter limit). A collision on the last step
+      sets both flags (as gymnasium's ``TimeLimit`` does).
 
     ## Info
 

@@ -28,8 +28,8 @@ class NullSpaceFormationVectorEnv(VectorEnv):
 
     Args:
         num_envs: B.
-        max_episode_steps: truncation length; default the scenario's horizon (``gym.make_vec`` passes the
-            registered value, the default family's horizon).
+        max_episode_steps: truncation length; default the scenario's horizon (``gym.make_vec`` passes it
+            only when you give it).
         render_mode: ``"rgb_array"`` renders sub-environment 0 (``render_env`` picks another).
         **kwargs: as :class:`~nullspace_formation.frontends.env.NullSpaceFormationEnv`.
     """

@@ -10,6 +10,7 @@ the same generator.
 
 from __future__ import annotations
 
+import sys
 from functools import lru_cache
 from typing import Any
 
@@ -24,6 +25,7 @@ from ..sim.core import Evaluation, check_indices
 from .observation import OBS_CLIP, REWARD_TERMS, obs_size
 from .streams import Streams
 from .transition import Restarts, clip_actions, restart, transition
+from .warmup import ensure_path_compiled, path_of
 
 ACTION_MODES = ("residual", "direct")
 
@@ -118,6 +120,8 @@ class FormationTask:
         self.terms = np.zeros((self.num_envs, len(REWARD_TERMS)))
         self.terminated = np.zeros(self.num_envs, dtype=bool)
         self.truncated = np.zeros(self.num_envs, dtype=bool)
+        # the first task of a path compiles its kernels, under the cache's lock (see rl/warmup.py)
+        ensure_path_compiled(path_of(self.num_envs), FormationTask, progress=_to_stderr)
 
     # ---------------------------------------------------------------------------------------------------
     @property
@@ -274,6 +278,10 @@ class FormationTask:
         if self.batch.n_free:
             out["free_robot_positions"] = own(st.pos[s, n:])
         return out
+
+
+def _to_stderr(msg: str) -> None:
+    print(f"nullspace_formation: {msg}", file=sys.stderr, flush=True)
 
 
 def episode_draws(rngs: list[np.random.Generator]) -> tuple[np.ndarray, np.ndarray]:

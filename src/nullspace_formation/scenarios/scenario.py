@@ -54,12 +54,19 @@ class ScenarioError(ValueError):
     """A scenario file or value is invalid; the message names the file and the field."""
 
 
+#: The scenario, family and suite files shipped with the package (package data; ``envs/`` in the repository
+#: is a link to this folder).
+DATA_DIR = Path(__file__).resolve().parent / "data"
+
+
 def envs_dir() -> Path:
-    """The directory of scenario files: ``$NSF_ENVS_DIR`` or the repository's ``envs/``."""
+    """The folder that scenario and family names (``"paper_exp1"``) and suite names (under its ``suites/``)
+    are looked up in: ``$NSF_ENVS_DIR`` when set (your own collection of files), else the package's
+    :data:`DATA_DIR`. Paths to TOML files work whatever this is."""
     env = os.environ.get("NSF_ENVS_DIR")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[3] / "envs"
+    return DATA_DIR
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -33,6 +33,7 @@ from ..physics.geometry import wrap_angle
 from ..physics.kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step_from
 from ..physics.sensing import gauss
 from ..physics.trajectory import OBS_OFF, obstacle_1, reference_1
+from .runtime import configure_threads
 
 #: Batches at least this large run on all threads; smaller ones on the calling thread, which is faster below a
 #: few hundred environments on these 2-core VMs (the whole step at B = 256: 0.94 million env-steps/s on one
@@ -605,6 +606,7 @@ def _step_par(
 def n_chunks(bsz: int) -> int:
     """Chunks of environments a parallel kernel splits a batch into (a few per thread, for balance; handed
     out one at a time by :func:`run_parallel`)."""
+    configure_threads()  # before get_num_threads starts numba's threads (and so picks the layer)
     return max(1, min(bsz, 8 * get_num_threads()))
 
 
@@ -623,6 +625,7 @@ def run_parallel(kernel: Callable, *args) -> None:
     (numba's ``set_parallel_chunksize`` is set here and not inside the kernels: called there, it makes them
     uncacheable.)"""
     if not _CHUNK:
+        configure_threads()  # TBB loadable before numba picks its threading layer (sim/runtime.py)
         set_parallel_chunksize(get_parallel_chunksize())  # starts numba's threads, so the layer is known
         _CHUNK.append(1 if threading_layer() == "tbb" else 0)
     prev = set_parallel_chunksize(_CHUNK[0])

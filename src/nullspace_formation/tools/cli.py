@@ -2,7 +2,8 @@
 
 ``nsf reproduce {exp1,exp2,fig12,all} --out DIR``: the paper's experiments (see
 :mod:`nullspace_formation.tools.reproduce`): a progress bar over the simulation steps, the figures and
-``DIR/summary.json``, then a summary table. Further subcommands (``score``, ``train``) register in
+``DIR/summary.json``, then a summary table. ``nsf compile`` compiles the kernels ahead of time; ``nsf cache``
+shows (``--prune``: cleans) the kernel cache. Further subcommands (``score``, ``train``) register in
 :func:`build_parser` the same way: a subparser with ``set_defaults(func=...)`` returning an exit code.
 """
 
@@ -142,6 +143,58 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compile(args: argparse.Namespace) -> int:
+    import time
+
+    from ..rl.task import FormationTask
+    from ..rl.warmup import PATHS, describe, ensure_path_compiled, warm_up
+    from ..sim import runtime
+
+    kd = runtime.kernel_dir()
+    where = str(kd.path) if kd.shared else f"{kd.path} (private: {kd.preferred} cannot be written)"
+    print(f"nsf compile: kernel cache {where}", file=sys.stderr, flush=True)
+    for path in list(PATHS) if args.path == "all" else [args.path]:
+        t0 = time.perf_counter()
+        if args.force:  # what the cache has is loaded, the rest compiled
+            print(f"compiling {describe(path)} ...", file=sys.stderr, flush=True)
+            with runtime.compile_lock(describe(path)):
+                warm_up(path, FormationTask)
+                runtime.marker(path).write_text(f"{time.perf_counter() - t0:.1f} s\n")
+            done = True
+        else:
+            done = ensure_path_compiled(path, FormationTask,
+                                        progress=lambda m: print(m + " ...", file=sys.stderr, flush=True))
+        state = f"ready in {time.perf_counter() - t0:.1f} s" if done else "already compiled"
+        print(f"  {path}: {state}", file=sys.stderr, flush=True)
+    return 0
+
+
+def _cmd_cache(args: argparse.Namespace) -> int:
+    from ..sim import runtime
+
+    if args.prune:
+        try:
+            gone = runtime.prune(keep=args.keep)
+        except ValueError as exc:
+            print(f"nsf cache: error: {exc}", file=sys.stderr)
+            return 2
+        for d in gone:
+            print(f"deleted {d}")
+        print(f"deleted {len(gone)} kernel directories of other versions")
+        return 0
+    cur = runtime.cache_root() / f"{runtime.KERNELS_PREFIX}{runtime.source_hash()}"
+    print(f"cache root: {runtime.cache_root()}  (NSF_CACHE_DIR overrides it)")
+    print(f"this version: {cur.name}")
+    dirs = runtime.kernel_dirs()
+    if not dirs:
+        print("no kernel directories yet (the first use compiles; `nsf compile` does it ahead of time)")
+    for d in dirs:
+        marks = ", ".join(sorted(m.stem for m in d.glob("*.compiled"))) or "-"
+        mine = "  <- this version" if d == cur else ""
+        print(f"  {d.name}  {runtime.dir_size(d) / 2**20:7.1f} MiB  compiled: {marks}{mine}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nsf", description="NullSpaceFormation: the paper's experiments, scoring and training.",
@@ -172,6 +225,26 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", metavar="FILE.json", default=None, help="write per-episode rows and the summary")
     sp.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     sp.set_defaults(func=_cmd_score)
+    cp = sub.add_parser(
+        "compile", help="compile the kernels ahead of time (once per installed version)",
+        description="Compile (or load from the cache) every kernel that the single env and the large vector "
+                    "env need, into the kernel cache (`nsf cache` shows where), under its file lock: run it "
+                    "once after installing, e.g. in a container image or before starting many workers.",
+    )  # fmt: skip
+    cp.add_argument("path", nargs="?", default="all", choices=("all", "single", "vector"),
+                    help="which kernels: the single env, the large vector env, or both (default)")  # fmt: skip
+    cp.add_argument("--force", action="store_true", help="run even if the cache says they are compiled")
+    cp.set_defaults(func=_cmd_compile)
+    cap = sub.add_parser(
+        "cache", help="show the kernel cache; --prune deletes other versions' kernels",
+        description="Show the kernel cache directories (one per version of the package's sources) and their "
+                    "sizes. The root is $NSF_CACHE_DIR, else $NUMBA_CACHE_DIR/nullspace_formation, else the "
+                    "platform's user cache directory.",
+    )  # fmt: skip
+    cap.add_argument("--prune", action="store_true", help="delete the directories of other source versions")
+    cap.add_argument("--keep", type=int, default=1, metavar="N",
+                     help="with --prune: keep this version's and the N-1 most recent others (default 1)")  # fmt: skip
+    cap.set_defaults(func=_cmd_cache)
     from .training import add_arguments
 
     tp = sub.add_parser("train", help="train a residual PPO policy (same as train.py)",

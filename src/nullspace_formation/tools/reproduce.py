@@ -46,7 +46,7 @@ import numpy as np
 from .. import __version__
 from ..physics.potential import potential
 from ..scenarios.batching import batch_from_scenarios
-from ..scenarios.scenario import Scenario, load
+from ..scenarios.scenario import DATA_DIR, Scenario, load
 from ..sim.core import Batch, Log, rollout
 from . import metrics
 
@@ -309,10 +309,12 @@ def _growth(lg: Log, active: np.ndarray, tt: np.ndarray) -> dict:
 
 
 def _rel(path: str) -> str:
+    """A scenario file as ``summary.json`` names it: ``envs/NAME.toml`` for the files shipped with the package
+    (wherever it is installed; ``envs/`` is their folder in the repository), else the path as given."""
     p = Path(path)
     try:
-        return str(p.resolve().relative_to(Path(__file__).resolve().parents[3]))
-    except ValueError:
+        return (Path("envs") / p.resolve().relative_to(DATA_DIR)).as_posix()
+    except (ValueError, OSError):
         return str(path)
 
 

@@ -1,0 +1,103 @@
+"""Compile the kernels a task needs once per cache, whichever process gets there first.
+
+The first :class:`~nullspace_formation.rl.task.FormationTask` of a process calls :func:`ensure_compiled` for
+its path: ``"single"`` (B below ``core.PARALLEL_MIN_BATCH``, on the calling thread: the gymnasium Env,
+PettingZoo, small vector envs) or ``"vector"`` (the parallel kernels of large batches). If the kernel cache
+(:mod:`nullspace_formation.sim.runtime`) has no marker for that path yet, it takes the cache's file lock,
+runs a small task of that path through reset, steps with and without restarts, and the info (which compiles
+every kernel those calls reach and caches it), and leaves the marker. Processes that start together wait at
+the lock and then load the cached kernels instead of compiling them again. ``nsf compile`` does the same for
+both paths ahead of time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ..sim import core, runtime
+from .streams import Streams
+
+#: The paths and what they cover, for progress messages.
+PATHS = {
+    "single": "single env (gym.make, PettingZoo, vector envs below B = {min_batch}: the calling thread)",
+    "vector": "large vector env (B >= {min_batch}: the parallel kernels)",
+}
+#: Roughly what a cold compile takes on a quiet 2-core machine (docs/benchmarks.md, "First use").
+TYPICAL_S = {"single": 100, "vector": 65}
+
+_DONE: set[str] = set()
+_BUSY: list[str] = []
+
+
+def path_of(num_envs: int) -> str:
+    return "vector" if num_envs >= core.PARALLEL_MIN_BATCH else "single"
+
+
+def warm_up(path: str, task_class: Callable[..., Any]) -> None:
+    """Run a task of ``path`` (``"single"`` or ``"vector"``; ``task_class`` is
+    :class:`~nullspace_formation.rl.task.FormationTask`) through the calls the front ends make, so that every
+    kernel they reach is compiled (or loaded from the cache)."""
+    if path not in PATHS:
+        raise ValueError(f"path must be one of {sorted(PATHS)}, got {path!r}")
+    vector = path == "vector"
+    b = core.PARALLEL_MIN_BATCH if vector else 1
+    task = task_class(b, fresh_outputs=vector)
+    gens = [np.random.default_rng(i) for i in range(b)]
+    task.reset_envs(np.arange(b), gens)  # the single env's reset
+    streams = Streams([np.random.default_rng(i) for i in range(b)])
+    task.detach()
+    task.reset_envs(np.arange(b), streams)  # the vector env's reset
+    restart = np.zeros(b, dtype=bool)
+    restart[0] = True
+    for dtype in (np.float32, np.float64):  # the action space's dtype, and what numpy makes by default
+        task.step(np.zeros((b, task.action_size), dtype=dtype))
+        task.step(np.zeros((b, task.action_size), dtype=dtype), restart=restart, rngs=streams)
+    task.infos()
+    task.infos(0)
+
+
+def ensure_compiled(name: str, run: Callable[[], None], what: str,
+                    progress: Callable[[str], None] | None = None) -> bool:  # fmt: skip
+    """Call ``run`` (which compiles the kernels of ``name``) unless the cache's marker for ``name`` says they
+    are there; under the cache's file lock, so that one process compiles and the others wait, then find the
+    marker and load the kernels from the cache as they use them. Returns True when this call ran ``run``.
+    ``what`` names the kernels in messages; ``progress`` gets them."""
+    if name in _DONE or _BUSY:
+        return False
+    mark = runtime.marker(name)
+    if mark.exists():
+        _DONE.add(name)
+        return False
+    with runtime.compile_lock(what):
+        if mark.exists():  # another process compiled them while this one waited
+            _DONE.add(name)
+            return False
+        if progress is not None:
+            progress(f"compiling {what} ({runtime.kernel_dir().path})")
+        t0 = time.perf_counter()
+        _BUSY.append(name)
+        try:
+            run()
+        finally:
+            _BUSY.remove(name)
+        mark.write_text(f"{time.perf_counter() - t0:.1f} s\n")
+    _DONE.add(name)
+    return True
+
+
+def describe(path: str) -> str:
+    """``path``'s kernels and roughly how long they take to compile, for messages."""
+    return (f"the kernels of the {PATHS[path].format(min_batch=core.PARALLEL_MIN_BATCH)}: about "
+            f"{TYPICAL_S[path]} s on a quiet 2-core machine, once per installed version")  # fmt: skip
+
+
+def ensure_path_compiled(path: str, task_class: Callable[..., Any],
+                         progress: Callable[[str], None] | None = None) -> bool:  # fmt: skip
+    """:func:`ensure_compiled` of :func:`warm_up` for ``path`` (``"single"`` or ``"vector"``)."""
+    if path not in PATHS:
+        raise ValueError(f"path must be one of {sorted(PATHS)}, got {path!r}")
+    return ensure_compiled(path, lambda: warm_up(path, task_class), describe(path), progress)
