@@ -18,7 +18,7 @@ Front ends:
 - gymnasium's ``SyncVectorEnv`` over B ``gym.make`` envs (``vectorization_mode="sync"``) at B = 64;
 - the native vector env again on numba's ``omp`` threading layer (GNU OpenMP, the fallback when TBB cannot be
   loaded; B >= ``core.PARALLEL_MIN_BATCH``; ``--no-omp-rows`` skips them), with ``OMP_WAIT_POLICY=PASSIVE``
-  (idle workers sleep: what the package sets) and ``ACTIVE`` (idle workers spin);
+  (idle workers sleep: what a user should set with OpenMP) and ``ACTIVE`` (idle workers spin);
 - VMAS (when importable): ``simple_spread`` and ``navigation`` with 3 agents on the CPU at the same B values,
   random continuous actions, ``env.step`` only (its episodes do not end within the timed steps: no resets).
 
@@ -226,7 +226,7 @@ def markdown(
     if any(c.get("environ") for c, _ in results):
         lines.append("The rows with `NUMBA_THREADING_LAYER=omp` run the same native env on GNU OpenMP, the layer numba "
                      "falls back to when TBB cannot be loaded: with `OMP_WAIT_POLICY=PASSIVE` (idle workers sleep; "
-                     "what the package sets) and `ACTIVE` (idle workers spin between parallel regions, "
+                     "what a user should set with OpenMP) and `ACTIVE` (idle workers spin between parallel regions, "
                      "which saves the wake-up of a sleeping worker, but takes the CPU from the thread that has work "
                      "as soon as another thread or process shares the cores). The other rows use the package's "
                      "default, the threading layer named above; the targets below use them.")  # fmt: skip

@@ -32,11 +32,11 @@ def make(**kw) -> gym.Env:
 def test_registration():
     assert ENV_ID in gym.registry
     spec = gym.spec(ENV_ID)
-    assert spec.max_episode_steps == load_any("random").horizon_steps == 500
+    assert spec.max_episode_steps is None  # the env truncates at its scenario's horizon itself
     assert spec.vector_entry_point == "nullspace_formation.frontends.vector:NullSpaceFormationVectorEnv"
     env = make()
     assert isinstance(env.unwrapped, NullSpaceFormationEnv)
-    assert isinstance(env, gym.wrappers.TimeLimit) and env.spec.max_episode_steps == 500
+    assert env.unwrapped.task.horizon[0] == load_any("random").horizon_steps == 500
     env.close()
     venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point")
     assert type(venv) is NullSpaceFormationVectorEnv
@@ -140,6 +140,41 @@ def test_out_of_box_actions_are_clipped():
     env.reset(seed=3)
     zero = env.step(np.zeros(6))
     assert not np.array_equal(zero[0], results[0][0][0])
+
+
+def test_episodes_end_at_the_scenarios_own_horizon():
+    """The step limit follows the scenario (here 60 s at 0.1 s: 600 steps), for gym.make and gym.make_vec
+    alike; an explicit max_episode_steps still adds gymnasium's TimeLimit."""
+    scen = dataclasses.replace(load("paper_exp1"), horizon_s=60.0, obstacles=(), free_robots=())
+    assert scen.horizon_steps == 600
+    env = make(scenario=scen)
+    assert not any(isinstance(w, gym.wrappers.TimeLimit) for w in _wrappers(env))
+    env.reset(seed=0)
+    zero = np.zeros(env.action_space.shape, dtype=np.float32)
+    steps, truncated = 0, False
+    while not truncated and steps < 700:
+        _, _, terminated, truncated, _ = env.step(zero)
+        steps += 1
+        assert not terminated
+    assert (steps, truncated) == (600, True)
+    venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", scenario=scen)
+    venv.reset(seed=0)
+    steps, trunc = 0, np.zeros(2, dtype=bool)
+    while not trunc.any() and steps < 700:
+        _, _, term, trunc, _ = venv.step(np.zeros(venv.action_space.shape, dtype=np.float32))
+        steps += 1
+        assert not term.any()
+    assert steps == 600 and trunc.all()
+    short = make(scenario=scen, max_episode_steps=20)
+    assert isinstance(short, gym.wrappers.TimeLimit) and short.spec.max_episode_steps == 20
+    for e in (env, venv, short):
+        e.close()
+
+
+def _wrappers(env):
+    while isinstance(env, gym.Wrapper):
+        yield env
+        env = env.env
 
 
 def test_bad_arguments_raise_clear_errors(tmp_path):
