@@ -11,7 +11,9 @@ What is measured, in a fresh process started outside the repository, with ``NSF_
    compile here);
 3. the first large vector env step after that: ``gym.make_vec(..., num_envs=1024,
    vectorization_mode="vector_entry_point")`` + ``reset`` + ``step`` (seconds; the parallel kernels);
-4. the peak RSS of that process (MiB).
+4. the peak RSS of that process (MiB);
+
+each as wall-clock and as CPU seconds of the process (all its threads).
 
 Then the same once more with the cache filled (what every later process pays). Without ``--python`` a new
 venv is made in a temporary directory and the package is installed into it from this checkout with pip
@@ -36,25 +38,26 @@ ROOT = Path(__file__).resolve().parents[1]
 #: runs in the measured interpreter; prints one JSON line
 PROBE = r"""
 import json, resource, sys, time
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 import nullspace_formation
-t_import = time.perf_counter() - t0
+t_import, c_import = time.perf_counter() - t0, time.process_time() - c0
 import gymnasium as gym
 import numpy as np
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 env = gym.make("NullSpaceFormation-v0")
 env.reset(seed=0)
 env.step(env.action_space.sample())
-t_env = time.perf_counter() - t0
+t_env, c_env = time.perf_counter() - t0, time.process_time() - c0
 print("first env.step done", file=sys.stderr, flush=True)
 b = int(sys.argv[1])
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 venv = gym.make_vec("NullSpaceFormation-v0", num_envs=b, vectorization_mode="vector_entry_point")
 venv.reset(seed=0)
 venv.step(np.zeros(venv.action_space.shape, dtype=np.float32))
-t_vec = time.perf_counter() - t0
+t_vec, c_vec = time.perf_counter() - t0, time.process_time() - c0
 import numba
 print(json.dumps({"import_s": t_import, "env_step_s": t_env, "vector_step_s": t_vec,
+                  "import_cpu_s": c_import, "env_step_cpu_s": c_env, "vector_step_cpu_s": c_vec,
                   "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "threading_layer": numba.threading_layer(), "module": nullspace_formation.__file__}))
 """
@@ -111,11 +114,14 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(r)
             print(f"  {r['wall_s']:.0f} s", flush=True)
     print(f"\nPython: {py}\nPackage: {rows[0]['module']}; threading layer {rows[0]['threading_layer']}")
+    print("\nWall-clock seconds, CPU seconds of the process in parentheses (on a shared machine the CPU "
+          "seconds are the steadier number).")
     print(f"\n| run | import (s) | first env.step (s) | first vector step, B = {args.batch} (s) | "
           "peak RSS (MiB) | load average after |")
     print("|---|---:|---:|---:|---:|---|")
     for r in rows:
-        print(f"| {r['label']} | {r['import_s']:.2f} | {r['env_step_s']:.1f} | {r['vector_step_s']:.1f} | "
+        print(f"| {r['label']} | {r['import_s']:.2f} ({r['import_cpu_s']:.2f}) | {r['env_step_s']:.1f} "
+              f"({r['env_step_cpu_s']:.1f}) | {r['vector_step_s']:.1f} ({r['vector_step_cpu_s']:.1f}) | "
               f"{r['peak_rss_mib']:.0f} | {r['load']} |")
     return 0
 
