@@ -10,6 +10,7 @@ the same generator.
 
 from __future__ import annotations
 
+import sys
 from functools import cached_property, lru_cache
 from typing import Any
 
@@ -27,6 +28,7 @@ from .snapshot import SNAPSHOT_VERSION, TaskSnapshot, check_snapshot, scenario_k
 from .streams import Streams
 from .transition import Restarts, clip_actions, restart, transition
 from .validation import ACTION_MODES, WEIGHTS, check_task_kwargs  # noqa: F401 (ACTION_MODES is re-exported)
+from .warmup import ensure_path_compiled, path_of
 
 #: The info keys of the weighted reward terms, one per entry of ``REWARD_TERMS`` (``reward_shape``, ...): flat
 #: numeric keys, so that every RL library can batch the info (no nested dicts).
@@ -122,6 +124,8 @@ class FormationTask:
         self.terms = np.zeros((self.num_envs, len(REWARD_TERMS)))
         self.terminated = np.zeros(self.num_envs, dtype=bool)
         self.truncated = np.zeros(self.num_envs, dtype=bool)
+        # the first task of a path compiles its kernels, under the cache's lock (see rl/warmup.py)
+        ensure_path_compiled(path_of(self.num_envs), FormationTask, progress=_to_stderr)
 
     # ---------------------------------------------------------------------------------------------------
     @property
@@ -348,6 +352,10 @@ class FormationTask:
     @cached_property
     def _scenario_key(self) -> str:
         return scenario_key(self.source)
+
+
+def _to_stderr(msg: str) -> None:
+    print(f"nullspace_formation: {msg}", file=sys.stderr, flush=True)
 
 
 def episode_draws(rngs: list[np.random.Generator]) -> tuple[np.ndarray, np.ndarray]:
