@@ -64,10 +64,11 @@ def main() -> None:
         dt = time.perf_counter() - t0
         steps = int(result["env_runners"]["num_env_steps_sampled"])
         ret = result["env_runners"].get("episode_return_mean")
+        sampling = result.get("timers", {}).get("env_runner_sampling_timer", float("nan"))  # RLlib's, smoothed
         rows.append({"iteration": it, "env_steps": steps, "seconds": dt, "env_steps_per_s": steps / dt,
-                     "episode_return_mean": ret})  # fmt: skip
-        print(f"iteration {it}: {steps} env steps in {dt:.1f} s ({steps / dt:.0f} env steps/s), "
-              f"episode return mean {ret}", flush=True)  # fmt: skip
+                     "sampling_seconds": sampling, "episode_return_mean": ret})  # fmt: skip
+        print(f"iteration {it}: {steps} env steps in {dt:.1f} s ({steps / dt:.0f} env steps/s with the update; "
+              f"sampling {sampling:.2f} s), episode return mean {ret}", flush=True)  # fmt: skip
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "nodes": len(ray.nodes()), "iterations": rows}, f, indent=1)

@@ -52,8 +52,9 @@ def _make_bare_id() -> str:
     return "made"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def pool():
+    """A fresh interpreter for each test."""
     with mp.get_context("spawn").Pool(1) as p:
         yield p
 
@@ -79,7 +80,5 @@ def test_module_id_makes_the_native_vector_env_in_a_fresh_process(pool):
     assert name == "NullSpaceFormationVectorEnv" and shape[0] == 3
 
 
-def test_bare_id_is_unknown_in_a_fresh_process():
-    # a pool of its own: the other tests' child has imported the package by now
-    with mp.get_context("spawn").Pool(1) as p:
-        assert p.apply(_make_bare_id) == "NameNotFound"
+def test_bare_id_is_unknown_in_a_fresh_process(pool):
+    assert pool.apply(_make_bare_id) == "NameNotFound"
