@@ -26,7 +26,7 @@ import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
-from torchrl.envs import DoubleToFloat, GymEnv, GymWrapper, RewardSum, StepCounter, TransformedEnv
+from torchrl.envs import Compose, DoubleToFloat, GymEnv, GymWrapper, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
@@ -51,11 +51,9 @@ def make_env(form: str, num_envs: int = 16, seed: int = 0, **env_kwargs):
     else:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
     env.set_seed(seed)
-    reward_key = ("robot", "reward") if form == "pettingzoo" else "reward"
-    return TransformedEnv(env, DoubleToFloat()).append_transform(StepCounter()).append_transform(
-        RewardSum(in_keys=[reward_key], out_keys=[reward_key[:-1] + ("episode_reward",)]
-                  if form == "pettingzoo" else ["episode_reward"])
-    )  # fmt: skip
+    group = ("robot",) if form == "pettingzoo" else ()
+    returns = RewardSum(in_keys=[group + ("reward",)], out_keys=[group + ("episode_reward",)])
+    return TransformedEnv(env, Compose(DoubleToFloat(), StepCounter(), returns))
 
 
 def make_actor_critic(env, form: str, hidden: int = 64):
