@@ -60,10 +60,9 @@ def make_actor_critic(env, form: str, hidden: int = 64):
     """A Gaussian policy and a value network over the env's observation (each robot's, for ``pettingzoo``)."""
     group = ("robot",) if form == "pettingzoo" else ()
     obs_key, act_key = group + ("observation",), group + ("action",)
-    n_act = env.full_action_spec[act_key].shape[-1]
-    net = MLP(out_features=2 * n_act, num_cells=[hidden, hidden], activation_class=torch.nn.Tanh)
+    n_obs, n_act = env.full_observation_spec[obs_key].shape[-1], env.full_action_spec[act_key].shape[-1]
+    net = MLP(in_features=n_obs, out_features=2 * n_act, num_cells=[hidden, hidden], activation_class=torch.nn.Tanh)
     with torch.no_grad():  # residual actions: start near the analytical controller, small exploration
-        net(torch.zeros(1, env.full_observation_spec[obs_key].shape[-1]))  # materialise the lazy layers
         net[-1].weight.mul_(0.01)
         net[-1].bias.zero_()
         net[-1].bias[n_act:] = -2.0
@@ -74,7 +73,8 @@ def make_actor_critic(env, form: str, hidden: int = 64):
                                out_keys=[act_key], distribution_class=TanhNormal,
                                distribution_kwargs={"low": spec.space.low, "high": spec.space.high},
                                return_log_prob=True, log_prob_key=group + ("action_log_prob",))  # fmt: skip
-    value = ValueOperator(MLP(out_features=1, num_cells=[hidden, hidden], activation_class=torch.nn.Tanh),
+    value = ValueOperator(MLP(in_features=n_obs, out_features=1, num_cells=[hidden, hidden],
+                              activation_class=torch.nn.Tanh),
                           in_keys=[obs_key], out_keys=[group + ("state_value",)])  # fmt: skip
     return actor, value
 
@@ -95,7 +95,7 @@ def train(form: str = "vector", frames: int = 100_000, frames_per_batch: int = 2
             "value": group + ("state_value",), "sample_log_prob": group + ("action_log_prob",),
             "action": group + ("action",), "reward": group + ("reward",)}  # fmt: skip
     if form == "pettingzoo":  # the robots' own done flags (the group's), shaped as their rewards
-        keys.update(done=("robot", "done"), terminated=("robot", "terminated"), truncated=("robot", "truncated"))
+        keys.update(done=("robot", "done"), terminated=("robot", "terminated"))
     loss.set_keys(**keys)
     gae = GAE(gamma=0.99, lmbda=0.95, value_network=value, average_gae=False)
     gae.set_keys(**{k: v for k, v in keys.items() if k not in ("sample_log_prob", "action")})
