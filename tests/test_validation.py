@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
      ({"n_robots": 2}, ValueError, "n_robots must be an integer in [3, 6], got 2"),
      ({"n_nearest_obstacles": 2.5}, TypeError, "n_nearest_obstacles must be an integer, got 2.5"),
      ({"n_nearest_obstacles": -1}, ValueError, "n_nearest_obstacles must be an integer >= 0, got -1"),
-     ({"w_collision": -1.0}, ValueError, "w_collision must be finite and >= 0, got -1.0"),
+     ({"w_collision": -1.0}, ValueError, "w_collision must be finite and >= 0 (the reward weights"),
      ({"w_shape": -0.5}, ValueError, "w_shape must be finite and >= 0"),
      ({"w_effort": math.inf}, ValueError, "w_effort must be finite"),
      ({"w_posture": math.nan}, ValueError, "w_posture must be finite"),

@@ -42,13 +42,14 @@ def check_int(name: str, value: Any, lo: int | None = None, hi: int | None = Non
     return v
 
 
-def check_real(name: str, value: Any, lo: float = -math.inf) -> float:
-    """A finite real number (not a bool nor a string) ``>= lo``."""
+def check_real(name: str, value: Any, lo: float = -math.inf, why: str = "") -> float:
+    """A finite real number (not a bool nor a string) ``>= lo``; ``why`` is added to the message."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise _bad_type(name, "a number", value)
     v = float(value)
     if not math.isfinite(v) or v < lo:
-        raise ValueError(f"{name} must be finite" + (f" and >= {lo:g}" if lo > -math.inf else "") + f", got {value!r}")
+        raise ValueError(f"{name} must be finite" + (f" and >= {lo:g}" if lo > -math.inf else "") + why
+                         + f", got {value!r}")  # fmt: skip
     return v
 
 
@@ -70,7 +71,7 @@ def check_task_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
         out["n_robots"] = check_int("n_robots", kwargs["n_robots"], lo=3, hi=MAX_ROBOTS)
     for w in WEIGHTS:
         if w in kwargs:
-            out[w] = check_real(w, kwargs[w], lo=0.0)
+            out[w] = check_real(w, kwargs[w], lo=0.0, why=" (the reward weights weigh costs: rewards are <= 0)")
     for flag in ("terminate_on_collision", "fresh_outputs"):
         if flag in kwargs:
             out[flag] = check_bool(flag, kwargs[flag])

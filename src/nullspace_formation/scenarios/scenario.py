@@ -338,7 +338,8 @@ def in_range(ctx: _Ctx, v: float, key: str, where: str | None = None) -> float:
     """``v`` if ``RANGES[key][0] <= v <= RANGES[key][1]``, else a :class:`ScenarioError` naming ``where``."""
     lo, hi = RANGES[key]
     if not lo <= v <= hi:
-        raise ctx.fail(where or key, f"must be in [{lo:g}, {hi:g}], got {v!r}")
+        sign = "> 0, " if v <= 0 < lo else ">= 0, " if v < 0 == lo else ""  # the usual reason, said first
+        raise ctx.fail(where or key, f"must be {sign}in [{lo:g}, {hi:g}], got {v!r}")
     return v
 
 

@@ -162,6 +162,9 @@ class TrainConfig:
             if not ((v >= lo if closed else v > lo) and v <= hi):
                 raise ValueError(f"{flag(name)} must be in {'[' if closed else '('}{lo:g}, {hi:g}], got {v!r}")
         check_task_kwargs(self.env_kwargs())
+        from ..scenarios.family import load_any
+
+        load_any(self.scenario)  # a ScenarioError naming the file, before anything is built
 
 
 def check_out_dir(out: str | Path) -> None:
