@@ -642,3 +642,24 @@ def test_batch_assign_roundtrip():
     np.testing.assert_array_equal(batch.cfg[0], other_b.cfg[0])
     np.testing.assert_array_equal(state.pos[0], other_s.pos[0])
     np.testing.assert_array_equal(batch.cfg[5], other_b.cfg[0])  # scen[5] is other's first
+
+
+def test_each_step_kernel_compiles_once_per_batch_layout():
+    """The env path compiles each per-environment kernel once: its callers pass ``np.int64`` / ``np.bool_``
+    values, not literals, which numba would compile a specialisation for each (``_eval_range`` alone is a
+    large share of a first use's compile time)."""
+    import gymnasium as gym
+    import numpy as np
+
+    import nullspace_formation  # noqa: F401
+    from nullspace_formation.rl import transition
+
+    env = gym.make("NullSpaceFormation-v0")
+    env.reset(seed=0)
+    env.step(np.zeros(env.action_space.shape, np.float32))
+    venv = gym.make_vec("NullSpaceFormation-v0", num_envs=4, vectorization_mode="vector_entry_point")
+    venv.reset(seed=0)
+    venv.step(np.zeros(venv.action_space.shape, np.float32))
+    for kernel in (core._eval_range, core._step_range, core._advance_range, transition._transition_range):
+        sigs = [str(s) for s in kernel.signatures]
+        assert sigs and not any("Literal" in s for s in sigs), (kernel.__name__, sigs)

@@ -270,7 +270,7 @@ def _agent_observe_ser(idx, kslots, vel, bt_t, ev_t, out):
     bt = BatchArrays(*bt_t)
     ev = EvaluationArrays(*ev_t)
     nf, ni = agent_observe_scratch_sizes(vel.shape[1], bt.obs_kind.shape[1], bt.n)
-    _agent_observe_rows(0, idx.shape[0], idx, kslots, vel, bt, ev, out, np.empty(nf), np.empty(ni, dtype=np.int64))
+    _agent_observe_rows(np.int64(0), idx.shape[0], idx, kslots, vel, bt, ev, out, np.empty(nf), np.empty(ni, dtype=np.int64))
 
 
 @njit(cache=True, parallel=True)
@@ -319,7 +319,7 @@ def _observe_ser(idx, kslots, vel, bt_t, ev_t, out):
     bt = BatchArrays(*bt_t)
     ev = EvaluationArrays(*ev_t)
     nf, ni = observe_scratch_sizes(vel.shape[1], bt.obs_kind.shape[1], bt.n)
-    _observe_range(0, idx.shape[0], idx, kslots, vel, bt, ev, out, np.empty(nf), np.empty(ni, dtype=np.int64))
+    _observe_range(np.int64(0), idx.shape[0], idx, kslots, vel, bt, ev, out, np.empty(nf), np.empty(ni, dtype=np.int64))
 
 
 def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,

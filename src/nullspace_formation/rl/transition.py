@@ -134,7 +134,7 @@ def _transition_range(lo, hi, idx, st, ev_in, acts, bt, task, nxt, ev, out, ws):
                 else:  # free robots run their own avoidance
                     u_cmd[b, i, j] = u_prev[b, i, j]
     # the integration starts from the cosines and sines of the headings that the evaluation computed (ev_in.cs)
-    _step_range(lo, hi, idx, st, u_cmd, ev_in.cs, True, bt, nxt, ev, ws.core)
+    _step_range(lo, hi, idx, st, u_cmd, ev_in.cs, np.bool_(True), bt, nxt, ev, ws.core)
     cs = ws.core.cs
     for q in range(lo, hi):
         b = idx[q]
@@ -231,7 +231,7 @@ def _transition_ser(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, draws
     step_idx, rs_idx = _split(draws.mask)
     ns = step_idx.shape[0]
     ws = _new_step_scratch(ns, r_all, n_obs, bt.n)
-    _transition_range(0, ns, step_idx, st, ev_in, acts, bt, task, nxt, ev, out, ws)
+    _transition_range(np.int64(0), ns, step_idx, st, ev_in, acts, bt, task, nxt, ev, out, ws)
     if rs_idx.shape[0]:
         ws_r = StepScratch(Scratch(ws.core.floats, ws.core.bools, np.empty((rs_idx.shape[0], r_all, 2))),
                            ws.obs_floats, ws.obs_ints)  # fmt: skip
@@ -345,7 +345,7 @@ def _restart_range(idx, seeds, st, bt, ev, kslots, out, ws):
                 st.hist_pos[b, j, i, 0] = st.pos[b, i, 0]
                 st.hist_pos[b, j, i, 1] = st.pos[b, i, 1]
                 st.hist_psi[b, j, i] = st.psi[b, i]
-    _eval_range(0, rows, idx, st, bt, ev, ws.core, False)
+    _eval_range(np.int64(0), rows, idx, st, bt, ev, ws.core, np.bool_(False))
     cs = ws.core.cs
     for q in range(rows):
         b = idx[q]

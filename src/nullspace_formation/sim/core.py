@@ -275,6 +275,10 @@ class Scratch(NamedTuple):
 # on, every view such as ``pos[b]`` costs an atomic increment and decrement, a large share of a step that
 # does little arithmetic per view; it changes no number. Their callers (``_*_ser``, ``_*_par``) allocate the
 # scratch. Inside a ``prange`` body every output is written by such a helper, never by the body itself.
+# Callers hand these kernels ``np.int64(0)`` and ``np.bool_(...)``, never a literal ``0`` or ``True``: numba
+# compiles a function once per literal value of an argument, and ``_eval_range``, the largest kernel, would
+# be compiled three times over (about half of a first use's compile time; ``tests/test_core.py`` counts the
+# signatures).
 @njit(cache=True, inline="always")
 def _scratch_sizes(r_all, n_obs, n):
     """Sizes of the float and the bool scratch of one ``_eval_range`` call."""
@@ -600,7 +604,7 @@ def _step_range(lo, hi, idx, st, u_cmd, cs_in, have_cs_in, bt, nxt, ev, ws):
     """``_advance_range`` of ``st`` into ``nxt``, then ``_eval_range`` of ``nxt`` into ``ev``, for environments
     ``idx[lo:hi]``; ``ws.cs`` receives ``(cos, sin)`` of the sensed headings."""
     _advance_range(lo, hi, idx, st, u_cmd, bt.cfg, cs_in, have_cs_in, nxt, ws.cs)
-    _eval_range(lo, hi, idx, nxt, bt, ev, ws, True)
+    _eval_range(lo, hi, idx, nxt, bt, ev, ws, np.bool_(True))
 
 
 @njit(cache=True)
@@ -609,7 +613,7 @@ def _eval_ser(idx, st_t, bt_t, ev_t):
     bt = BatchArrays(*bt_t)
     ev = EvaluationArrays(*ev_t)
     ws = new_scratch(idx.shape[0], st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
-    _eval_range(0, idx.shape[0], idx, st, bt, ev, ws, False)
+    _eval_range(np.int64(0), idx.shape[0], idx, st, bt, ev, ws, np.bool_(False))
 
 
 @njit(cache=True, parallel=True)
@@ -623,7 +627,7 @@ def _eval_par(st_t, bt_t, ev_t, nchunk):
         lo = c * bsz // nchunk
         hi = (c + 1) * bsz // nchunk
         ws = private_scratch(hi - lo, st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
-        _eval_range(lo, hi, idx, st, bt, ev, ws, False)
+        _eval_range(lo, hi, idx, st, bt, ev, ws, np.bool_(False))
 
 
 @njit(cache=True, parallel=True)
@@ -635,7 +639,7 @@ def _advance_par(st_t, u_cmd, cfg, nxt_t, nchunk):
     for c in prange(nchunk):
         lo = c * bsz // nchunk
         hi = (c + 1) * bsz // nchunk
-        _advance_range(lo, hi, idx, st, u_cmd, cfg, st.vel, False, nxt, private_trig(hi - lo, st.pos.shape[1]))
+        _advance_range(lo, hi, idx, st, u_cmd, cfg, st.vel, np.bool_(False), nxt, private_trig(hi - lo, st.pos.shape[1]))
 
 
 @njit(cache=True)
@@ -643,7 +647,7 @@ def _advance_ser(st_t, u_cmd, cfg, nxt_t):
     st = StateArrays(*st_t)
     nxt = StateArrays(*nxt_t)
     bsz = st.pos.shape[0]
-    _advance_range(0, bsz, np.arange(bsz), st, u_cmd, cfg, st.vel, False, nxt, np.empty(st.vel.shape))
+    _advance_range(np.int64(0), bsz, np.arange(bsz), st, u_cmd, cfg, st.vel, np.bool_(False), nxt, np.empty(st.vel.shape))
 
 
 @njit(cache=True)
@@ -654,7 +658,7 @@ def _step_ser(st_t, u_cmd, bt_t, nxt_t, ev_t):
     ev = EvaluationArrays(*ev_t)
     bsz = st.pos.shape[0]
     ws = new_scratch(bsz, st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
-    _step_range(0, bsz, np.arange(bsz), st, u_cmd, st.vel, False, bt, nxt, ev, ws)
+    _step_range(np.int64(0), bsz, np.arange(bsz), st, u_cmd, st.vel, np.bool_(False), bt, nxt, ev, ws)
 
 
 @njit(cache=True, parallel=True)
@@ -669,7 +673,7 @@ def _step_par(st_t, u_cmd, bt_t, nxt_t, ev_t, nchunk):
         lo = c * bsz // nchunk
         hi = (c + 1) * bsz // nchunk
         ws = private_scratch(hi - lo, st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
-        _step_range(lo, hi, idx, st, u_cmd, st.vel, False, bt, nxt, ev, ws)
+        _step_range(lo, hi, idx, st, u_cmd, st.vel, np.bool_(False), bt, nxt, ev, ws)
 
 
 # --------------------------------------------------------------------------------------------------------
