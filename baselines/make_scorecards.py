@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Write the scorecards of baselines/: every policy given on every suite, JSON + one markdown table.
 
-    python baselines/make_scorecards.py                          # baseline, zero, random on every suite
+    python baselines/make_scorecards.py                          # baseline, baseline_plus, zero, random on every suite
     python baselines/make_scorecards.py --policies runs/ppo/best_model.zip --suites realistic --tag ppo
 
 Each scorecard is `nsf score --policy P --suite S --out baselines/S/P.json` (default scoring seeds
@@ -25,7 +25,7 @@ SUITES = ("paper", "standard", "realistic", "large")
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policies", nargs="+", default=["baseline", "zero", "random"])
+    ap.add_argument("--policies", nargs="+", default=["baseline", "baseline_plus", "zero", "random"])
     ap.add_argument("--suites", nargs="+", default=list(SUITES))
     ap.add_argument("--tag", default=None, help="file name for a PATH.zip policy (default: its stem)")
     ap.add_argument("--seeds", default=None, metavar="START:COUNT", help="as nsf score (default: the suite's)")

@@ -32,4 +32,5 @@ NOISE_POS = 27  # std of the sensed robot positions (m)
 NOISE_PSI = 28  # std of the sensed headings (rad)
 NOISE_OBS = 29  # std of the sensed obstacle positions (m); > 0: obstacle velocities by finite differences
 DELAY = 30  # measurement delay (control periods)
+PAIR_ON = 31  # 1.0: inter-robot avoidance in the formation's primary task (controller.py; not in the paper)
 CFG_SIZE = 32

@@ -10,7 +10,9 @@ For the N formation robots (DESIGN §4)::
 computed as ``dX = z + J_f^+ (dq_fc + J_f (J_phi^+ s - z))`` with ``z = dX_pc`` and
 ``s = K_phi tanh(-phi) - dphi/dt``: one damped solve for ``J_f^+``, one for ``J_p^+``, no explicit null-space
 projector. The shape reference is constant, so ``dq_fd = 0``. ``USE_DPHIDT = 0`` drops the ``dphi/dt``
-term (the paper's Fig. 12 ablation).
+term (the paper's Fig. 12 ablation). ``PAIR_ON = 1`` (``[controller] inter_robot_avoidance``) adds the
+formation's robot pairs to ``phi`` and ``J_phi`` (:func:`formation_pairs_1`; not in the paper, which has the
+robots avoid external obstacles only).
 
 Robots that are not in the formation (the paper's Experiment 2) move at a nominal velocity along a nominal
 heading and run the same avoidance alone (N = 1, no shape projection)::
@@ -23,6 +25,8 @@ formation sees the free robots' velocities of this step (they are computed first
 """
 
 from __future__ import annotations
+
+import math
 
 from numba import njit
 
@@ -38,7 +42,7 @@ from .geometry import (
     wrap_angle,
 )
 from .kinematics import jr_apply_cs, jr_inverse_apply_cs
-from .potential import robot_potential_1
+from .potential import phi_pair, robot_potential_1
 
 
 @njit(cache=True, inline="always")
@@ -54,6 +58,56 @@ def formation_errors_1(p, n, qfd, qpd, qf, qp, qf_err, qp_err):
     qp_err[0] = qpd[0] - qp[0]
     qp_err[1] = qpd[1] - qp[1]
     qp_err[2] = wrap_angle(qpd[2] - qp[2])
+
+
+#: The pair potential's region reaches at most this fraction of the pair's desired distance (see formation_pairs_1).
+PAIR_REACH = 0.8
+
+
+@njit(cache=True, inline="always")
+def formation_pairs_1(p, n, qfd, cfg, g, phi_out):
+    """Inter-robot avoidance of the formation (``[controller] inter_robot_avoidance``; not in the paper).
+
+    Every formation pair ``i < j`` adds to the primary task's potential (eq. 17) the symmetric term
+    ``phi_ij = max(0, r_v exp(-|p_i - p_j|^2 / w_ij) - r_o)`` (``phi_pair`` with ``eps = 0``, ``r_v``, ``r_o``
+    of the robot potential): its gradient to ``J_phi`` at robot i (``+grad``) and at robot j (``-grad``), and
+    nothing to ``dphi/dt``: both robots move by the ``J_phi dX`` the primary task acts on, so the pair has
+    no partial time derivative (eq. 16 counts exogenous motion only). ``g`` (2N,) is ``J_phi`` so far; each
+    robot's ``phi_out`` gets the pairs it belongs to. Returns ``sum_{i<j} phi_ij``.
+
+    **[choice]** The width ``w_ij`` makes the region a disc of radius ``min(R, PAIR_REACH * d_ij)``, with
+    ``d_ij`` the pair's distance in the desired shape ``qfd`` and ``R = sqrt(max(l_o, p_o) ln(r_v / r_o))``
+    the reach of the robot potential without its tilt: a region reaching the desired spacing would fight
+    the shape task (eq. 22) for ever. ``d_ij`` comes from the desired slots (``geometry.formation_slots_1``
+    before its rotation: robot 1 at the origin, robot k at ``rho_k`` along ``-beta_k``) by the law of cosines.
+    """
+    r_v = cfg[C.ROBOT_RV]
+    r_o = cfg[C.ROBOT_RO]
+    if r_v <= r_o:  # the robot potential is nowhere positive
+        return 0.0
+    log_ratio = math.log(r_v / r_o)
+    w_max = max(cfg[C.ROBOT_L], cfg[C.ROBOT_P])
+    total = 0.0
+    for i in range(n):
+        ri = 0.0 if i == 0 else qfd[i - 1]
+        ai = 0.0 if i < 2 else -qfd[n + i - 3]
+        for j in range(i + 1, n):
+            rj = qfd[j - 1]
+            aj = 0.0 if j < 2 else -qfd[n + j - 3]
+            d2 = max(0.0, ri * ri + rj * rj - 2.0 * ri * rj * math.cos(ai - aj))
+            w = min(w_max, PAIR_REACH * PAIR_REACH * d2 / log_ratio)
+            if w <= 0.0:  # two slots at one point: no reach can stay inside their spacing
+                continue
+            v, gx, gy = phi_pair(p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], r_v, w, w, r_o, 0.0)
+            if v > 0.0:
+                total += v
+                phi_out[i] += v
+                phi_out[j] += v
+                g[2 * i] += gx
+                g[2 * i + 1] += gy
+                g[2 * j] -= gx
+                g[2 * j + 1] -= gy
+    return total
 
 
 @njit(cache=True, inline="always")  # inlined into the core's kernel: about 5 % of a step
@@ -204,6 +258,8 @@ def control_1(
         g[2 * i + 1] = gy
         phi_tot += phi
         dphi_tot += dphi
+    if cfg[C.PAIR_ON] > 0.5:
+        phi_tot += formation_pairs_1(p, n, qfd, cfg, g, phi_out)
     # xob = J_phi^+ s (eq. 19 / 23); exactly zero when phi = 0
     xob = ws_vec[3]
     if phi_tot > 0.0:

@@ -10,6 +10,7 @@ the same generator.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import cached_property, lru_cache
 from typing import Any
 
@@ -19,7 +20,7 @@ from gymnasium import spaces
 from ..physics import config as C
 from ..scenarios.batching import batch_from_scenarios
 from ..scenarios.family import N_UNIFORMS, Family, load_any
-from ..scenarios.scenario import Scenario
+from ..scenarios.scenario import Scenario, controller_with
 from ..sim.core import Evaluation, check_indices
 from .observation import OBS_CLIP, obs_size
 from .reward import REWARD_TERMS, reward_weights
@@ -46,6 +47,8 @@ class FormationTask:
         w_shape, w_posture, w_effort, w_collision, w_proximity: reward weights (see :mod:`.reward`).
         terminate_on_collision: end the episode (terminated) at the first collision.
         n_nearest_obstacles: K obstacle slots in the observation.
+        controller: ``[controller]`` fields that override the scenario's or family's (e.g.
+            ``{"inter_robot_avoidance": True}``), validated as the TOML table is.
         fresh_outputs: each :meth:`step` writes into new arrays (state, evaluation, ``obs``, ``reward``,
             ``terms``, ``terminated``, ``truncated``, ``inputs``), so that arrays and views handed out after
             earlier steps are never modified and a front end can return them without copying (the native
@@ -68,6 +71,7 @@ class FormationTask:
         w_proximity: float = 0.0,
         terminate_on_collision: bool = True,
         n_nearest_obstacles: int = 4,
+        controller: dict[str, Any] | None = None,
         fresh_outputs: bool = False,
     ) -> None:
         if int(num_envs) < 1:
@@ -82,6 +86,8 @@ class FormationTask:
                                  w_proximity=w_proximity)  # fmt: skip
         self.num_envs = int(num_envs)
         src = load_any("random" if scenario is None else scenario)
+        if controller is not None:
+            src = replace(src, controller=controller_with(src.controller, controller))
         if isinstance(src, Family):
             if n_robots is not None:
                 src = src.with_robots(int(n_robots))

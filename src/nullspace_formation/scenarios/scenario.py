@@ -25,7 +25,7 @@ tables below; every field has a default except the formation's start. Unknown fi
     position = [10.0, 2.0]
     heading_deg = -145.0
     speed = 0.6
-    [controller]  # k_f, k_p, k_phi, use_dphidt, lambda_j, lambda_phi
+    [controller]  # k_f, k_p, k_phi, use_dphidt, lambda_j, lambda_phi, inter_robot_avoidance (off: the paper's)
     [robot]       # a, limits, u_max, w_max, dynamics, substeps, theta
     [potential]   # eps, r_v, l_o, p_o, r_o of a robot seen as an obstacle
     [collision]   # obstacle_distance, robot_distance
@@ -122,6 +122,8 @@ class Controller:
     use_dphidt: bool = True
     lambda_j: float = 1e-6
     lambda_phi: float = 0.05
+    #: formation robot pairs as potentials of the primary task (docs/design.md; not in the paper)
+    inter_robot_avoidance: bool = False
 
 
 @dataclass(frozen=True)
@@ -315,6 +317,17 @@ def _check_positive(ctx: _Ctx, obj, section: str) -> None:
         for f in fields(obj):
             if getattr(obj, f.name) < 0:
                 raise ctx.fail(f"sensing.{f.name}", f"must be >= 0, got {getattr(obj, f.name)}")
+
+
+def controller_with(base: Controller, overrides: dict, source: str = "controller=") -> Controller:
+    """``base`` with the fields of ``overrides`` replaced, validated as a ``[controller]`` table is (unknown
+    keys and bad values raise :class:`ScenarioError` naming them)."""
+    if not isinstance(overrides, dict):
+        raise ScenarioError(f"{source}: expected a dict of [controller] fields, got {overrides!r}")
+    ctx = _Ctx(source)
+    given = ctx.simple(Controller, overrides, "controller")
+    _check_positive(ctx, given, "controller")
+    return replace(base, **{k: getattr(given, k) for k in overrides})
 
 
 OPTION_SECTIONS = (("controller", Controller), ("robot", Robot), ("potential", Potential), ("collision", Collision),

@@ -32,9 +32,15 @@ def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
 
 
 def make_policy(spec: str, seed: int = 0) -> PolicySpec:
-    """``baseline``, ``zero``, ``random`` or the path of an SB3 ``.zip`` saved by ``train.py``."""
+    """``baseline``, ``baseline_plus``, ``zero``, ``random`` or the path of an SB3 ``.zip`` saved by ``train.py``.
+
+    ``baseline_plus`` is the analytical controller with inter-robot avoidance (zero residuals on the task with
+    ``controller={"inter_robot_avoidance": True}``; docs/design.md)."""
     if spec == "baseline":
         return PolicySpec("baseline", zero_policy, {"action_mode": "residual"})
+    if spec == "baseline_plus":
+        return PolicySpec("baseline_plus", zero_policy,
+                          {"action_mode": "residual", "controller": {"inter_robot_avoidance": True}})  # fmt: skip
     if spec == "zero":
         return PolicySpec("zero", zero_policy, {})
     if spec == "random":
@@ -46,7 +52,7 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
         return PolicySpec("random", act, {})
     path = Path(spec)
     if path.suffix != ".zip":
-        raise ValueError(f"--policy must be baseline, zero, random or a PATH.zip, got {spec!r}")
+        raise ValueError(f"--policy must be baseline, baseline_plus, zero, random or a PATH.zip, got {spec!r}")
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such policy file")
     return load_sb3_policy(path)
