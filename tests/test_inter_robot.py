@@ -176,12 +176,11 @@ def test_eq27_holds_with_pairs(n, seed):
 
 
 def pinched_scenario(avoid: bool):
-    """Robots 1 and 2 0.5 m apart (desired 1.2 m, reach 0.885 m); an obstacle runs at robot 2 from the far
-    side, so the paper's scheme pushes robot 2 onto robot 1."""
-    s = make_scenario([(0.0, 0.0), (0.5, 0.0), (0.3, -1.1)], [0.0, 0.0, 90.0],
-                      [Obstacle(position=(1.6, 0.0), motion="linear", velocity=(-0.5, 0.0))],
-                      inter_robot_avoidance=avoid)  # fmt: skip
-    return s
+    """Robots 1 and 2 0.5 m apart (desired 1.2 m, reach 0.885 m); an obstacle 0.7 m beyond robot 2 runs at
+    it along the pair's line, so the paper's scheme pushes robot 2 onto robot 1."""
+    return make_scenario([(0.0, 0.0), (0.5, 0.0), (0.3, -1.1)], [0.0, 0.0, 90.0],
+                         [Obstacle(position=(1.2, 0.0), motion="linear", velocity=(-0.5, 0.0))],
+                         inter_robot_avoidance=avoid)  # fmt: skip
 
 
 def distance_over_steps(s, steps):
@@ -197,9 +196,9 @@ def test_two_close_robots_are_pushed_apart():
     d_off = distance_over_steps(pinched_scenario(False), 10)
     d_on = distance_over_steps(pinched_scenario(True), 10)
     assert d_off[0] == d_on[0] == 0.5
-    assert d_off[5] < d_off[0] - 0.02  # the baseline closes them
-    assert np.all(np.diff(d_on[:6]) > 0.0)  # pushed apart, step after step
-    assert np.all(d_on[1:] > d_off[1:])
+    assert d_off[4] < 0.3  # the baseline closes them (0.23 m at step 4)
+    assert d_on[0] < d_on[1] < d_on[2]  # pushed apart
+    assert d_on[2:].min() > 0.8 and np.all(d_on[1:] > d_off[1:])  # and kept apart while the obstacle passes
 
 
 # --------------------------------------------------------------------------------------------------------
