@@ -26,7 +26,7 @@ tables below; every field has a default except the formation's start. Unknown fi
     position = [10.0, 2.0]
     heading_deg = -145.0
     speed = 0.6
-    [controller]  # k_f, k_p, k_phi, use_dphidt, lambda_j, lambda_phi
+    [controller]  # k_f, k_p, k_phi, use_dphidt, lambda_j, lambda_phi, inter_robot_avoidance (off: the paper's)
     [robot]       # a, limits, u_max, w_max, dynamics, substeps, theta
     [potential]   # eps, r_v, l_o, p_o, r_o of a robot seen as an obstacle
     [collision]   # obstacle_distance, robot_distance
@@ -130,6 +130,8 @@ class Controller:
     use_dphidt: bool = True
     lambda_j: float = 1e-6
     lambda_phi: float = 0.05
+    #: formation robot pairs as potentials of the primary task (docs/design.md; not in the paper)
+    inter_robot_avoidance: bool = False
 
 
 @dataclass(frozen=True)
@@ -389,6 +391,17 @@ def check_start(ctx: _Ctx, scenario: Scenario) -> None:
             if d < d_obs:
                 raise ctx.fail(f"obstacles[{o}].position", f"starts {d:.3g} m from {names[i]}, closer than "
                                                            f"collision.obstacle_distance = {d_obs:g} m (in collision at t = 0)")  # fmt: skip
+
+
+def controller_with(base: Controller, overrides: dict, source: str = "controller=") -> Controller:
+    """``base`` with the fields of ``overrides`` replaced, validated as a ``[controller]`` table is (unknown
+    keys and bad values raise :class:`ScenarioError` naming them)."""
+    if not isinstance(overrides, dict):
+        raise ScenarioError(f"{source}: expected a dict of [controller] fields, got {overrides!r}")
+    ctx = _Ctx(source)
+    given = ctx.simple(Controller, overrides, "controller")
+    _check_positive(ctx, given, "controller")
+    return replace(base, **{k: getattr(given, k) for k in overrides})
 
 
 OPTION_SECTIONS = (("controller", Controller), ("robot", Robot), ("potential", Potential), ("collision", Collision),
