@@ -3,6 +3,7 @@
 
     python baselines/make_scorecards.py                          # baseline, zero, random on every suite
     python baselines/make_scorecards.py --policies runs/ppo/best_model.zip --suites realistic --tag ppo
+    python baselines/make_scorecards.py --planner --policies                 # only the (expensive) planner
 
 Each scorecard is `nsf score --policy P --suite S --out baselines/S/P.json` (default scoring seeds
 1000000:EPISODES, the suite's default episode count). baselines/README.md collects the markdown tables.
@@ -25,15 +26,21 @@ SUITES = ("paper", "standard", "realistic", "large")
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policies", nargs="+", default=["baseline", "zero", "random"])
+    ap.add_argument("--policies", nargs="*", default=["baseline", "zero", "random"])
+    ap.add_argument("--planner", nargs="?", const="planner", default=None, metavar="SPEC",
+                    help="also the privileged planner (expensive: minutes per suite), with its default settings or "
+                    "SPEC = planner:NAME=VALUE,... (its card is then planner.json all the same)")  # fmt: skip
     ap.add_argument("--suites", nargs="+", default=list(SUITES))
     ap.add_argument("--tag", default=None, help="file name for a PATH.zip policy (default: its stem)")
     ap.add_argument("--seeds", default=None, metavar="START:COUNT", help="as nsf score (default: the suite's)")
     args = ap.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
+    policies = list(args.policies) + ([args.planner] if args.planner else [])
     for suite in args.suites:
-        for pol in args.policies:
+        for pol in policies:
             name = args.tag if (args.tag and pol.endswith(".zip")) else Path(pol).stem
+            if pol.startswith("planner"):
+                name = "planner"
             if args.seeds:
                 name += "_seeds_" + args.seeds.replace(":", "_")
             out = HERE / suite / f"{name}.json"
@@ -42,11 +49,30 @@ def main() -> None:
             seeds = f" --seeds {args.seeds}" if args.seeds else ""
             res["made_by"] = {"command": f"nsf score --policy {pol} --suite {suite}{seeds} --out {out.relative_to(HERE.parent)}",
                               "wall_s": round(time.time() - t0, 1), "commit": commit, "machine": platform.platform()}
+            if pol.startswith("planner"):
+                res["made_by"]["planner"] = planner_compute(pol, suite, res)
             out.write_text(json.dumps(res, indent=1))
             (HERE / suite / f"{name}.md").write_text(
                 f"### {name} vs baseline on `{suite}` (seeds {res['seeds'][0]}:{res['seeds'][1]} per entry)\n\n"
                 f"`{res['made_by']['command']}` ({res['made_by']['wall_s']} s, commit {commit})\n\n"
                 + markdown_table(res) + "\n")
+
+
+def planner_compute(spec: str, suite: str, res: dict) -> dict:
+    """The planner's settings and compute on this suite: simulated env-steps per control step and episode, and
+    wall ms per control step (all the suite's episodes of an entry planned together in one batch; the card's
+    wall time, which includes the baseline's run, a fraction of a second)."""
+    from nullspace_formation.tools.planner import describe, parse_planner_spec
+    from nullspace_formation.tools.scoring import _dt, _horizon_s, load_suite
+
+    st = load_suite(suite)
+    steps = sum(int(round(_horizon_s(e) / _dt(e))) for e in st.entries)
+    settings = describe(parse_planner_spec(spec))
+    wall = res["made_by"]["wall_s"]
+    return {"settings": settings, "control_steps": steps, "episodes_per_batch": res["seeds"][1],
+            "env_steps_per_control_step": settings["env_steps_per_control_step_per_episode"] * res["seeds"][1],
+            "wall_ms_per_control_step": round(1000 * wall / steps, 1),
+            "wall_ms_per_control_step_per_episode": round(1000 * wall / steps / res["seeds"][1], 2)}  # fmt: skip
 
 
 def write_index() -> None:

@@ -32,7 +32,8 @@ def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
 
 
 def make_policy(spec: str, seed: int = 0) -> PolicySpec:
-    """``baseline``, ``zero``, ``random`` or the path of an SB3 ``.zip`` saved by ``train.py``."""
+    """``baseline``, ``zero``, ``random``, ``planner`` (or ``planner:NAME=VALUE,...``, see
+    :mod:`.planner`) or the path of an SB3 ``.zip`` saved by ``train.py``."""
     if spec == "baseline":
         return PolicySpec("baseline", zero_policy, {"action_mode": "residual"})
     if spec == "zero":
@@ -44,9 +45,13 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
             return rng.uniform(-1.0, 1.0, size=(task.num_envs, task.action_size))
 
         return PolicySpec("random", act, {})
+    if spec == "planner" or spec.startswith("planner:"):
+        from .planner import make_planner
+
+        return make_planner(spec)
     path = Path(spec)
     if path.suffix != ".zip":
-        raise ValueError(f"--policy must be baseline, zero, random or a PATH.zip, got {spec!r}")
+        raise ValueError(f"--policy must be baseline, zero, random, planner or a PATH.zip, got {spec!r}")
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such policy file")
     return load_sb3_policy(path)

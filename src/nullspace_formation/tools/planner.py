@@ -1,0 +1,185 @@
+"""A privileged sampling planner: MPPI over a receding horizon, with the simulator as its model.
+
+It is a *reference* for what is achievable in an episode, not a real-time policy. It sees what no sensor
+gives: the true state and the obstacles' future motion. Its model is the task itself: a rollout
+:class:`~nullspace_formation.rl.task.FormationTask` of ``B * K`` environments (``B`` scored episodes, ``K``
+candidates each) restored from the scored task's snapshot (:meth:`FormationTask.get_state` /
+:meth:`~FormationTask.set_state`), so a candidate's rollout is the exact future that candidate would have,
+obstacle motion, delays and sensor-noise draws included.
+
+At every control step, for each scored episode:
+
+1. candidates ``V_k = clip(U + eps_k, -1, 1)`` over ``H`` steps around the nominal sequence ``U`` (``H`` x 2N
+   residuals), ``eps_k ~ N(0, noise^2)``; candidate 0 is the zero sequence (the paper's controller, eq. 21,
+   unchanged) and candidate 1 the nominal sequence itself;
+2. all ``B * K`` candidates are rolled out ``H`` steps in one batched task;
+3. the cost of a candidate is the mean over its ``H`` steps of what the scorer measures
+   (:mod:`.scoring`): ``collision_weight`` per step in collision, then the squared tracking errors whose RMS
+   the scorecard reports (shape distances and angles ``q~_f``, centroid ``x~_c, y~_c``, heading
+   ``theta~``), plus a clearance shaping ``clearance_weight * max(0, 1 - clearance / clearance_margin)^2``
+   that steers away from contact before it happens;
+4. MPPI weights ``w_k = exp(-(S_k - min S) / temperature)``; the new nominal ``U = sum w_k V_k / sum w_k``
+   (``iterations`` > 1 samples again around it within the same step);
+5. the first step of ``U`` is applied; ``U`` is shifted by one step (warm start), its last step zero.
+
+Compute per control step: ``B * K * H * iterations`` simulated environment steps (plus one restore).
+
+The policy plans residuals (``action_mode = "residual"``, ``U = U_c + a * residual_scale * U_max``): a
+residual scale of 1 lets it command anything within the actuator limits, the zero residual is the paper's
+controller, so the planner starts from the baseline and departs from it only where its rollouts pay.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+import numpy as np
+
+from ..rl.reward import REWARD_TERMS
+from ..rl.task import FormationTask
+from .policy import PolicySpec
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """The planner's settings (defaults chosen on validation seeds by ``baselines/tune_planner.py``)."""
+
+    samples: int = 16  #: K candidates per episode, including the zero and the nominal sequence
+    horizon: int = 15  #: H steps looked ahead (dt = 0.1 s in every suite)
+    iterations: int = 1  #: MPPI updates per control step
+    noise: float = 0.5  #: standard deviation of the residual perturbations (actions are in [-1, 1])
+    temperature: float = 0.05  #: MPPI temperature, in cost units
+    residual_scale: float = 1.0  #: the env's residual scale the planner acts in (fraction of U_max)
+    collision_weight: float = 100.0  #: cost of a step in collision (tracking costs are O(0.01-1))
+    clearance_margin: float = 0.2  #: m; clearance below it is shaped
+    clearance_weight: float = 1.0
+    seed: int = 0  #: of the perturbations
+
+    def __post_init__(self) -> None:
+        for name in ("samples", "horizon", "iterations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"planner {name} must be an integer >= 1, got {v!r}")
+        for name in ("noise", "residual_scale", "collision_weight", "clearance_weight"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"planner {name} must be finite and >= 0, got {v!r}")
+        for name in ("temperature", "clearance_margin"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"planner {name} must be finite and > 0, got {v!r}")
+
+    @property
+    def env_steps_per_control_step(self) -> int:
+        """Simulated environment steps per control step and scored episode."""
+        return self.samples * self.horizon * self.iterations
+
+
+def parse_planner_spec(spec: str) -> PlannerSettings:
+    """``planner`` or ``planner:samples=32,horizon=20,noise=0.4`` -> :class:`PlannerSettings`."""
+    if spec == "planner":
+        return PlannerSettings()
+    head, _, opts = spec.partition(":")
+    if head != "planner" or not opts:
+        raise ValueError(f"expected planner or planner:NAME=VALUE,..., got {spec!r}")
+    types = {f.name: f.type for f in fields(PlannerSettings)}
+    kw: dict[str, Any] = {}
+    for item in opts.split(","):
+        name, eq, value = item.partition("=")
+        name = name.strip()
+        if not eq or name not in types:
+            raise ValueError(f"planner option {item!r}: expected NAME=VALUE with NAME one of {sorted(types)}")
+        try:
+            kw[name] = int(value) if types[name] in ("int", int) else float(value)
+        except ValueError as exc:
+            raise ValueError(f"planner option {name}={value!r}: not a {types[name]}") from exc
+    return replace(PlannerSettings(), **kw)
+
+
+class Planner:
+    """The MPPI planner as a policy ``act(obs, task)``: the residuals (B, 2N) of the scored task's B
+    environments. Keeps one nominal sequence per environment (reset when an episode starts) and one rollout
+    task per scored task shape. ``stats`` counts control steps, simulated environment steps and wall time."""
+
+    def __init__(self, settings: PlannerSettings | None = None) -> None:
+        self.settings = settings or PlannerSettings()
+        self.rng = np.random.default_rng(self.settings.seed)
+        self._key: tuple | None = None
+        self._rollout: FormationTask | None = None
+        self._nominal: np.ndarray | None = None
+        self.stats = {"control_steps": 0, "env_steps": 0, "wall_s": 0.0}
+
+    def env_kwargs(self) -> dict[str, Any]:
+        return {"action_mode": "residual", "residual_scale": self.settings.residual_scale}
+
+    # ---------------------------------------------------------------------------------------------------
+    def _prepare(self, task: FormationTask) -> None:
+        if task.action_mode != "residual":
+            raise ValueError(f"the planner plans residuals; the task's action_mode is {task.action_mode!r}")
+        s = self.settings
+        key = (task.source.name, task.n, task.num_envs, task.residual_scale, task.terminate_on_collision,
+               task.k_obs, tuple(task.weights.tolist()))  # fmt: skip
+        if key != self._key:
+            # same source and settings as the scored task, so that its snapshot rows restore into this one
+            weights = {f"w_{name}": float(w) for name, w in zip(REWARD_TERMS, task.weights, strict=True)}
+            self._rollout = FormationTask(task.num_envs * s.samples, task.source, action_mode="residual",
+                                          residual_scale=task.residual_scale, n_nearest_obstacles=task.k_obs,
+                                          terminate_on_collision=task.terminate_on_collision, **weights)  # fmt: skip
+            self._key = key
+            self._nominal = np.zeros((task.num_envs, s.horizon, task.action_size))
+        # a new episode starts from the paper's controller
+        self._nominal[task.elapsed == 0] = 0.0
+
+    def rollout_costs(self, task: FormationTask, candidates: np.ndarray) -> np.ndarray:
+        """Roll ``candidates`` (B, K, H, 2N) out from the scored task's current state; their costs (B, K)."""
+        s = self.settings
+        b, k, h, a = candidates.shape
+        ro = self._rollout
+        n = task.n
+        ro.set_state(task.get_state(np.repeat(np.arange(b), k)))
+        cost = np.zeros(b * k)
+        flat = candidates.reshape(b * k, h, a)
+        for j in range(h):
+            ro.step(flat[:, j])
+            ev = ro.ev
+            qf, qp = ev.qf_err, ev.qp_err
+            track = ((qf[:, : n - 1] ** 2).mean(axis=1) + (qf[:, n - 1 :] ** 2).mean(axis=1)
+                     + qp[:, 0] ** 2 + qp[:, 1] ** 2 + qp[:, 2] ** 2)  # fmt: skip
+            near = np.maximum(0.0, 1.0 - ev.clearance / s.clearance_margin)
+            cost += s.collision_weight * ev.collision + track + s.clearance_weight * near**2
+        self.stats["env_steps"] += b * k * h
+        return (cost / h).reshape(b, k)
+
+    def __call__(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
+        t0 = time.perf_counter()
+        self._prepare(task)
+        s = self.settings
+        b, a = task.num_envs, task.action_size
+        nominal = self._nominal
+        for _ in range(s.iterations):
+            eps = self.rng.normal(0.0, s.noise, size=(b, s.samples, s.horizon, a))
+            cand = np.clip(nominal[:, None] + eps, -1.0, 1.0)
+            cand[:, 0] = 0.0  # the paper's controller
+            if s.samples > 1:
+                cand[:, 1] = nominal  # the warm-started plan itself
+            cost = self.rollout_costs(task, cand)
+            w = np.exp(-(cost - cost.min(axis=1, keepdims=True)) / s.temperature)
+            w /= w.sum(axis=1, keepdims=True)
+            nominal = np.einsum("bk,bkha->bha", w, cand)
+        first = nominal[:, 0].copy()
+        self._nominal = np.concatenate([nominal[:, 1:], np.zeros((b, 1, a))], axis=1)
+        self.stats["control_steps"] += 1
+        self.stats["wall_s"] += time.perf_counter() - t0
+        return first
+
+
+def make_planner(spec: str = "planner"):
+    """The :class:`~.policy.PolicySpec` of the planner given by ``spec`` (see :func:`parse_planner_spec`)."""
+    planner = Planner(parse_planner_spec(spec))
+    return PolicySpec("planner", planner, planner.env_kwargs())  # act is the Planner: its settings and stats
+
+
+def describe(settings: PlannerSettings) -> dict[str, Any]:
+    return {**asdict(settings), "env_steps_per_control_step_per_episode": settings.env_steps_per_control_step}

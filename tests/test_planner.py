@@ -1,0 +1,87 @@
+"""The privileged planner (tools/planner.py): its rollouts are the task's own future, with one zero candidate
+it is the paper's controller, and it avoids a collision the paper's controller makes."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+
+from nullspace_formation.frontends.env import seeded_generators
+from nullspace_formation.rl.task import FormationTask
+from nullspace_formation.scenarios.family import Family, load_any
+from nullspace_formation.tools.planner import Planner, PlannerSettings, parse_planner_spec
+from nullspace_formation.tools.policy import make_policy
+from nullspace_formation.tools.scoring import SuiteEntry, run_episodes
+
+HORIZON = 30  # steps of 0.1 s
+
+
+def short_realistic() -> Family:
+    """The realistic family (noise, delay, dynamics, limits) with 3 s episodes and obstacles met early."""
+    fam = load_any("realistic")
+    obs = dc.replace(fam.obstacles, count=(2, 4), encounter_time_s=(1.0, 2.5), lateral_offset_m=(-0.3, 0.3),
+                     min_start_distance_m=0.5)  # fmt: skip
+    return dc.replace(fam, name="realistic_short", horizon_s=HORIZON * fam.dt, obstacles=obs)
+
+
+def started_task(b=3, seed=7, warm=6):
+    task = FormationTask(b, short_realistic(), residual_scale=1.0, terminate_on_collision=False)
+    task.reset_envs(np.arange(b), seeded_generators(list(range(seed, seed + b)), b))
+    rng = np.random.default_rng(seed)
+    for _ in range(warm):  # mid-episode, off the baseline's path
+        task.step(rng.uniform(-1, 1, (b, task.action_size)))
+    return task
+
+
+def test_rollouts_reproduce_the_task_bit_for_bit():
+    """Every candidate of a zero sequence, rolled out from the snapshot, ends where the task itself goes
+    under zero actions (noise, delay and dynamics on): the planner's model is exact."""
+    task = started_task()
+    pl = Planner(PlannerSettings(samples=3, horizon=5))
+    pl._prepare(task)
+    b, k, h = task.num_envs, 3, 5
+    costs = pl.rollout_costs(task, np.zeros((b, k, h, task.action_size)))
+    ro = pl._rollout
+    for _ in range(h):
+        task.step(np.zeros((b, task.action_size)))
+    for i in range(b):
+        for j in range(k):
+            np.testing.assert_array_equal(ro.state.pos[i * k + j], task.state.pos[i])
+            np.testing.assert_array_equal(ro.state.psi[i * k + j], task.state.psi[i])
+            np.testing.assert_array_equal(ro.obs[i * k + j], task.obs[i])
+            np.testing.assert_array_equal(ro.ev.obs_pos[i * k + j], task.ev.obs_pos[i])
+        assert np.all(costs[i] == costs[i, 0])
+
+
+def test_one_zero_candidate_is_the_baseline():
+    """K = 1: the only candidate is the zero sequence, so every episode metric equals the baseline's."""
+    entry = SuiteEntry("paper_fig12", "3x_no_dphidt")
+    pl = make_policy("planner:samples=1,horizon=2")
+    assert pl.env_kwargs["residual_scale"] == 1.0
+    rows = run_episodes(entry, [1], pl)
+    base = run_episodes(entry, [1], make_policy("baseline"))
+    assert rows == base
+    assert rows[0]["collided"] == 1.0  # (and the baseline does collide here: the next test's case)
+
+
+def test_planner_avoids_the_collision_of_the_baseline():
+    """Fig. 12 at 3x obstacle speed without dphi/dt: the paper's controller collides; the planner does not."""
+    entry = SuiteEntry("paper_fig12", "3x_no_dphidt")
+    pl = make_policy("planner:samples=8,horizon=10")
+    row = run_episodes(entry, [1], pl)[0]
+    assert row["collided"] == 0.0 and row["min_clearance_m"] > 0
+    assert pl.act.stats["control_steps"] == 500 and pl.act.stats["env_steps"] == 500 * 8 * 10
+
+
+def test_planner_spec_errors_name_the_problem():
+    assert parse_planner_spec("planner:samples=4,noise=0.2") == PlannerSettings(samples=4, noise=0.2)
+    with pytest.raises(ValueError, match="samples must be an integer >= 1"):
+        parse_planner_spec("planner:samples=0")
+    with pytest.raises(ValueError, match="NAME one of"):
+        parse_planner_spec("planner:K=4")
+    with pytest.raises(ValueError, match="not a"):
+        parse_planner_spec("planner:horizon=ten")
+    with pytest.raises(ValueError, match="plans residuals"):
+        Planner()(None, FormationTask(1, "paper_exp1", action_mode="direct"))
