@@ -20,27 +20,25 @@ from pathlib import Path
 
 import numpy as np
 
-from nullspace_formation.tools.planner import describe, make_planner
+from nullspace_formation.tools.planner import describe
 from nullspace_formation.tools.policy import make_policy
 from nullspace_formation.tools.scoring import VALIDATION_SEED_START, SuiteEntry, run_episodes
 
 HERE = Path(__file__).resolve().parent
 METRICS = ("primary_cost", "collided", "success", "rms_shape_m", "rms_shape_rad", "rms_centroid_m", "rms_theta_rad")
+#: the committed log's grid: less compute, the default, half the authority, a 10x hotter temperature
 CONFIGS = (
     "samples=8,horizon=10",
     "samples=16,horizon=15",
-    "samples=16,horizon=15,noise=0.3",
-    "samples=16,horizon=15,temperature=0.5",
     "samples=16,horizon=15,residual_scale=0.5",
-    "samples=16,horizon=25",
-    "samples=32,horizon=15",
+    "samples=16,horizon=15,temperature=0.5",
 )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenarios", nargs="+", default=["random", "realistic"])
-    ap.add_argument("--episodes", type=int, default=16, help="validation episodes per scenario")
+    ap.add_argument("--episodes", type=int, default=8, help="validation episodes per scenario")
     ap.add_argument("--configs", nargs="+", default=list(CONFIGS), help="planner options NAME=VALUE,...")
     ap.add_argument("--out", default=str(HERE / "planner_tuning"), help="writes OUT.json and OUT.md")
     args = ap.parse_args()
@@ -54,7 +52,7 @@ def main() -> None:
         log["baseline"][label] = {m: float(np.mean([r[m] for r in rows])) for m in METRICS}
     t_all = time.time()
     for c, opts in enumerate(args.configs):
-        spec = make_planner("planner:" + opts)
+        spec = make_policy("planner:" + opts)
         res = {"options": opts, "settings": describe(spec.act.settings), "scenarios": {}}
         for e in entries:
             t0 = time.time()

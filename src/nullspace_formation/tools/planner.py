@@ -39,7 +39,6 @@ import numpy as np
 
 from ..rl.reward import REWARD_TERMS
 from ..rl.task import FormationTask
-from .policy import PolicySpec
 
 
 @dataclass(frozen=True)
@@ -99,7 +98,7 @@ def parse_planner_spec(spec: str) -> PlannerSettings:
 
 
 class Planner:
-    """The MPPI planner as a policy ``act(obs, task)``: the residuals (B, 2N) of the scored task's B
+    """The MPPI planner as a policy ``act(obs, task)`` (``make_policy("planner")`` wraps it): the residuals (B, 2N) of the scored task's B
     environments. Keeps one nominal sequence per environment (reset when an episode starts) and one rollout
     task per scored task shape. ``stats`` counts control steps, simulated environment steps and wall time."""
 
@@ -173,12 +172,6 @@ class Planner:
         self.stats["control_steps"] += 1
         self.stats["wall_s"] += time.perf_counter() - t0
         return first
-
-
-def make_planner(spec: str = "planner"):
-    """The :class:`~.policy.PolicySpec` of the planner given by ``spec`` (see :func:`parse_planner_spec`)."""
-    planner = Planner(parse_planner_spec(spec))
-    return PolicySpec("planner", planner, planner.env_kwargs())  # act is the Planner: its settings and stats
 
 
 def describe(settings: PlannerSettings) -> dict[str, Any]:

@@ -46,9 +46,10 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
 
         return PolicySpec("random", act, {})
     if spec == "planner" or spec.startswith("planner:"):
-        from .planner import make_planner
+        from .planner import Planner, parse_planner_spec
 
-        return make_planner(spec)
+        planner = Planner(parse_planner_spec(spec))
+        return PolicySpec("planner", planner, planner.env_kwargs())  # act is the Planner: its settings, stats
     path = Path(spec)
     if path.suffix != ".zip":
         raise ValueError(f"--policy must be baseline, zero, random, planner or a PATH.zip, got {spec!r}")
