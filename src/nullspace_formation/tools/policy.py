@@ -34,7 +34,8 @@ def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
 
 
 def make_policy(spec: str, seed: int = 0) -> PolicySpec:
-    """``baseline``, ``baseline_plus``, ``zero``, ``random`` or the path of an SB3 ``.zip`` saved by ``train.py``.
+    """``baseline``, ``baseline_plus``, ``zero``, ``random``, ``planner`` (or ``planner:NAME=VALUE,...``, see
+    :mod:`.planner`) or the path of an SB3 ``.zip`` saved by ``train.py``.
 
     ``baseline_plus`` is the analytical controller with inter-robot avoidance (zero residuals on the task with
     ``controller={"inter_robot_avoidance": True}``; docs/design.md)."""
@@ -52,9 +53,14 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
             return rng.uniform(-1.0, 1.0, size=(task.num_envs, task.action_size))
 
         return PolicySpec("random", act, {})
+    if spec == "planner" or spec.startswith("planner:"):
+        from .planner import Planner, parse_planner_spec
+
+        planner = Planner(parse_planner_spec(spec))
+        return PolicySpec("planner", planner, planner.env_kwargs())  # act is the Planner: its settings, stats
     path = Path(spec)
     if path.suffix != ".zip":
-        raise ValueError(f"--policy must be baseline, baseline_plus, zero, random or a PATH.zip, got {spec!r}")
+        raise ValueError(f"--policy must be baseline, baseline_plus, zero, random, planner or a PATH.zip, got {spec!r}")
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such policy file")
     return load_sb3_policy(path)
