@@ -18,13 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from nullspace_formation.tools.training import (
-    EXIT_INTERRUPTED,
-    add_arguments,
-    config_from_args,
-    given_fields,
-    train,
-)
+from nullspace_formation.tools.training import add_arguments, config_from_args, run_command
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,19 +30,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg.validate()
     except (ValueError, TypeError) as exc:  # ScenarioError (a bad config file) is a ValueError
         parser.error(str(exc))
-    try:
-        summary = train(cfg, progress=not args.no_progress, given=given_fields(args))
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"train.py: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:  # before learning started: nothing to save
-        print("train.py: interrupted before training started", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    if summary["interrupted"]:
-        print(f"train.py: interrupted at {summary['timesteps']} steps; saved {summary['last_checkpoint']}",
-              file=sys.stderr)  # fmt: skip
-        return EXIT_INTERRUPTED
-    return 0
+    return run_command(cfg, args, "train.py")
 
 
 if __name__ == "__main__":

@@ -131,23 +131,14 @@ def _cmd_score(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from ..scenarios.scenario import ScenarioError
-    from .training import EXIT_INTERRUPTED, config_from_args, given_fields, train
+    from .training import config_from_args, run_command
 
     try:
         cfg = config_from_args(args)
-        summary = train(cfg, progress=not args.no_progress, given=given_fields(args))
-    except (ScenarioError, ValueError, TypeError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, FileNotFoundError) as exc:  # a ScenarioError is a ValueError
         print(f"nsf train: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("nsf train: interrupted before training started", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    if summary["interrupted"]:
-        print(f"nsf train: interrupted at {summary['timesteps']} steps; saved {summary['last_checkpoint']}",
-              file=sys.stderr)  # fmt: skip
-        return EXIT_INTERRUPTED
-    return 0
+    return run_command(cfg, args, "nsf train")
 
 
 def _cmd_compile(args: argparse.Namespace) -> int:

@@ -18,6 +18,7 @@ import json
 import math
 import os
 import signal
+import sys
 import tempfile
 import time
 from collections.abc import Collection, Iterator
@@ -352,6 +353,24 @@ def _no_interrupts() -> Iterator[None]:
 
 def _write_json(path: Path, data: Any) -> None:
     write_atomic(path, lambda t: t.write_text(json.dumps(data, indent=1, default=str)))
+
+
+def run_command(cfg: TrainConfig, args, prog: str) -> int:
+    """:func:`train` as the command ``prog`` (``train.py``, ``nsf train``) runs it: an error is one line on
+    stderr and exit code 2; Ctrl-C (after the checkpoint and summary are saved) exit code 130."""
+    try:
+        summary = train(cfg, progress=not args.no_progress, given=given_fields(args))
+    except (ValueError, TypeError, FileNotFoundError) as exc:  # a ScenarioError is a ValueError
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # before learning started: nothing to save
+        print(f"{prog}: interrupted before training started", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if summary["interrupted"]:
+        print(f"{prog}: interrupted at {summary['timesteps']} steps; saved {summary['last_checkpoint']}",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_INTERRUPTED
+    return 0
 
 
 def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None = None) -> dict[str, Any]:
