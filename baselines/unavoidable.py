@@ -3,6 +3,7 @@
 
     python baselines/unavoidable.py --suite realistic            # obstacle speeds only (seconds)
     python baselines/unavoidable.py --suite realistic --rerun    # first contacts (as long as the card)
+    python baselines/unavoidable.py --suite realistic --stronger planner:samples=64,horizon=25
 
 Reads ``baselines/<suite>/planner.json``, reruns the planner (the card's settings) on the card's episodes of
 each entry with a planner collision (the same batch as the card, so the same numbers: the planner's
@@ -10,6 +11,8 @@ perturbations are drawn for the whole batch), checks that the same episodes coll
 contact the obstacle's speed against the robots' top speed ``u_max`` (an obstacle faster than the robots,
 aimed at them, cannot be outrun). Without ``--rerun`` it only compares, per such episode, the fastest
 obstacle's speed at the start with ``u_max``, and the same share among the episodes the planner keeps free.
+``--stronger SPEC`` then runs a planner with more compute (SPEC) on those episodes alone (one batch) and says
+which of them still collide.
 """
 
 from __future__ import annotations
@@ -72,6 +75,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--suite", required=True)
     ap.add_argument("--rerun", action="store_true", help="rerun the planner for the first contacts")
+    ap.add_argument("--stronger", default=None, metavar="SPEC", help="a planner:NAME=VALUE,... to try on them")
     args = ap.parse_args()
     card = json.loads((HERE / args.suite / "planner.json").read_text())
     opts = card.get("made_by", {}).get("planner", {}).get("settings")
@@ -87,6 +91,14 @@ def main() -> None:
                 print(f"{args.suite} {e.label}: {name}: {m.sum()} episodes, with an obstacle faster than the "
                       f"robots (speed > u_max) in {(ratio[m] > 1).sum()}; fastest obstacle / u_max median "
                       f"{np.median(ratio[m]) if m.any() else float('nan'):.2f}")  # fmt: skip
+            seeds = [r["seed"] for r in eps if r["collided"]]
+            if args.stronger and seeds:
+                from nullspace_formation.tools.scoring import run_episodes
+
+                rows = run_episodes(e, seeds, make_policy(args.stronger))
+                left = [r["seed"] for r in rows if r["collided"]]
+                print(f"{args.suite} {e.label}: {args.stronger} on those {len(seeds)} episodes: {len(left)} still "
+                      f"collide {left}", flush=True)  # fmt: skip
         return
     rows = []
     for e in st.entries:
