@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """The headline table of baselines/README.md, from the scorecards (JSON) of baselines/<suite>/.
 
-    python baselines/headline.py            # prints the markdown; --write replaces the table in README.md
+    python baselines/headline.py            # prints the markdown; --write puts it at the top of README.md
 
 Per suite: the paper's baseline, ``baseline_plus``, the privileged ``planner`` and the best learned policy
 (``ppo_realistic``), each with its collision rate, success rate and RMS errors (mean over the suite's
@@ -101,19 +101,20 @@ def headline() -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--write", action="store_true", help=f"replace the text between {BEGIN} and {END} in "
-                    "baselines/README.md (and baselines/INTRO.md, which make_scorecards.py copies into it)")  # fmt: skip
+                    "baselines/INTRO.md, then rewrite baselines/README.md from it and the cards")  # fmt: skip
     args = ap.parse_args()
     text = headline()
     print(text)
     if args.write:
-        for p in (HERE / "INTRO.md", HERE / "README.md"):
-            s = p.read_text()
-            if BEGIN not in s or END not in s:
-                raise SystemExit(f"{p}: no {BEGIN} ... {END} markers to replace")
-            a, rest = s.split(BEGIN, 1)
-            _, b = rest.split(END, 1)
-            p.write_text(a + BEGIN + "\n" + text + END + b)
+        p = HERE / "INTRO.md"
+        s = p.read_text()
+        if BEGIN not in s or END not in s:
+            raise SystemExit(f"{p}: no {BEGIN} ... {END} markers to replace")
+        a, rest = s.split(BEGIN, 1)
+        p.write_text(a + BEGIN + "\n" + text + END + rest.split(END, 1)[1])
+        from make_scorecards import write_index  # (beside this script) README.md = INTRO.md + the cards
 
+        write_index()
 
 if __name__ == "__main__":
     main()
