@@ -2,6 +2,7 @@
 """Which pairs collide under the analytical baseline: robot-robot (two formation robots) or robot-obstacle.
 
     python baselines/collision_kinds.py --scenario random --seeds 500000:128
+    python baselines/collision_kinds.py --scenario random --seeds 500000:128 --inter-robot-avoidance  # baseline_plus
 
 Runs the baseline (zero residual) over whole episodes (no termination) and prints, among the episodes with a
 collision, the share with a robot-robot contact, with a robot-obstacle contact, and with robot-robot only.
@@ -24,9 +25,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="random")
     ap.add_argument("--seeds", default="500000:128", metavar="START:COUNT")
+    ap.add_argument("--inter-robot-avoidance", action="store_true", help="the baseline_plus controller")
     args = ap.parse_args()
     start, count = parse_seeds(args.seeds, 128)
-    t = FormationTask(count, args.scenario, terminate_on_collision=False)
+    ctl = {"inter_robot_avoidance": True} if args.inter_robot_avoidance else None
+    t = FormationTask(count, args.scenario, terminate_on_collision=False, controller=ctl)
     t.reset_envs(np.arange(count), seeded_generators(list(range(start, start + count)), count))
     n = t.n
     rr = np.zeros(count, bool)
