@@ -234,3 +234,13 @@ def test_kwarg_sets_the_row(name):
 def test_kwarg_validated(bad, match):
     with pytest.raises(ScenarioError, match=match):
         FormationTask(1, "random", controller=bad)
+
+
+@pytest.mark.parametrize("r_o", [0.0, 1.0, 2.0])
+def test_option_needs_a_bounded_pair_region(r_o):
+    """r_o = 0 (a region without end) or r_o >= r_v (no region): an error naming both, not a silent no-op."""
+    s = make_scenario([(0.0, 0.0), (1.0, 0.0), (0.0, -1.0)], [0.0] * 3, inter_robot_avoidance=True)
+    s = replace(s, potential=replace(s.potential, r_v=1.0, r_o=r_o))
+    with pytest.raises(ScenarioError, match=r"inter_robot_avoidance needs potential\.r_v > potential\.r_o > 0"):
+        batching.batch_from_scenarios([s])
+    batching.batch_from_scenarios([replace(s, controller=replace(s.controller, inter_robot_avoidance=False))])

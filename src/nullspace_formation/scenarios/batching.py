@@ -12,10 +12,14 @@ from ..physics import trajectory as T
 from ..physics.geometry import wrap_angles
 from ..physics.trajectory import OBS_KINDS, OBS_PARAMS, TRAJ_INDEX, TRAJ_KINDS, TRAJ_PARAMS
 from ..sim.core import Batch, State
-from .scenario import Obstacle, Scenario
+from .scenario import Obstacle, Scenario, ScenarioError
 
 
 def _cfg_row(s: Scenario) -> np.ndarray:
+    pot = s.potential
+    if s.controller.inter_robot_avoidance and not pot.r_v > pot.r_o > 0.0:
+        raise ScenarioError(f"{s.source}: controller.inter_robot_avoidance needs potential.r_v > potential.r_o > 0 "
+                            f"(a bounded region for the robot pairs), got r_v = {pot.r_v}, r_o = {pot.r_o}")  # fmt: skip
     row = np.zeros(C.CFG_SIZE)
     row[C.A] = s.robot.a
     row[C.DT] = s.dt
