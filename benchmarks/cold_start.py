@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         os.environ["COLD_START_KEEP_PYTHONPATH"] = "1"
     with tempfile.TemporaryDirectory(prefix="nsf-cold-") as tmp:
         tmp = Path(tmp)
-        py = args.python or str(make_venv(tmp / "venv"))
+        # absolute (not resolved: a venv's python is a symlink to the base interpreter): the probe runs elsewhere
+        py = os.path.abspath(args.python) if args.python else str(make_venv(tmp / "venv"))
         cache = tmp / "cache"
         cache.mkdir()
         rows = []
