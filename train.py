@@ -16,9 +16,15 @@ settings (flags that contradict them are an error). Ctrl-C saves a checkpoint an
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
-from nullspace_formation.tools.training import add_arguments, config_from_args, run_command
+# Before torch starts its OpenMP runtime: idle OpenMP workers sleep instead of spinning. Spinning workers took
+# the cores from the env step: 40,960 PPO steps took 148 s with the default policy and 16 s with PASSIVE on
+# the 2-core machine (docs/training.md). A value the user set wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from nullspace_formation.tools.training import add_arguments, config_from_args, run_command  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

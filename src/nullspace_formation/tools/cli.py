@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -131,6 +132,8 @@ def _cmd_score(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    # as train.py: idle OpenMP workers of torch sleep (set before torch loads; a value the user set wins)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from .training import config_from_args, run_command
 
     try:
