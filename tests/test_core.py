@@ -644,10 +644,51 @@ def test_batch_assign_roundtrip():
     np.testing.assert_array_equal(batch.cfg[5], other_b.cfg[0])  # scen[5] is other's first
 
 
-def test_each_step_kernel_compiles_once_per_batch_layout():
-    """The env path compiles each per-environment kernel once: its callers pass ``np.int64`` / ``np.bool_``
-    values, not literals, which numba would compile a specialisation for each (``_eval_range`` alone is a
-    large share of a first use's compile time)."""
+def _separately_compiled_kernels(tree):
+    """Names of the module's ``@njit`` functions that numba compiles on their own (not ``inline="always"``)."""
+    import ast
+
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef):
+            for deco in node.decorator_list:
+                if isinstance(deco, ast.Call) and getattr(deco.func, "id", "") == "njit":
+                    inline = {k.arg: getattr(k.value, "value", None) for k in deco.keywords}.get("inline")
+                    if inline != "always":
+                        names.add(node.name)
+    return names
+
+
+def test_kernel_calls_pass_no_literal_arguments():
+    """A kernel calling another separately compiled kernel passes ``np.int64(0)`` / ``np.bool_(True)``, never a
+    bare ``0`` or ``True``: numba types a bare constant as a ``Literal`` and compiles a specialisation of the
+    callee for each value (``_eval_range`` alone is a large share of a first use's compile time).
+
+    Read from the source, so it holds whatever the kernel cache holds: with a warm cache the callers load
+    compiled code and the callees are never typed in this process (their ``signatures`` stay empty)."""
+    import ast
+    from pathlib import Path
+
+    import nullspace_formation
+
+    root = Path(nullspace_formation.__file__).parent
+    trees = {path: ast.parse(path.read_text()) for path in root.rglob("*.py")}
+    kernels = set().union(*(_separately_compiled_kernels(tree) for tree in trees.values()))
+    assert {"_eval_range", "_step_range", "_advance_range", "_transition_range"} <= kernels
+    literal_calls = []
+    for path, tree in trees.items():
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) in kernels:
+                args = list(node.args) + [k.value for k in node.keywords]
+                if any(isinstance(a, ast.Constant) and isinstance(a.value, (bool, int)) for a in args):
+                    literal_calls.append(f"{path.relative_to(root)}:{node.lineno} {node.func.id}")
+    assert not literal_calls, literal_calls
+
+
+def test_each_step_kernel_compiled_here_has_no_literal_signature():
+    """Where this process compiled a per-environment kernel (a cold or partly warm cache), none of its
+    signatures is a ``Literal`` specialisation. With a warm cache a callee may not be compiled here at all;
+    the source check above covers that case."""
     import gymnasium as gym
     import numpy as np
 
@@ -662,4 +703,4 @@ def test_each_step_kernel_compiles_once_per_batch_layout():
     venv.step(np.zeros(venv.action_space.shape, np.float32))
     for kernel in (core._eval_range, core._step_range, core._advance_range, transition._transition_range):
         sigs = [str(s) for s in kernel.signatures]
-        assert sigs and not any("Literal" in s for s in sigs), (kernel.__name__, sigs)
+        assert not any("Literal" in s for s in sigs), (kernel.__name__, sigs)
