@@ -271,8 +271,11 @@ def test_ctrl_c_saves_a_checkpoint_and_the_summary(tmp_path):
     cmd = [sys.executable, str(ROOT / "train.py"), "--scenario", "random", "--timesteps", "10000000", "--n-envs", "2",
            "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--net-arch", "16", "--eval-every", "100000000",
            "--eval-episodes", "1", "--checkpoint-every", "128", "--out", str(out), "--no-progress"]  # fmt: skip
+    # A shell's background job (`make test &`, nohup) starts with SIGINT ignored, and Python then installs no
+    # KeyboardInterrupt handler: the child gets SIGINT's default back, as a foreground run has it.
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+                            env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     try:
         deadline = time.monotonic() + 900
         while not (out / "checkpoints" / "ppo_256_steps.zip").exists():
