@@ -3,11 +3,12 @@
 
     python baselines/headline.py            # prints the markdown; --write puts it at the top of README.md
 
-Per suite: the paper's baseline, ``baseline_plus``, the privileged ``planner`` and the best learned policy
-(``ppo_realistic``), each with its collision rate, success rate and RMS errors (mean over the suite's
-episodes, 95% bootstrap CI of the mean), and the share of the baseline's colliding episodes that the planner
-makes collision-free. A card not made yet shows as n/a. Every card of a suite scores the same seeds, so the
-episodes pair up across cards.
+Per suite: the paper's baseline, ``baseline_plus``, the privileged ``planner`` and the learned policies
+(``distilled_realistic``, ``ppo_realistic``), each with its collision rate, success rate and RMS errors (mean
+over the episodes, 95% bootstrap CI of the mean), and the share of the baseline's colliding episodes that it
+makes collision-free. A card not made yet shows as n/a. Every card scores the suite's seeds from the first
+scoring seed on, so the cards pair up on the episodes they all have (a card made at a larger episode count
+contributes its first ones).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from nullspace_formation.tools.scoring import paired_bootstrap_ci
 HERE = Path(__file__).resolve().parent
 SUITES = ("paper", "standard", "realistic", "large")
 POLICIES = (("baseline", "paper baseline"), ("baseline_plus", "`baseline_plus`"), ("planner", "`planner` (privileged)"),
-            ("ppo_realistic", "PPO (`ppo_realistic`)"))  # fmt: skip
+            ("distilled_realistic", "distilled (`distilled_realistic`)"), ("ppo_realistic", "PPO (`ppo_realistic`)"))  # fmt: skip
 COLUMNS = (("collided", "collision rate", 2), ("success", "success", 2), ("rms_shape_m", "RMS shape (m)", 3),
            ("rms_shape_rad", "RMS shape (rad)", 3), ("rms_centroid_m", "RMS centroid (m)", 3),
            ("rms_theta_rad", "RMS theta (rad)", 3))  # fmt: skip
@@ -38,7 +39,7 @@ def load_card(suite: str, name: str) -> dict | None:
 def episodes(suite: str, name: str) -> list[dict] | None:
     """The policy's episode rows (the baseline's from any card: every card pairs with it)."""
     if name == "baseline":
-        for other in ("baseline", "planner", "baseline_plus", "ppo_realistic"):
+        for other in ("baseline", "planner", "baseline_plus", "distilled_realistic", "ppo_realistic"):
             card = load_card(suite, other)
             if card is not None:
                 return card["baseline_episodes"]
@@ -56,11 +57,16 @@ def cell(values: np.ndarray, digits: int) -> str:
 
 def suite_table(suite: str) -> tuple[str, dict]:
     rows = {name: episodes(suite, name) for name, _ in POLICIES}
+    # the episodes every card scored (cards made at another episode count share the first seeds of each entry)
     keys = {name: [(r["entry"], r["seed"]) for r in eps] for name, eps in rows.items() if eps is not None}
-    ref = keys.get("baseline")
-    for name, k in keys.items():
-        if ref is not None and k != ref:
-            raise ValueError(f"baselines/{suite}/{name}.json scores other episodes than the baseline's")
+    common = set.intersection(*map(set, keys.values())) if keys else set()
+    for name, eps in rows.items():
+        if eps is not None:
+            rows[name] = [r for r in eps if (r["entry"], r["seed"]) in common]
+    ref = [(r["entry"], r["seed"]) for r in rows["baseline"]] if rows["baseline"] else None
+    for name, eps in rows.items():
+        if eps is not None and ref is not None and [(r["entry"], r["seed"]) for r in eps] != ref:
+            raise ValueError(f"baselines/{suite}/{name}.json scores its episodes in another order than the baseline")
     n_ep = len(ref) if ref is not None else 0
     head = "| policy | " + " | ".join(c[1] for c in COLUMNS) + " | baseline collisions made collision-free |"
     lines = [head, "|---|" + "---:|" * (len(COLUMNS) + 1)]
@@ -88,7 +94,8 @@ def suite_table(suite: str) -> tuple[str, dict]:
 
 def headline() -> str:
     parts = ["`python baselines/headline.py --write` (from the JSON scorecards in `baselines/<suite>/`; mean over "
-             "the suite's scoring episodes, 95% bootstrap CI of the mean in brackets; n/a: card not made yet)", ""]
+             "the scoring episodes that every card of the suite has, 95% bootstrap CI of the mean in brackets; n/a: "
+             "card not made yet)", ""]
     for suite in SUITES:
         table, facts = suite_table(suite)
         unav = facts.get("collide_under_every_policy")

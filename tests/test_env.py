@@ -464,3 +464,77 @@ def test_record_video(tmp_path):
     env.close()
     videos = list((tmp_path / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
+
+def test_the_residual_term_prices_the_clipped_action():
+    """``w_residual * mean_i(a_2i^2 + a_2i+1^2)`` on the clipped action: zero for the baseline's zero action, and
+    independent of the rest of the reward."""
+    env = gym.make("NullSpaceFormation-v0", w_residual=2.0, terminate_on_collision=False)
+    env.reset(seed=3)
+    _, _, _, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
+    assert info["reward_residual"] == 0.0
+    a = np.full(env.action_space.shape, 0.5, np.float32)
+    a[0] = 3.0  # clipped to 1
+    _, r, _, _, info = env.step(a)
+    n = env.action_space.shape[0] // 2
+    want = -2.0 * (1.0 + 0.25 * (2 * n - 1)) / n
+    assert info["reward_residual"] == pytest.approx(want, rel=1e-12)
+    assert r == pytest.approx(sum(info[f"reward_{t}"] for t in REWARD_TERMS), rel=1e-12)
+    env0 = gym.make("NullSpaceFormation-v0", terminate_on_collision=False)  # default weight 0: the term is off
+    env0.reset(seed=3)
+    assert env0.step(a)[4]["reward_residual"] == 0.0
+
+
+def test_nearest_source_distance_reads_the_observation_layout():
+    """From the observation alone, each robot's distance to the nearest observed obstacle: on the paper's
+    Experiment 1 (no sensor noise, every obstacle in a slot) it equals the distance in the true state."""
+    from nullspace_formation.rl.observation import nearest_source_distance
+    from nullspace_formation.rl.task import FormationTask
+
+    task = FormationTask(1, "paper_exp1", n_nearest_obstacles=6)
+    task.reset_envs(np.arange(1), [np.random.default_rng(0)])
+    for _ in range(3):
+        n = task.n
+        pos, obs_pos = task.state.pos[0, :n], task.ev.obs_pos[0]
+        want = np.linalg.norm(pos[:, None] - obs_pos[None], axis=-1).min(axis=1)
+        np.testing.assert_allclose(nearest_source_distance(task.obs, n, 6)[0], want, rtol=1e-5)  # float32 obs
+        task.step(np.zeros((1, task.action_size)))
+    assert np.all(nearest_source_distance(task.obs, task.n, 0) == np.inf)  # no slots: nothing observed
+
+
+def test_the_residual_gate_runs_the_baseline_away_from_obstacles():
+    """``residual_gate=g``: a robot farther than 2 g from every observed obstacle gets no residual (the step is
+    the zero action's, bit for bit); within g it gets all of it."""
+    from nullspace_formation.rl.task import FormationTask
+
+    def run(gate, action):
+        task = FormationTask(1, "paper_exp1", residual_gate=gate, terminate_on_collision=False)
+        task.reset_envs(np.arange(1), [np.random.default_rng(0)])
+        gates, pos = [], []
+        for _ in range(40):
+            gates.append(task.action_gate()[0].copy())
+            task.step(np.full((1, task.action_size), action))
+            pos.append(task.state.pos[0].copy())
+        return np.array(gates), np.array(pos)
+
+    g_far, p_far = run(0.01, 0.7)  # 2 g = 2 cm: the robots never come that close
+    _, p_zero = run(None, 0.0)
+    assert np.all(g_far == 0.0) and np.array_equal(p_far, p_zero)
+    g_big, p_big = run(1e3, 0.7)
+    _, p_plain = run(None, 0.7)
+    assert np.all(g_big == 1.0) and np.array_equal(p_big, p_plain)
+    g_mid, _ = run(1.0, 0.7)
+    assert np.all((g_mid >= 0.0) & (g_mid <= 1.0))
+
+
+@pytest.mark.parametrize(
+    "kw, err, needle",
+    [({"residual_gate": 0.0}, ValueError, "residual_gate must be None (off) or a distance > 0"),
+     ({"residual_gate": -1.0}, ValueError, "residual_gate must be finite and >= 0"),
+     ({"residual_gate": "1"}, TypeError, "residual_gate must be a number"),
+     ({"residual_gate": 1.0, "action_mode": "direct"}, ValueError, "needs action_mode='residual'")],
+)  # fmt: skip
+def test_bad_residual_gates_are_errors(kw, err, needle):
+    with pytest.raises(err) as exc:
+        gym.make(ENV_ID, **kw)
+    assert needle in str(exc.value)

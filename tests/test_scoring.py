@@ -224,6 +224,10 @@ def test_random_policy_differs_from_baseline(tmp_path, capsys):
     assert main(["score", "--policy", "random", "--suite", "standard", "--episodes", "4", "--out", str(out)]) == 0
     table = capsys.readouterr().out
     assert "random vs baseline" in table and "verdict" in table and "collision" in table
+    # what a user asks first: the success and collision rates lead the table, then the one-number summary
+    rows = [line.split("│")[1].strip() for line in table.splitlines() if line.count("│") > 2]
+    rows = [r for r in rows if r and r != "metric"]
+    assert rows[:3] == ["success rate", "collision rate", "primary_cost"], rows
     res = json.loads(out.read_text())
     assert res["policy"] == "random" and res["seeds"] == [SCORING_SEED_START, 4]
     pe, be = res["policy_episodes"], res["baseline_episodes"]
@@ -284,7 +288,7 @@ def test_suite_with_an_unknown_scenario_fails_naming_it(tmp_path, capsys):
 
 
 def test_suites_load():
-    want = {"paper": (1, 4), "standard": (128, 1), "realistic": (128, 1), "large": (64, 2)}
+    want = {"paper": (1, 4), "standard": (256, 1), "realistic": (256, 1), "large": (128, 2)}
     for name, (episodes, entries) in want.items():
         st = load_suite(name)
         assert (st.episodes, len(st.entries)) == (episodes, entries)

@@ -377,3 +377,50 @@ def test_train_py_help_runs():
     for flag in ("--config", "--timesteps", "--n-envs", "--seed", "--resume", "--eval-every", "--learning-rate",
                  "--net-arch", "--no-progress"):
         assert flag in res.stdout, flag
+
+
+def test_summary_splits_the_wall_time_into_rollouts_updates_and_evaluations(run):
+    _, out, summary = run
+    t = summary["timing"]
+    assert set(t) == {"rollout_s", "update_s", "eval_and_checkpoint_s"}
+    assert all(v > 0 for v in t.values()), t  # the smoke run evaluates and checkpoints every 1024 steps
+    assert sum(t.values()) == pytest.approx(summary["wall_s"], rel=1e-9)
+    hist = json.loads((out / "eval_log.json").read_text())["history"]
+    assert {"success_rate", "baseline_success_rate", "collision_rate"} <= set(hist[0])
+
+
+def test_a_residual_over_baseline_plus_is_trained_evaluated_and_scored_on_it(run, tmp_path):
+    """``--inter-robot-avoidance true`` trains the residual over ``baseline_plus``: the setting rides in the
+    sidecars' ``controller``, the policy acts on it when scored, and resuming keeps it."""
+    cfg = TrainConfig(inter_robot_avoidance=True, w_residual=0.5)
+    kw = cfg.env_kwargs()
+    assert kw["controller"] == {"inter_robot_avoidance": True} and kw["w_residual"] == 0.5
+    assert "controller" not in TrainConfig().env_kwargs()
+    ckpt = _checkpoint_with_settings(run, tmp_path, controller={"inter_robot_avoidance": True})
+    spec = load_sb3_policy(ckpt)
+    assert spec.env_kwargs["controller"] == {"inter_robot_avoidance": True}
+    from nullspace_formation.physics import config as C
+
+    # the scorer builds the policy's episodes from spec.env_kwargs: there the controller avoids robot pairs
+    task = FormationTask(2, "random", **spec.env_kwargs)
+    assert np.all(task.batch.cfg[:, C.PAIR_ON] == 1.0)
+    assert np.all(FormationTask(2, "random", **make_policy("baseline").env_kwargs).batch.cfg[:, C.PAIR_ON] == 0.0)
+    with pytest.raises(ValueError, match=r"--inter-robot-avoidance False \(the checkpoint has True\)"):
+        train(TrainConfig(out=str(tmp_path / "x"), resume=str(ckpt), inter_robot_avoidance=False,
+                          **dict(SMOKE, timesteps=64)), progress=False, given={"inter_robot_avoidance"})  # fmt: skip
+
+
+def test_a_shared_per_robot_policy_trains_saves_scores_and_resumes(tmp_path):
+    """``--shared-policy true``: one policy acts for every robot on its own view (agent slots); the sidecars
+    mark it, scoring runs it robot by robot, and resuming keeps the kind (a contradicting flag is an error)."""
+    cfg = TrainConfig(out=str(tmp_path / "s"), shared_policy=True, **dict(SMOKE, timesteps=1536, n_steps=64))
+    summary = train(cfg, progress=False)
+    for f in ("best_model.json", "final_model.json", "checkpoints/env.json"):
+        assert json.loads((tmp_path / "s" / f).read_text())["policy_kind"] == "shared_agents", f
+    assert summary["env_steps_per_s"] > 0
+    spec = load_sb3_policy(tmp_path / "s" / "final_model.zip")
+    rows = run_episodes(SuiteEntry("random"), [VALIDATION_SEED_START], spec)
+    assert np.isfinite(rows[0]["primary_cost"])
+    with pytest.raises(ValueError, match="--shared-policy False contradicts the checkpoint"):
+        train(TrainConfig(out=str(tmp_path / "x"), resume=str(tmp_path / "s" / "final_model.zip"), shared_policy=False,
+                          **dict(SMOKE, timesteps=64)), progress=False, given={"shared_policy"})  # fmt: skip

@@ -47,7 +47,7 @@ def _reference_step(t: FormationTask, a: np.ndarray):
     u = _commands(t, t.check_actions(a))
     nxt, ev = core.step(t.state, u, t.batch)
     obs = observe(nxt, ev, t.batch, t.k_obs)
-    rew, terms = reward(u, ev, t.batch, t.weights)
+    rew, terms = reward(u, ev, t.batch, t.weights, t.check_actions(a))
     elapsed = t.elapsed + 1
     return u, nxt, ev, obs, rew, terms, ev.collision & t.terminate_on_collision, elapsed >= t.horizon
 

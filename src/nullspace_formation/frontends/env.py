@@ -30,6 +30,9 @@ class NullSpaceFormationEnv(gym.Env):
 
     - ``action_mode="residual"`` (default): ``U_i = U_c,i + a_i * residual_scale * (u_max, omega_max)``.
     - ``action_mode="direct"``: ``U_i = a_i * (u_max, omega_max)``.
+    - ``residual_gate=g`` (m, residual mode; default ``None``): robot i's residual is scaled by
+      ``clip(2 - d_i / g, 0, 1)``, ``d_i`` its distance to the nearest observed obstacle or free robot: away
+      from obstacles the robot runs the paper's controller whatever the action.
 
     ``u_max = 0.75 m/s``, ``omega_max = 1.75 rad/s`` unless the scenario's ``[robot]`` table says otherwise.
     A finite action outside the box is clipped to it; an action of the wrong shape raises ``ValueError``
@@ -67,12 +70,13 @@ class NullSpaceFormationEnv(gym.Env):
 
     ``r = -(w_shape * |q~_f|^2 + w_posture * (x~_c^2 + y~_c^2 + theta~^2)
     + w_effort * mean_i((u_i/u_max)^2 + (omega_i/omega_max)^2) + w_collision * [collision]
-    + w_proximity * max(0, 1 - clearance / 0.2 m))``
+    + w_proximity * max(0, 1 - clearance / 0.2 m) + w_residual * mean_i(a_2i^2 + a_2i+1^2))``
 
     with defaults ``w_shape = 1``, ``w_posture = 1``, ``w_effort = 0.01``, ``w_collision = 10``,
-    ``w_proximity = 0`` (distances in m, angles in rad). ``info["reward_shape"]``, ``info["reward_posture"]``,
-    ``info["reward_effort"]``, ``info["reward_collision"]`` and ``info["reward_proximity"]`` hold the five
-    weighted terms (their sum is the reward). The rewards are costs (<= 0): with ``terminate_on_collision=True`` an
+    ``w_proximity = 0``, ``w_residual = 0`` (distances in m, angles in rad; ``a`` the action, in residual mode
+    the correction to the paper's controller). ``info["reward_shape"]``, ``info["reward_posture"]``,
+    ``info["reward_effort"]``, ``info["reward_collision"]``, ``info["reward_proximity"]`` and
+    ``info["reward_residual"]`` hold the six weighted terms (their sum is the reward). The rewards are costs (<= 0): with ``terminate_on_collision=True`` an
     early end also ends the costs, so a learner can find ending the episode attractive; ``train.py`` trains
     with ``terminate_on_collision=False`` and the collision penalty on every step in contact.
 
@@ -111,7 +115,7 @@ class NullSpaceFormationEnv(gym.Env):
     import gymnasium as gym, nullspace_formation
     env = gym.make("NullSpaceFormation-v0", scenario=None, action_mode="residual", residual_scale=0.3,
                    n_robots=None, w_shape=1.0, w_posture=1.0, w_effort=0.01, w_collision=10.0,
-                   w_proximity=0.0, terminate_on_collision=True, n_nearest_obstacles=4, render_mode=None)
+                   w_proximity=0.0, w_residual=0.0, terminate_on_collision=True, n_nearest_obstacles=4, render_mode=None)
     ```
 
     - ``scenario``: a name under ``envs/`` (``"random"``, ``"paper_exp1"``, ...), a path to a TOML file, or

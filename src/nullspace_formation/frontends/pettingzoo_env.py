@@ -31,7 +31,7 @@ index (offsets)                 meaning                                         
 
 Rewards: one shared team reward, the gymnasium env's (every agent gets it). ``infos[agent]`` carries the
 team's weighted terms (``reward_shape``, ``reward_posture``, ``reward_effort``, ``reward_collision``,
-``reward_proximity``) and the agent's own: ``effort`` (its ``(u/u_max)^2 + (omega/omega_max)^2``),
+``reward_proximity``, ``reward_residual``) and the agent's own: ``effort`` (its ``(u/u_max)^2 + (omega/omega_max)^2``),
 ``phi`` (its potential), ``position``, ``heading``, ``baseline_action`` (its ``(u_c, omega_c)``), plus the
 shared ``clearance``, ``collision``, ``shape_error``, ``posture_error``. A collision (when
 ``terminate_on_collision``) terminates every agent; the horizon truncates every agent.

@@ -55,6 +55,23 @@ def obs_size(n: int, k: int) -> int:
     return (2 * n - 3) + 5 + 9 * n + 5 * k
 
 
+def nearest_source_distance(obs: np.ndarray, n: int, k: int) -> np.ndarray:
+    """(B, N) distance (m) from each formation robot to the nearest obstacle or free robot of the K observed
+    slots of ``obs`` (B, obs_size(n, k)), as the observation has them (sensed, clipped); ``inf`` where no slot
+    is occupied. Read from the layout of the module docstring."""
+    obs = np.asarray(obs, dtype=np.float64)
+    if k == 0:
+        return np.full((obs.shape[0], n), np.inf)
+    m = 2 * n - 3
+    robots = obs[:, m + 5 : m + 5 + 9 * n].reshape(-1, n, 9)[:, :, 0:2] * POS_SCALE  # (B, N, 2)
+    slots = obs[:, m + 5 + 9 * n : m + 5 + 9 * n + 5 * k].reshape(-1, k, 5)  # (B, K, 5)
+    occupied = slots[:, :, 0] > 0.5
+    where = slots[:, :, 1:3] * POS_SCALE  # (B, K, 2)
+    d = np.linalg.norm(robots[:, :, None, :] - where[:, None, :, :], axis=-1)  # (B, N, K)
+    d[~np.broadcast_to(occupied[:, None, :], d.shape)] = np.inf
+    return d.min(axis=2, initial=np.inf)
+
+
 @njit(cache=True, inline="always")
 def _put(out, i, v):
     if v > OBS_CLIP:

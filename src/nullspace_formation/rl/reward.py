@@ -11,9 +11,13 @@ term           value                                                weight defau
 ``effort``     ``mean_i((u_i/u_max)^2 + (omega_i/omega_max)^2)``    ``w_effort = 0.01``
 ``collision``  1 at a collision (clearance < 0), else 0             ``w_collision = 10``
 ``proximity``  ``max(0, 1 - clearance / PROXIMITY_MARGIN)``         ``w_proximity = 0``
+``residual``   ``mean_i(a_2i^2 + a_2i+1^2)``, the action ``a``         ``w_residual = 0``
 =============  ===================================================  ==============
 
-The proximity term (off by default) shapes a learner away from contact before it happens. A new term is
+The proximity term (off by default) shapes a learner away from contact before it happens. The residual term
+(off by default) prices the action itself: in residual mode it is the size of the correction to the paper's
+controller, so a learner that pays for it keeps the baseline's tracking wherever no obstacle calls for a
+change (a zero action is the baseline, bit for bit). A new term is
 added here: its name in :data:`REWARD_TERMS`, its index constant, its default weight in
 :data:`DEFAULT_WEIGHTS` and its value in :func:`reward_1` (and the table of ``docs/env.md``).
 """
@@ -27,11 +31,12 @@ from ..physics import config as C
 from ..sim.core import EvaluationArrays
 
 #: Names of the reward terms, in the order of the ``terms`` columns (the index constants below).
-REWARD_TERMS = ("shape", "posture", "effort", "collision", "proximity")
-R_SHAPE, R_POSTURE, R_EFFORT, R_COLLISION, R_PROXIMITY = 0, 1, 2, 3, 4
+REWARD_TERMS = ("shape", "posture", "effort", "collision", "proximity", "residual")
+R_SHAPE, R_POSTURE, R_EFFORT, R_COLLISION, R_PROXIMITY, R_RESIDUAL = 0, 1, 2, 3, 4, 5
 N_TERMS = len(REWARD_TERMS)
 #: The weight of each term by its keyword ``w_<term>``, with its default.
-DEFAULT_WEIGHTS = {"w_shape": 1.0, "w_posture": 1.0, "w_effort": 0.01, "w_collision": 10.0, "w_proximity": 0.0}
+DEFAULT_WEIGHTS = {"w_shape": 1.0, "w_posture": 1.0, "w_effort": 0.01, "w_collision": 10.0, "w_proximity": 0.0,
+                   "w_residual": 0.0}
 #: Clearance (m) below which the optional proximity term starts to cost.
 PROXIMITY_MARGIN = 0.2
 
@@ -50,9 +55,9 @@ def reward_weights(**weights: float) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def reward_1(b, n, inputs, cfg, ev, weights, terms, reward):
+def reward_1(b, n, inputs, acts, cfg, ev, weights, terms, reward):
     """Reward and terms of environment ``b`` (the module docstring's table): ``inputs`` (B, R, 2) the commands
-    applied, ``ev`` (:data:`~nullspace_formation.sim.core.EvaluationArrays`) the evaluation at the new state,
+    applied, ``acts`` (B, 2N) the actions (clipped to [-1, 1]), ``ev`` (:data:`~nullspace_formation.sim.core.EvaluationArrays`) the evaluation at the new state,
     ``weights`` of :func:`reward_weights`; writes ``terms[b]`` and ``reward[b]``."""
     m = 2 * n - 3
     sh = 0.0
@@ -66,11 +71,16 @@ def reward_1(b, n, inputs, cfg, ev, weights, terms, reward):
     co = 1.0 if ev.collision[b] else 0.0
     clear = ev.clearance[b]
     px = max(0.0, 1.0 - clear / PROXIMITY_MARGIN) if clear < PROXIMITY_MARGIN else 0.0
+    ac = 0.0
+    for k in range(2 * n):
+        ac += acts[b, k] * acts[b, k]
+    ac /= n
     terms[b, R_SHAPE] = -weights[R_SHAPE] * sh
     terms[b, R_POSTURE] = -weights[R_POSTURE] * po
     terms[b, R_EFFORT] = -weights[R_EFFORT] * ef
     terms[b, R_COLLISION] = -weights[R_COLLISION] * co
     terms[b, R_PROXIMITY] = -weights[R_PROXIMITY] * px
+    terms[b, R_RESIDUAL] = -weights[R_RESIDUAL] * ac
     r = terms[b, 0]  # (not 0.0 + ...: a sum of -0.0 terms stays -0.0)
     for j in range(1, N_TERMS):
         r += terms[b, j]
@@ -78,22 +88,24 @@ def reward_1(b, n, inputs, cfg, ev, weights, terms, reward):
 
 
 @njit(cache=True)
-def _reward_kernel(n, inputs, cfg, ev_t, weights, terms, reward):
+def _reward_kernel(n, inputs, acts, cfg, ev_t, weights, terms, reward):
     ev = EvaluationArrays(*ev_t)
     for b in range(inputs.shape[0]):
-        reward_1(b, n, inputs, cfg, ev, weights, terms, reward)
+        reward_1(b, n, inputs, acts, cfg, ev, weights, terms, reward)
 
 
-def reward(inputs: np.ndarray, ev, batch, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def reward(inputs: np.ndarray, ev, batch, weights: np.ndarray, actions: np.ndarray | None = None
+           ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Per-step reward (B,) and its weighted terms (B, N_TERMS) in the order of :data:`REWARD_TERMS`.
 
     ``inputs`` (B, R, 2) are the commands applied this step; ``ev`` the evaluation at the new state;
-    ``weights`` of :func:`reward_weights`.
+    ``weights`` of :func:`reward_weights`; ``actions`` (B, 2N) the actions taken (default zeros).
     """
     bsz = batch.size
     terms = np.empty((bsz, N_TERMS))
     rew = np.empty(bsz)
-    _reward_kernel(batch.n, np.ascontiguousarray(inputs), batch.cfg, ev.arrays(),
+    acts = np.zeros((bsz, 2 * batch.n)) if actions is None else np.ascontiguousarray(actions, dtype=np.float64)
+    _reward_kernel(batch.n, np.ascontiguousarray(inputs), acts, batch.cfg, ev.arrays(),
                    np.ascontiguousarray(weights, dtype=np.float64), terms, rew)  # fmt: skip
     return rew, terms
 

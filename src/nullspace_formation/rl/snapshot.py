@@ -43,7 +43,7 @@ class TaskSnapshot:
         version: :data:`SNAPSHOT_VERSION`.
         scenario: the scenario's or family's name (for messages); scenario_key: :func:`scenario_key` of it.
         n: formation robots N; n_nearest_obstacles: K.
-        settings: the task's settings that change its numbers: action mode, residual scale, the five reward
+        settings: the task's settings that change its numbers: action mode, residual scale and gate, the six reward
             weights, ``terminate_on_collision``.
         state: the core :class:`~nullspace_formation.sim.core.State` (step counter ``k``: the reference's and
             the obstacles' phase; poses; the dynamic model's velocities; the pose history of the measurement

@@ -23,7 +23,7 @@ from ..scenarios.batching import batch_from_scenarios
 from ..scenarios.family import N_UNIFORMS, Family, load_any
 from ..scenarios.scenario import Scenario, controller_with
 from ..sim.core import Evaluation, check_indices
-from .observation import OBS_CLIP, obs_size
+from .observation import OBS_CLIP, nearest_source_distance, obs_size
 from .reward import REWARD_TERMS, reward_weights
 from .snapshot import SNAPSHOT_VERSION, TaskSnapshot, check_snapshot, scenario_key
 from .streams import Streams
@@ -48,8 +48,12 @@ class FormationTask:
             scenario's robot table. Actions are clipped to ``[-1, 1]``; the actuator limits, when on, clip
             ``U`` in the core.
         residual_scale: fraction of ``U_max`` that a residual of 1 adds.
+        residual_gate: ``None`` (default), or a distance ``g`` (m, > 0, residual mode only): robot ``i``'s
+            residual is scaled by ``clip(2 - d_i / g, 0, 1)``, ``d_i`` its distance to the nearest obstacle or
+            free robot in the observation the action answered (its K slots, as sensed). Full within ``g``, none
+            beyond ``2 g``: away from obstacles the robot runs the paper's controller, whatever the action.
         n_robots: N for a family (3-6); for a fixed scenario it must match.
-        w_shape, w_posture, w_effort, w_collision, w_proximity: reward weights, finite and >= 0 (see
+        w_shape, w_posture, w_effort, w_collision, w_proximity, w_residual: reward weights, finite and >= 0 (see
             :mod:`.reward`).
         terminate_on_collision: end the episode (terminated) at the first collision.
         n_nearest_obstacles: K obstacle slots in the observation.
@@ -69,12 +73,14 @@ class FormationTask:
         *,
         action_mode: str = "residual",
         residual_scale: float = 0.3,
+        residual_gate: float | None = None,
         n_robots: int | None = None,
         w_shape: float = 1.0,
         w_posture: float = 1.0,
         w_effort: float = 0.01,
         w_collision: float = 10.0,
         w_proximity: float = 0.0,
+        w_residual: float = 0.0,
         terminate_on_collision: bool = True,
         n_nearest_obstacles: int = 4,
         controller: dict[str, Any] | None = None,
@@ -82,8 +88,10 @@ class FormationTask:
     ) -> None:
         # every argument checked before any work (rl/validation.py): no coercion, documented ranges
         kw = check_task_kwargs({"num_envs": num_envs, "action_mode": action_mode, "residual_scale": residual_scale,
+                                "residual_gate": residual_gate,
                                 "n_robots": n_robots, "w_shape": w_shape, "w_posture": w_posture,
                                 "w_effort": w_effort, "w_collision": w_collision, "w_proximity": w_proximity,
+                                "w_residual": w_residual,
                                 "terminate_on_collision": terminate_on_collision,
                                 "n_nearest_obstacles": n_nearest_obstacles, "fresh_outputs": fresh_outputs})  # fmt: skip
         num_envs, residual_scale, n_robots = kw["num_envs"], kw["residual_scale"], kw["n_robots"]
@@ -115,6 +123,7 @@ class FormationTask:
         self.action_mode = action_mode
         self.u_max = self.batch.cfg[:, [C.U_MAX, C.W_MAX]].copy()  # (B, 2)
         self.residual_scale = float(residual_scale)
+        self.residual_gate = kw["residual_gate"]
         self.weights = weights
         self.terminate_on_collision = bool(terminate_on_collision)
         self.k_obs = int(n_nearest_obstacles)
@@ -145,6 +154,14 @@ class FormationTask:
             raise ValueError(f"residual_scale must be finite and >= 0, got {value}")
         self._residual_scale = value
         self._scale = self.u_max * (value if self.action_mode == "residual" else 1.0)
+
+    def action_gate(self) -> np.ndarray:
+        """(B, N) the factor of each robot's residual under ``residual_gate`` (ones without one), from the
+        current observation: the one the policy acts on."""
+        if self.residual_gate is None:
+            return np.ones((self.num_envs, self.n))
+        d = nearest_source_distance(self.obs, self.n, self.k_obs)
+        return np.clip(2.0 - d / self.residual_gate, 0.0, 1.0)
 
     @property
     def observation_size(self) -> int:
@@ -229,6 +246,8 @@ class FormationTask:
         ``rngs``, in the same pass (their actions are checked, then ignored): the same numbers as stepping
         them and then calling :meth:`reset_envs` on them."""
         a = self.check_actions(actions)
+        if self.residual_gate is not None:
+            a *= np.repeat(self.action_gate(), 2, axis=1)
         restarts = None
         if restart is not None:
             mask = np.ascontiguousarray(restart, dtype=np.bool_)
@@ -295,7 +314,8 @@ class FormationTask:
     _OUTPUTS = ("horizon", "elapsed", "obs", "inputs", "reward", "terms", "terminated", "truncated")
 
     def _settings(self) -> tuple:
-        return (self.action_mode, self.residual_scale, tuple(self.weights.tolist()), self.terminate_on_collision)
+        return (self.action_mode, self.residual_scale, self.residual_gate, tuple(self.weights.tolist()),
+                self.terminate_on_collision)  # fmt: skip
 
     def get_state(self, indices: Any = None) -> TaskSnapshot:
         """A :class:`~.snapshot.TaskSnapshot` (copies) of environments ``indices`` (default all, in order):
@@ -350,7 +370,7 @@ class FormationTask:
         if snapshot.scenario_key != self._scenario_key:
             raise ValueError(f"the snapshot is of scenario {snapshot.scenario!r} ({snapshot.scenario_key}), this "
                              f"task runs {self.source.name!r} ({self._scenario_key})")  # fmt: skip
-        names = ("action_mode", "residual_scale", "reward weights", "terminate_on_collision")
+        names = ("action_mode", "residual_scale", "residual_gate", "reward weights", "terminate_on_collision")
         for name, theirs, ours in zip(names, snapshot.settings, self._settings(), strict=True):
             if theirs != ours:
                 raise ValueError(f"the snapshot has {name} = {theirs!r}, this task {ours!r}")

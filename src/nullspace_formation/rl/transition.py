@@ -140,7 +140,7 @@ def _transition_range(lo, hi, idx, st, ev_in, acts, bt, task, nxt, ev, out, ws):
         b = idx[q]
         # what the policy observes: what the controller sensed (cs: the sensed headings' cosines and sines)
         observe_1(out.obs[b], b, task.kslots, bt, ev, nxt.vel[b], cs[q - lo], ws.obs_floats, ws.obs_ints)
-        reward_1(b, n, u_cmd, bt.cfg, ev, task.weights, out.terms, out.reward)
+        reward_1(b, n, u_cmd, acts, bt.cfg, ev, task.weights, out.terms, out.reward)
         e = out.elapsed[b] + 1
         out.elapsed[b] = e
         out.terminated[b] = ev.collision[b] and task.terminate_on_collision

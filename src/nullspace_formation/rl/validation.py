@@ -69,6 +69,13 @@ def check_task_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {mode!r}")
     if "residual_scale" in kwargs:
         out["residual_scale"] = check_real("residual_scale", kwargs["residual_scale"], lo=0.0)
+    if kwargs.get("residual_gate") is not None:
+        g = check_real("residual_gate", kwargs["residual_gate"], lo=0.0)
+        if g == 0.0:
+            raise ValueError("residual_gate must be None (off) or a distance > 0 m, got 0")
+        if kwargs.get("action_mode", "residual") != "residual":
+            raise ValueError("residual_gate scales residuals: it needs action_mode='residual'")
+        out["residual_gate"] = g
     if kwargs.get("n_robots") is not None:
         out["n_robots"] = check_int("n_robots", kwargs["n_robots"], lo=3, hi=MAX_ROBOTS)
     for w in WEIGHTS:

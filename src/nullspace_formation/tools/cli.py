@@ -3,7 +3,7 @@
 ``nsf reproduce {exp1,exp2,fig12,all} --out DIR``: the paper's experiments (see
 :mod:`nullspace_formation.tools.reproduce`): a progress bar over the simulation steps, the figures and
 ``DIR/summary.json``, then a summary table. ``nsf compile`` compiles the kernels ahead of time; ``nsf cache``
-shows (``--prune``: cleans) the kernel cache. Further subcommands (``score``, ``train``) register in
+shows (``--prune``: cleans) the kernel cache. Further subcommands (``score``, ``train``, ``distill``) register in
 :func:`build_parser` the same way: a subparser with ``set_defaults(func=...)`` returning an exit code.
 """
 
@@ -144,6 +144,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return run_command(cfg, args, "nsf train")
 
 
+def _cmd_distill(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as train.py, before torch loads
+    from .distill import config_from_args, distill
+
+    try:
+        distill(config_from_args(args), progress=not args.no_progress)
+    except (ValueError, TypeError, FileNotFoundError) as exc:  # a ScenarioError is a ValueError
+        print(f"nsf distill: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _cmd_compile(args: argparse.Namespace) -> int:
     import time
 
@@ -253,6 +265,13 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Residual PPO on the SB3 adapter (see train.py --help).")  # fmt: skip
     add_arguments(tp)
     tp.set_defaults(func=_cmd_train)
+    from .distill import add_arguments as add_distill_arguments
+
+    dp = sub.add_parser("distill", help="imitate the privileged planner: behaviour cloning with DAgger",
+                        description="A residual SB3 policy fitted to the planner's actions on training episodes, "
+                                    "then on the states it visits itself (DAgger); see docs/training.md.")  # fmt: skip
+    add_distill_arguments(dp)
+    dp.set_defaults(func=_cmd_distill)
     return parser
 
 

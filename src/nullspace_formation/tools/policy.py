@@ -29,6 +29,17 @@ class PolicySpec:
     env_kwargs: dict[str, Any]
 
 
+#: The env kwargs a saved policy's actions and observations depend on; the suite gives the scenario, the scorer
+#: the rewards. ``controller`` carries ``inter_robot_avoidance`` for a residual trained over ``baseline_plus``;
+#: ``residual_gate`` fades the residual out away from obstacles.
+ACTING_KWARGS = ("action_mode", "residual_scale", "residual_gate", "n_nearest_obstacles", "controller")
+
+
+def acting_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The :data:`ACTING_KWARGS` among ``env_kwargs``."""
+    return {k: v for k, v in env_kwargs.items() if k in ACTING_KWARGS}
+
+
 def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
     return np.zeros((task.num_envs, task.action_size))
 
@@ -252,9 +263,7 @@ def load_sb3_policy(path: str | Path):
                              f"(another N or n_nearest_obstacles?)")  # fmt: skip
         return actor(normalise(obs))
 
-    # what the policy's actions and observations depend on; the suite gives the scenario, the scorer the rewards
-    acting = {k: v for k, v in env_kwargs.items() if k in ("action_mode", "residual_scale", "n_nearest_obstacles")}
-    return PolicySpec(p.stem, act, acting)
+    return PolicySpec(p.stem, act, acting_kwargs(env_kwargs))
 
 
 def _shared_agent_spec(p: Path, actor, normalise, env_kwargs: dict[str, Any], want: int):
@@ -268,5 +277,4 @@ def _shared_agent_spec(p: Path, actor, normalise, env_kwargs: dict[str, Any], wa
             raise ValueError(f"{p}: the policy observes {want} values per agent, the task gives {d}")
         return actor(normalise(aobs.reshape(b * n, d))).reshape(b, 2 * n)
 
-    acting = {k: v for k, v in env_kwargs.items() if k in ("action_mode", "residual_scale", "n_nearest_obstacles")}
-    return PolicySpec(p.stem, act, acting)
+    return PolicySpec(p.stem, act, acting_kwargs(env_kwargs))

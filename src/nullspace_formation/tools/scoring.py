@@ -55,20 +55,23 @@ COLLISION_WEIGHT = 100.0
 CROSS_CPU_RTOL = 1e-6
 #: ... or within this absolute tolerance, for metrics near zero (a clearance, a difference of means).
 CROSS_CPU_ATOL = 1e-9
+#: how the tables name the per-episode flags (their means are rates)
+METRIC_LABELS = {"success": "success rate", "collided": "collision rate"}
 #: per-episode values that must agree exactly on every CPU
 OUTCOME_FLAGS = ("collided", "success")
 
-#: metric -> True if higher is better
+#: metric -> True if higher is better. In the order of the tables: what a user asks first (does it succeed more
+#: often, does it collide less), then the one-number summary, then its parts.
 METRICS: dict[str, bool] = {
-    "primary_cost": False,
+    "success": True,
     "collided": False,
+    "primary_cost": False,
     "min_clearance_m": True,
     "rms_shape_m": False,
     "rms_shape_rad": False,
     "rms_centroid_m": False,
     "rms_theta_rad": False,
     "effort": False,
-    "success": True,
     "return": True,
 }
 
@@ -389,10 +392,10 @@ def summary_table(result: dict[str, Any]):
     t = Table(title=f"{result['policy']} vs baseline - suite {result['suite']} - seeds "
                     f"{result['seeds'][0]}:{result['seeds'][1]} x {len(result['entries'])} entries")  # fmt: skip
     for col in ("metric", result["policy"], "baseline", "diff (paired)", "95% CI", "verdict"):
-        t.add_column(col, justify="right" if col != "metric" else "left")
+        t.add_column(col, justify="right" if col != "metric" else "left", no_wrap=col == "metric")
     colors = {"better": "green", "worse": "red", "indistinguishable": "yellow"}
     for m, s in result["summary"].items():
-        name = {"collided": "collision rate", "success": "success rate"}.get(m, m)
+        name = METRIC_LABELS.get(m, m)
         t.add_row(name, f"{s['policy']:.4g}", f"{s['baseline']:.4g}", f"{s['diff']:+.4g}",
                   f"[{s['ci95'][0]:+.3g}, {s['ci95'][1]:+.3g}]", f"[{colors[s['verdict']]}]{s['verdict']}")  # fmt: skip
     return t
@@ -403,6 +406,6 @@ def markdown_table(result: dict[str, Any]) -> str:
     lines = [f"| metric | {result['policy']} | baseline | diff (paired) | 95% CI | verdict |",
              "|---|---|---|---|---|---|"]  # fmt: skip
     for m, s in result["summary"].items():
-        lines.append(f"| {m} | {s['policy']:.4g} | {s['baseline']:.4g} | {s['diff']:+.4g} | "
+        lines.append(f"| {METRIC_LABELS.get(m, m)} | {s['policy']:.4g} | {s['baseline']:.4g} | {s['diff']:+.4g} | "
                      f"[{s['ci95'][0]:+.3g}, {s['ci95'][1]:+.3g}] | {s['verdict']} |")  # fmt: skip
     return "\n".join(lines)

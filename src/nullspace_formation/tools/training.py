@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .policy import PolicySpec, make_policy, read_meta, write_atomic
+from .policy import PolicySpec, acting_kwargs, make_policy, read_meta, write_atomic
 from .scoring import (
     SCORING_SEED_START,
     VALIDATION_SEED_START,
@@ -39,7 +39,7 @@ from .scoring import (
 TRAINING_SEED_LIMIT = VALIDATION_SEED_START
 #: The TrainConfig fields that are env settings: on resume they come from the checkpoint's sidecar.
 ENV_FIELDS = ("scenario", "n_robots", "action_mode", "residual_scale", "w_shape", "w_posture", "w_collision",
-              "w_proximity", "terminate_on_collision")  # fmt: skip
+              "w_proximity", "w_residual", "residual_gate", "inter_robot_avoidance", "terminate_on_collision")  # fmt: skip
 #: PPO settings that a resumed run takes from its flags when they are given (else from the checkpoint).
 PPO_FIELDS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range", "ent_coef")
 #: The exit code of a run ended by Ctrl-C (128 + SIGINT, the shell's convention).
@@ -57,10 +57,19 @@ class TrainConfig:
     n_envs: int = 16
     action_mode: str = "residual"
     residual_scale: float = 0.3
+    #: the task's ``residual_gate`` (m); 0 is off (no gate)
+    residual_gate: float = 0.0
     w_shape: float = 1.0
     w_posture: float = 1.0
     w_collision: float = 10.0
     w_proximity: float = 1.0
+    w_residual: float = 0.0
+    #: residual over ``baseline_plus``: the paper's controller with inter-robot avoidance (docs/design.md item 9)
+    inter_robot_avoidance: bool = False
+    #: one residual policy shared by every robot, each acting on its own view (the agent slots of
+    #: ``frontends/sb3_agents.py``); ``timesteps``, ``n_steps``, ``batch_size`` and the evaluation and checkpoint
+    #: periods then count agent-slot steps (N per env step)
+    shared_policy: bool = False
     terminate_on_collision: bool = False
     out: str = "runs/train"
     # PPO
@@ -86,7 +95,12 @@ class TrainConfig:
         kw: dict[str, Any] = {"scenario": self.scenario, "action_mode": self.action_mode,
                               "residual_scale": self.residual_scale, "w_shape": self.w_shape,
                               "w_posture": self.w_posture, "w_collision": self.w_collision,
-                              "w_proximity": self.w_proximity, "terminate_on_collision": self.terminate_on_collision}  # fmt: skip
+                              "w_proximity": self.w_proximity, "w_residual": self.w_residual,
+                              "terminate_on_collision": self.terminate_on_collision}  # fmt: skip
+        if self.residual_gate:
+            kw["residual_gate"] = self.residual_gate
+        if self.inter_robot_avoidance:
+            kw["controller"] = {"inter_robot_avoidance": True}
         if self.n_robots is not None:
             kw["n_robots"] = self.n_robots
         return kw
@@ -155,7 +169,7 @@ class TrainConfig:
         if (not isinstance(arch, tuple) or not arch
                 or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in arch)):  # fmt: skip
             raise ValueError(f"--net-arch: expected one or more layer sizes >= 1, got {arch!r}")
-        ranges = {"learning_rate": (0.0, False, math.inf), "gamma": (0.0, False, 1.0),
+        ranges = {"learning_rate": (0.0, False, math.inf), "gamma": (0.0, False, 1.0), "residual_gate": (0.0, True, math.inf),
                   "gae_lambda": (0.0, True, 1.0), "clip_range": (0.0, False, math.inf),
                   "ent_coef": (0.0, True, math.inf), "head_scale": (0.0, True, math.inf)}  # fmt: skip
         for name, (lo, closed, hi) in ranges.items():
@@ -210,19 +224,52 @@ def resume_config(cfg: TrainConfig, given: Collection[str] | None = None) -> tup
     defaults = {f.name: f.default for f in fields(TrainConfig)}
     wrong, updates = [], {}
     for name in ENV_FIELDS:
-        theirs = saved.get(name, None if name == "n_robots" else defaults[name])
+        theirs = _saved_setting(saved, name, defaults)
         mine = getattr(cfg, name)
         if name in given and mine != theirs:
             wrong.append(f"--{name.replace('_', '-')} {mine!r} (the checkpoint has {theirs!r})")
             if cfg.allow_env_change:
-                saved[name] = mine
+                _save_setting(saved, name, mine)
                 continue
         updates[name] = theirs
+    shared = meta.get("policy_kind") == "shared_agents"  # the policy's kind is the checkpoint's, always
+    if "shared_policy" in given and cfg.shared_policy != shared:
+        raise ValueError(f"{model_path}: --shared-policy {cfg.shared_policy!r} contradicts the checkpoint "
+                         f"({'a shared per-robot policy' if shared else 'one policy for the formation'}; {meta_path})")  # fmt: skip
+    updates["shared_policy"] = shared
     if wrong and not cfg.allow_env_change:
         raise ValueError(f"{model_path}: resuming keeps the checkpoint's env settings ({meta_path}); these flags "
                          f"contradict them: {', '.join(wrong)}. Drop them, or add --allow-env-change true to "
                          "continue on the changed env (e.g. fine-tuning with other reward weights)")  # fmt: skip
     return replace(cfg, **updates), saved
+
+
+def policy_kind(cfg: TrainConfig) -> dict[str, str]:
+    """The sidecar key that marks a shared per-robot policy (``load_sb3_policy`` then acts robot by robot)."""
+    return {"policy_kind": "shared_agents"} if cfg.shared_policy else {}
+
+
+def _saved_setting(saved: dict[str, Any], name: str, defaults: dict[str, Any]) -> Any:
+    """The TrainConfig field ``name`` as the env kwargs ``saved`` hold it (``inter_robot_avoidance`` rides in
+    ``controller``); a field absent from an older sidecar has its default."""
+    if name == "inter_robot_avoidance":
+        return bool(saved.get("controller", {}).get("inter_robot_avoidance", False))
+    if name == "residual_gate":
+        return saved.get("residual_gate") or 0.0
+    return saved.get(name, None if name == "n_robots" else defaults[name])
+
+
+def _save_setting(saved: dict[str, Any], name: str, value: Any) -> None:
+    if name == "residual_gate":
+        saved.pop(name, None)
+        if value:
+            saved[name] = value
+    elif name != "inter_robot_avoidance":
+        saved[name] = value
+    elif value:
+        saved["controller"] = {**saved.get("controller", {}), "inter_robot_avoidance": True}
+    else:
+        saved.get("controller", {}).pop("inter_robot_avoidance", None)
 
 
 def init_residual_head(model, head_scale: float) -> float:
@@ -246,11 +293,12 @@ class BaselineEvalCallback:
     def __new__(cls, cfg: TrainConfig, out: Path, env_kwargs: dict[str, Any], console=None):
         from stable_baselines3.common.callbacks import BaseCallback
 
+        from ..rl.observation import agent_observe
         from .policy import save_policy
 
         entry = SuiteEntry(cfg.scenario, None, cfg.n_robots)
         seeds = list(range(VALIDATION_SEED_START, VALIDATION_SEED_START + cfg.eval_episodes))
-        policy_kwargs = {k: v for k, v in env_kwargs.items() if k in ("action_mode", "residual_scale", "n_nearest_obstacles")}
+        policy_kwargs = acting_kwargs(env_kwargs)
 
         class _Callback(BaseCallback):
             def __init__(self) -> None:
@@ -259,6 +307,7 @@ class BaselineEvalCallback:
                 self.history: list[dict[str, Any]] = []
                 self.t0 = time.time()
                 self.first_beat_s: float | None = None
+                self.eval_s = 0.0  # wall time spent in evaluate()
                 self.baseline_rows = run_episodes(entry, seeds, make_policy("baseline"))
                 self._last = 0
 
@@ -269,11 +318,17 @@ class BaselineEvalCallback:
                 return True
 
             def evaluate(self) -> dict[str, Any]:
+                t_eval = time.perf_counter()
                 venv = self.training_env
 
                 def act(obs, task):
-                    a, _ = self.model.predict(venv.normalize_obs(obs), deterministic=True)
-                    return a
+                    if not cfg.shared_policy:
+                        a, _ = self.model.predict(venv.normalize_obs(obs), deterministic=True)
+                        return a
+                    agents = agent_observe(task.state, task.ev, task.batch, task.k_obs)  # (B, N, D)
+                    b, n, d = agents.shape
+                    a, _ = self.model.predict(venv.normalize_obs(agents.reshape(b * n, d)), deterministic=True)
+                    return a.reshape(b, 2 * n)
 
                 rows = run_episodes(entry, seeds, PolicySpec("ppo", act, policy_kwargs))
                 s = summarize(rows, self.baseline_rows)
@@ -281,9 +336,10 @@ class BaselineEvalCallback:
                 rec = {"timesteps": int(self.num_timesteps), "wall_s": time.time() - self.t0,
                        "primary_cost": pc["policy"], "baseline_primary_cost": pc["baseline"],
                        "diff": pc["diff"], "ci95": pc["ci95"], "verdict": pc["verdict"],
-                       "collision_rate": s["collided"]["policy"], "baseline_collision_rate": s["collided"]["baseline"]}  # fmt: skip
+                       "collision_rate": s["collided"]["policy"], "baseline_collision_rate": s["collided"]["baseline"],
+                       "success_rate": s["success"]["policy"], "baseline_success_rate": s["success"]["baseline"]}  # fmt: skip
                 self.history.append(rec)
-                for k in ("primary_cost", "diff", "collision_rate"):
+                for k in ("primary_cost", "diff", "collision_rate", "success_rate"):
                     self.logger.record(f"eval/{k}", rec[k])
                 self.logger.record("eval/baseline_primary_cost", rec["baseline_primary_cost"])
                 if pc["verdict"] == "better" and self.first_beat_s is None:
@@ -292,13 +348,43 @@ class BaselineEvalCallback:
                 if pc["policy"] < self.best:
                     self.best = pc["policy"]
                     save_policy(self.model, venv, out / "best_model.zip", env_kwargs,
-                                {"timesteps": rec["timesteps"], "validation": rec, "config": asdict(cfg)})  # fmt: skip
+                                {"timesteps": rec["timesteps"], "validation": rec, "config": asdict(cfg),
+                                 **policy_kind(cfg)})  # fmt: skip
                 _write_json(out / "eval_log.json", {"history": self.history, "first_beat_wall_s": self.first_beat_s})
                 if console is not None:
-                    console.print(f"[eval] {rec['timesteps']:>8d} steps  primary cost {pc['policy']:.4f} vs "
+                    console.print(f"[eval] {rec['timesteps']:>8d} steps  success {rec['success_rate']:.2f} vs "
+                                  f"{rec['baseline_success_rate']:.2f}  collisions {rec['collision_rate']:.2f} vs "
+                                  f"{rec['baseline_collision_rate']:.2f}  primary cost {pc['policy']:.4f} vs "
                                   f"baseline {pc['baseline']:.4f}  diff {pc['diff']:+.4f} "
                                   f"CI [{pc['ci95'][0]:+.4f}, {pc['ci95'][1]:+.4f}]  {pc['verdict']}")  # fmt: skip
+                self.eval_s += time.perf_counter() - t_eval
                 return rec
+
+        return _Callback()
+
+
+class RolloutTimer:
+    """Factory of an SB3 callback that adds up the wall time PPO spends in its rollouts (``rollout_s``: policy
+    inference, env steps, the buffer, and the callbacks that run on a step, i.e. evaluations and
+    checkpoints); the rest of ``learn`` is the gradient updates."""
+
+    def __new__(cls):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class _Callback(BaseCallback):
+            def __init__(self) -> None:
+                super().__init__()
+                self.rollout_s = 0.0
+                self._t = 0.0
+
+            def _on_rollout_start(self) -> None:
+                self._t = time.perf_counter()
+
+            def _on_step(self) -> bool:
+                return True
+
+            def _on_rollout_end(self) -> None:
+                self.rollout_s += time.perf_counter() - self._t
 
         return _Callback()
 
@@ -315,6 +401,7 @@ class AtomicCheckpoints:
             def __init__(self) -> None:
                 super().__init__()
                 self._last = 0
+                self.save_s = 0.0  # wall time spent saving
 
             def _on_step(self) -> bool:
                 if self.num_timesteps - self._last >= every:
@@ -323,6 +410,7 @@ class AtomicCheckpoints:
                 return True
 
             def save(self, model=None) -> Path:
+                t_save = time.perf_counter()
                 model = self.model if model is None else model
                 steps = model.num_timesteps
                 path = folder / f"{prefix}_{steps}_steps.zip"
@@ -330,6 +418,7 @@ class AtomicCheckpoints:
                 if venv is not None:
                     write_atomic(folder / f"{prefix}_vecnormalize_{steps}_steps.pkl", lambda t: venv.save(str(t)))
                 write_atomic(path, lambda t: model.save(t))
+                self.save_s += time.perf_counter() - t_save
                 return path
 
         return _Callback()
@@ -398,7 +487,12 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
     console = Console()
     out = Path(cfg.out)
     env_kwargs = {**saved_env, **cfg.env_kwargs()}
-    base = VecMonitor(make_vec_env(cfg.n_envs, seed=cfg.seed, **env_kwargs))
+    if cfg.shared_policy:
+        from ..frontends.sb3_agents import make_agent_vec_env
+
+        base = VecMonitor(make_agent_vec_env(cfg.n_envs, seed=cfg.seed, **env_kwargs))
+    else:
+        base = VecMonitor(make_vec_env(cfg.n_envs, seed=cfg.seed, **env_kwargs))
     if cfg.resume:
         model_path = Path(cfg.resume)
         meta_path, norm_path = sidecars(model_path)  # also finds CheckpointCallback's file names
@@ -436,17 +530,23 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     _write_json(ckpt_dir / RUN_META, {
         "env_kwargs": env_kwargs, "observation_size": int(base.observation_space.shape[0]),
-        "action_size": int(base.action_space.shape[0]), "vecnormalize": True})  # fmt: skip
+        "action_size": int(base.action_space.shape[0]), "vecnormalize": True, **policy_kind(cfg)})  # fmt: skip
     evalcb = BaselineEvalCallback(cfg, out, env_kwargs, console=console if progress else None)
     ckpt = AtomicCheckpoints(ckpt_dir, cfg.checkpoint_every)
+    timer = RolloutTimer()
+    n_slots = base.num_envs // cfg.n_envs  # agent slots per environment: N for a shared policy, else 1
     t0 = time.time()
     interrupted = False
     try:
-        model.learn(cfg.timesteps, callback=CallbackList([ckpt, evalcb]), progress_bar=progress,
+        model.learn(cfg.timesteps, callback=CallbackList([timer, ckpt, evalcb]), progress_bar=progress,
                     reset_num_timesteps=reset, tb_log_name="ppo")  # fmt: skip
     except KeyboardInterrupt:
         interrupted = True
     wall = time.time() - t0
+    # where learn's wall time went: collecting rollouts, updating, evaluating and checkpointing (both of which
+    # run inside a rollout's steps)
+    side_s = evalcb.eval_s + ckpt.save_s
+    timing = {"rollout_s": timer.rollout_s - side_s, "update_s": wall - timer.rollout_s, "eval_and_checkpoint_s": side_s}
     with _no_interrupts():
         if interrupted:  # no final evaluation: the user asked to stop; keep what was learnt
             final = evalcb.history[-1] if evalcb.history else None
@@ -455,9 +555,10 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
             final = evalcb.evaluate()
             last_ckpt = None
         save_policy(model, venv, out / "final_model.zip", env_kwargs, {"timesteps": int(model.num_timesteps),
-                                                                      "config": asdict(cfg)})  # fmt: skip
+                                                                      "config": asdict(cfg), **policy_kind(cfg)})  # fmt: skip
         summary = {"config": asdict(cfg), "timesteps": int(model.num_timesteps), "wall_s": wall,
-                   "env_steps_per_s": cfg.timesteps / wall if wall > 0 and not interrupted else None,
+                   "env_steps_per_s": cfg.timesteps / n_slots / wall if wall > 0 and not interrupted else None,
+                   "timing": timing,
                    "interrupted": interrupted, "final_validation": final,
                    "best_validation_primary_cost": evalcb.best, "first_beat_wall_s": evalcb.first_beat_s,
                    "best_model": str(out / "best_model.zip") if (out / "best_model.zip").exists() else None,
@@ -469,10 +570,14 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
                           f"{out / 'final_model.zip'}; resume with --resume {last_ckpt}")  # fmt: skip
         elif final is not None:
             t = Table(title=f"residual PPO on {cfg.scenario} - validation seeds {VALIDATION_SEED_START}:{cfg.eval_episodes}")
-            for c in ("timesteps", "wall (s)", "env steps/s", "policy cost", "baseline cost", "diff [95% CI]", "verdict"):
+            for c in ("timesteps", "wall (s)", "rollouts / updates / evals (s)", "env steps/s", "success",
+                      "baseline success", "collisions", "baseline collisions", "primary cost diff [95% CI]", "verdict"):  # fmt: skip
                 t.add_column(c, justify="right")
-            t.add_row(f"{summary['timesteps']:,}", f"{wall:.0f}", f"{summary['env_steps_per_s']:.0f}",
-                      f"{final['primary_cost']:.4f}", f"{final['baseline_primary_cost']:.4f}",
+            t.add_row(f"{summary['timesteps']:,}", f"{wall:.0f}",
+                      f"{timing['rollout_s']:.0f} / {timing['update_s']:.0f} / {timing['eval_and_checkpoint_s']:.0f}",
+                      f"{summary['env_steps_per_s']:.0f}", f"{final['success_rate']:.2f}",
+                      f"{final['baseline_success_rate']:.2f}", f"{final['collision_rate']:.2f}",
+                      f"{final['baseline_collision_rate']:.2f}",
                       f"{final['diff']:+.4f} [{final['ci95'][0]:+.4f}, {final['ci95'][1]:+.4f}]", final["verdict"])  # fmt: skip
             console.print(t)
             console.print(f"best model: {out / 'best_model.zip'}   final model: {out / 'final_model.zip'}")
