@@ -22,13 +22,16 @@ $(STAMP): pyproject.toml
 # settings of baselines/INTRO.md but 1 M steps instead of 12 M) and the score table of that policy against
 # the analytical baseline on the realistic suite.
 DEMO_TRAIN ?= runs/demo_train
+# The paper's experiments, then 4 M steps of residual PPO (about 3 minutes on 2 cores at about 25 k env-steps/s)
+# over baseline_plus, gated to act near obstacles only (docs/training.md), and its score against the paper's
+# controller on the realistic suite. The best learned policy so far comes from `nsf distill` (about 15 minutes).
 demo: $(STAMP)
 	$(BIN)/nsf reproduce all --out $(OUT)
-	$(BIN)/python train.py --scenario realistic --timesteps 1000000 --n-envs 64 --n-steps 64 --batch-size 1024 \
-		--residual-scale 0.5 --w-posture 5 --w-proximity 5 --w-collision 20 --net-arch 256 256 \
-		--eval-every 250000 --eval-episodes 64 --checkpoint-every 250000 --seed 0 --out $(DEMO_TRAIN)
-	$(BIN)/nsf score --policy $(DEMO_TRAIN)/best_model.zip --suite realistic --episodes 64 \
-		--out $(DEMO_TRAIN)/score_realistic.json
+	$(BIN)/python train.py --scenario realistic --timesteps 4000000 --n-envs 512 --n-steps 32 --batch-size 4096 \
+		--n-epochs 4 --net-arch 64 64 --residual-scale 0.5 --residual-gate 1.0 --inter-robot-avoidance true \
+		--w-residual 1 --w-posture 5 --w-proximity 5 --w-collision 20 --eval-every 1000000 --eval-episodes 64 \
+		--checkpoint-every 1000000 --seed 0 --out $(DEMO_TRAIN)
+	$(BIN)/nsf score --policy $(DEMO_TRAIN)/best_model.zip --suite realistic --out $(DEMO_TRAIN)/score_realistic.json
 
 # pytest exits 5 when it collects nothing: a non-zero exit, so `make test` (and CI) fail loudly.
 test: $(STAMP)

@@ -49,7 +49,7 @@ class DistillConfig:
     #: with less sampling noise
     teacher: str = "planner:samples=32,horizon=20"
     episodes: int = 192  #: teacher episodes
-    dagger_rounds: int = 2
+    dagger_rounds: int = 4
     dagger_episodes: int = 128  #: student episodes per DAgger round
     near_m: float = 1.5  #: a pair with an obstacle this close (m) to a robot ...
     near_weight: float = 5.0  #: ... weighs 1 + near_weight in the fit
