@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml
 # settings of baselines/INTRO.md but 1 M steps instead of 12 M) and the score table of that policy against
 # the analytical baseline on the realistic suite.
 DEMO_TRAIN ?= runs/demo_train
-# The paper's experiments, then 4 M steps of residual PPO (about 3 minutes on 2 cores at about 25 k env-steps/s)
+# The paper's experiments, then 4 M steps of residual PPO (about 2.5 minutes on 2 cores, about 30 k env-steps/s)
 # over baseline_plus, gated to act near obstacles only (docs/training.md), and its score against the paper's
 # controller on the realistic suite. The best learned policy so far comes from `nsf distill` (about 15 minutes).
 demo: $(STAMP)

@@ -3,11 +3,10 @@
 of ``model.learn`` for a few PPO sizes, and where the time goes (rollouts: policy inference, env steps and
 the buffer; updates: the gradient steps).
 
-    python benchmarks/training.py [--timesteps 1000000] [--out docs/benchmarks.md]
+    python benchmarks/training.py [--timesteps 500000] [--out docs/benchmarks.md]
 
 Each row is one ``train.py`` run (``tools.training.train``) on the ``realistic`` family with one evaluation of
-8 validation episodes at the end and no checkpoint in between; the default row is the recipe of
-``baselines/ppo_gated/`` and ``make demo``. Prints a table; ``--out`` writes it into the file's
+8 validation episodes at the end and no checkpoint in between; the first row is the recipe of ``make demo``. Prints a table; ``--out`` writes it into the file's
 ``training`` section.
 """
 
@@ -42,7 +41,7 @@ ROWS = (
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--timesteps", type=int, default=1_000_000, help="env steps per row")
+    ap.add_argument("--timesteps", type=int, default=500_000, help="env steps per row")
     ap.add_argument("--rows", type=int, nargs="+", default=None, help="only these rows (0-based)")
     ap.add_argument("--out", default=None, help="write the table into this markdown file's training section")
     args = ap.parse_args()
