@@ -192,6 +192,12 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict[str, Any]:
     lab_all: list[np.ndarray] = []
     history: list[dict[str, Any]] = []
     best, model, next_seed = math.inf, None, cfg.seed
+    # about 1.2 s per episode at the default teacher's 640 simulated steps per control step (2 cores, measured)
+    total = cfg.episodes + cfg.dagger_rounds * cfg.dagger_episodes
+    minutes = total * 1.2 * max(0.5, teacher.act.settings.env_steps_per_control_step / 640) / 60
+    if progress:
+        console.print(f"nsf distill: {len(rounds)} rounds, {total} episodes labelled by {cfg.teacher}, a fit and a "
+                      f"validation after each: about {minutes:.0f} min on 2 cores")  # fmt: skip
     t0 = time.time()
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, disable=not progress) as prog:  # fmt: skip
@@ -250,17 +256,9 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict[str, Any]:
 
 def add_arguments(parser) -> None:
     """The flags of ``nsf distill``: one per :class:`DistillConfig` field."""
-    for f in fields(DistillConfig):
-        flag = "--" + f.name.replace("_", "-")
-        if f.name == "net_arch":
-            parser.add_argument(flag, type=int, nargs="+", default=None, help=f"hidden layer sizes, default {f.default}")
-        elif f.type in ("int", "int | None"):
-            parser.add_argument(flag, type=int, default=None, help=f"default {f.default}")
-        elif f.type == "float":
-            parser.add_argument(flag, type=float, default=None, help=f"default {f.default}")
-        else:
-            parser.add_argument(flag, type=str, default=None, help=f"default {f.default}")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from .training import add_config_flags
+
+    add_config_flags(parser, DistillConfig)
 
 
 def config_from_args(args) -> DistillConfig:

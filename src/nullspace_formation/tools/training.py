@@ -587,7 +587,13 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
 def add_arguments(parser) -> None:
     """The flags of ``train.py`` / ``nsf train``: ``--config FILE.toml`` and one flag per config field."""
     parser.add_argument("--config", help="a TOML file with TrainConfig fields (flags override it)")
-    for f in fields(TrainConfig):
+    add_config_flags(parser, TrainConfig)
+
+
+def add_config_flags(parser, config_type) -> None:
+    """One flag ``--field-name`` per field of the dataclass ``config_type`` (default None: not given), typed as
+    the field, and ``--no-progress``."""
+    for f in fields(config_type):
         flag = "--" + f.name.replace("_", "-")
         if f.name == "net_arch":
             parser.add_argument(flag, type=int, nargs="+", default=None, help="hidden layer sizes")
