@@ -417,7 +417,8 @@ def test_a_shared_per_robot_policy_trains_saves_scores_and_resumes(tmp_path):
     summary = train(cfg, progress=False)
     for f in ("best_model.json", "final_model.json", "checkpoints/env.json"):
         assert json.loads((tmp_path / "s" / f).read_text())["policy_kind"] == "shared_agents", f
-    assert summary["env_steps_per_s"] > 0
+    # SB3 counts agent-slot steps: an env step is N = 3 of them
+    assert summary["env_steps_per_s"] == pytest.approx(1536 / 3 / summary["wall_s"], rel=1e-9)
     spec = load_sb3_policy(tmp_path / "s" / "final_model.zip")
     rows = run_episodes(SuiteEntry("random"), [VALIDATION_SEED_START], spec)
     assert np.isfinite(rows[0]["primary_cost"])

@@ -48,11 +48,14 @@ OBS_CLIP = 100.0
 POS_SCALE = 2.0
 REF_VEL_SCALE = 0.5
 OBS_VEL_SCALE = 1.0
+#: The layout of the module docstring: after the 2N - 3 shape errors, POSTURE_WIDTH values (posture errors and
+#: reference velocity), then ROBOT_WIDTH per robot, then SLOT_WIDTH per obstacle slot.
+POSTURE_WIDTH, ROBOT_WIDTH, SLOT_WIDTH = 5, 9, 5
 
 
 def obs_size(n: int, k: int) -> int:
     """Length of the flat observation for ``n`` robots and ``k`` obstacle slots."""
-    return (2 * n - 3) + 5 + 9 * n + 5 * k
+    return (2 * n - 3) + POSTURE_WIDTH + ROBOT_WIDTH * n + SLOT_WIDTH * k
 
 
 def nearest_source_distance(obs: np.ndarray, n: int, k: int) -> np.ndarray:
@@ -62,9 +65,10 @@ def nearest_source_distance(obs: np.ndarray, n: int, k: int) -> np.ndarray:
     obs = np.asarray(obs, dtype=np.float64)
     if k == 0:
         return np.full((obs.shape[0], n), np.inf)
-    m = 2 * n - 3
-    robots = obs[:, m + 5 : m + 5 + 9 * n].reshape(-1, n, 9)[:, :, 0:2] * POS_SCALE  # (B, N, 2)
-    slots = obs[:, m + 5 + 9 * n : m + 5 + 9 * n + 5 * k].reshape(-1, k, 5)  # (B, K, 5)
+    first_robot = 2 * n - 3 + POSTURE_WIDTH
+    first_slot = first_robot + ROBOT_WIDTH * n
+    robots = obs[:, first_robot:first_slot].reshape(-1, n, ROBOT_WIDTH)[:, :, 0:2] * POS_SCALE  # (B, N, 2)
+    slots = obs[:, first_slot : first_slot + SLOT_WIDTH * k].reshape(-1, k, SLOT_WIDTH)  # (B, K, 5)
     occupied = slots[:, :, 0] > 0.5
     where = slots[:, :, 1:3] * POS_SCALE  # (B, K, 2)
     d = np.linalg.norm(robots[:, :, None, :] - where[:, None, :, :], axis=-1)  # (B, N, K)
@@ -189,9 +193,11 @@ def observe_1(o, b, kslots, bt, ev, vel, cs, wsf, wsi):
     _write_shared(o, n, qf_err, qp_err, ref)
     cx, cy = centroid_1(pos, n)
     for i in range(n):
-        _write_robot(o, m + 5 + 9 * i, i, pos, cs, vel, u_base, phi, cx, cy, cfg[C.U_MAX], cfg[C.W_MAX])
+        _write_robot(o, m + POSTURE_WIDTH + ROBOT_WIDTH * i, i, pos, cs, vel, u_base, phi, cx, cy, cfg[C.U_MAX],
+                     cfg[C.W_MAX])  # fmt: skip
     cnt = _gather_sources(n, pos, cs, vel, cfg[C.A], obs_kind, obs_pos, obs_vel, sx, sy, svx, svy)
-    _write_nearest(o, m + 5 + 9 * n, 5, kslots, cnt, sx, sy, svx, svy, cx, cy, dist, wsi, True)
+    _write_nearest(o, m + POSTURE_WIDTH + ROBOT_WIDTH * n, SLOT_WIDTH, kslots, cnt, sx, sy, svx, svy, cx, cy, dist,
+                   wsi, True)  # fmt: skip
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
