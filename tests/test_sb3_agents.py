@@ -196,3 +196,62 @@ def test_shared_policy_example_trains_saves_and_scores(tmp_path, monkeypatch, ca
     assert nsf(["score", "--policy", str(path), "--suite", "large", "--episodes", "1", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert f"observes {agent_obs_size(3, 4)} values per agent" in err and f"gives {agent_obs_size(5, 4)}" in err
+
+
+def test_padded_agent_observations_keep_every_value_in_one_layout():
+    """pad_agent_obs: every value of the N-robot layout lands in the padded one, teammates behind a presence
+    flag, the rest zero; sizes and shapes are checked."""
+    from nullspace_formation.rl.observation import pad_agent_obs, padded_agent_obs_size
+
+    task = FormationTask(2, "random", n_robots=4)
+    task.reset_envs(np.arange(2), seeded_generators(3, 2))
+    task.step(np.zeros((2, 8)))
+    a = agent_observe(task.state, task.ev, task.batch, 4)  # (2, 4, 61)
+    p = pad_agent_obs(a, 4, 6)
+    assert p.shape == (2, 4, padded_agent_obs_size(6, 4)) and p.dtype == np.float32
+    n, m, mp = 4, 5, 9
+    np.testing.assert_array_equal(p[..., 0:3], a[..., 0:3])  # rho~_2..4
+    np.testing.assert_array_equal(p[..., 3:5], 0.0)
+    np.testing.assert_array_equal(p[..., 5:7], a[..., 3:5])  # beta~_3..4
+    np.testing.assert_array_equal(p[..., 7:9], 0.0)
+    np.testing.assert_array_equal(p[..., mp : mp + 5], a[..., m : m + 5])  # posture, reference velocity
+    np.testing.assert_array_equal(p[..., mp + 5 : mp + 9], a[..., m + 5 : m + 9])  # one-hot, then padding
+    np.testing.assert_array_equal(p[..., mp + 9 : mp + 11], 0.0)
+    own, own_p = m + 5 + n, mp + 5 + 6
+    np.testing.assert_array_equal(p[..., own_p : own_p + 29], a[..., own : own + 29])  # own 9, 4 obstacle slots
+    mates = p[..., own_p + 29 :].reshape(2, 4, 5, 5)
+    np.testing.assert_array_equal(mates[..., :3, 0], 1.0)
+    np.testing.assert_array_equal(mates[..., :3, 1:], a[..., own + 29 :].reshape(2, 4, 3, 4))
+    np.testing.assert_array_equal(mates[..., 3:, :], 0.0)
+    with pytest.raises(ValueError, match=r"3 <= N <= 3"):
+        pad_agent_obs(a, 4, 3)
+    with pytest.raises(ValueError, match=r"for K = 2"):
+        pad_agent_obs(a, 2, 6)
+
+
+def test_mixed_n_slots_step_each_formation_as_its_own_vec_env():
+    """make_agent_vec_env(B, n_robots=(3, 6)): B environments of each N side by side, padded to 6; zero actions
+    give each part's padded observations of the AgentSlotsVecEnv of that N seeded as documented."""
+    from nullspace_formation.frontends.sb3_agents import MixedAgentSlotsVecEnv
+    from nullspace_formation.rl.observation import pad_agent_obs, padded_agent_obs_size
+
+    venv = make_agent_vec_env(2, seed=7, n_robots=(3, 6))
+    assert isinstance(venv, MixedAgentSlotsVecEnv) and venv.num_envs == 2 * 3 + 2 * 6
+    assert venv.observation_space.shape == (padded_agent_obs_size(6, 4),)
+    obs = venv.reset()
+    for _ in range(3):
+        obs, rew, done, infos = venv.step(np.zeros((venv.num_envs, 2)))
+    assert obs.shape == (18, padded_agent_obs_size(6, 4)) and rew.shape == done.shape == (18,) and len(infos) == 18
+    for part_obs, n, seed in ((obs[:6], 3, 7), (obs[6:], 6, 9)):
+        ref = make_agent_vec_env(2, seed=seed, n_robots=n)
+        ref.reset()
+        for _ in range(3):
+            ref.step(np.zeros((2 * n, 2)))
+        want = pad_agent_obs(ref._obs, 4, 6).reshape(2 * n, -1)
+        np.testing.assert_array_equal(part_obs, want)
+    with pytest.raises(ValueError, match="one row per agent slot"):
+        venv.step(np.zeros((6, 2)))
+    with pytest.raises(ValueError, match="different N"):
+        make_agent_vec_env(2, n_robots=(3, 3))
+    with pytest.raises(ValueError, match=r"pad_to must be an integer in \[N, 6\] = \[5, 6\], got 4"):
+        make_agent_vec_env(1, n_robots=5, pad_to=4)

@@ -425,3 +425,37 @@ def test_a_shared_per_robot_policy_trains_saves_scores_and_resumes(tmp_path):
     with pytest.raises(ValueError, match="--shared-policy False contradicts the checkpoint"):
         train(TrainConfig(out=str(tmp_path / "x"), resume=str(tmp_path / "s" / "final_model.zip"), shared_policy=False,
                           **dict(SMOKE, timesteps=64)), progress=False, given={"shared_policy"})  # fmt: skip
+
+
+def test_a_shared_policy_on_several_n_trains_once_and_acts_for_every_n(tmp_path):
+    """``--shared-robots 3 5``: one run on formations of 3 and 5 robots, every slot padded to 5; the sidecars
+    record the padding, scoring runs the same model on N = 3, 4 and 5 (not 6), resuming keeps the formations,
+    and the flag is checked before anything is built."""
+    from nullspace_formation.rl.observation import padded_agent_obs_size
+
+    cfg = TrainConfig(out=str(tmp_path / "m"), shared_policy=True, shared_robots=(3, 5),
+                      **dict(SMOKE, timesteps=2 * 64 * 4 * 8, n_steps=64, eval_every=10**6))  # fmt: skip
+    summary = train(cfg, progress=False)
+    meta = json.loads((tmp_path / "m" / "final_model.json").read_text())
+    assert meta["agent_obs_robots"] == 5 and meta["shared_robots"] == [3, 5]
+    assert meta["observation_size"] == padded_agent_obs_size(5, 4)
+    # 4 environments of each N: 32 slots, 8 environments; an env step is 4 slot steps on average
+    assert summary["env_steps_per_s"] == pytest.approx(cfg.timesteps / 4 / summary["wall_s"], rel=1e-9)
+    # the final evaluation ran both N on the validation seeds
+    assert summary["final_validation"]["success_rate"] >= 0.0
+    spec = load_sb3_policy(tmp_path / "m" / "final_model.zip")
+    for n in (3, 4, 5):
+        rows = run_episodes(SuiteEntry("random", None, n), [VALIDATION_SEED_START], spec)
+        assert np.isfinite(rows[0]["primary_cost"]), n
+    with pytest.raises(ValueError, match="formations of up to 5 robots, the task has 6"):
+        run_episodes(SuiteEntry("random", None, 6), [VALIDATION_SEED_START], spec)
+    resumed = tmp_path / "m" / "final_model.zip"
+    with pytest.raises(ValueError, match=r"--shared-robots \[3, 4\] contradicts the checkpoint's \[3, 5\]"):
+        train(TrainConfig(out=str(tmp_path / "x"), resume=str(resumed), shared_policy=True, shared_robots=(3, 4),
+                          **dict(SMOKE, timesteps=64)), progress=False, given={"shared_robots"})  # fmt: skip
+    for bad, match in [({"shared_robots": (3, 5)}, "add --shared-policy true"),
+                       ({"shared_policy": True, "shared_robots": (3, 7)}, r"integers in \[3, 6\]"),
+                       ({"shared_policy": True, "shared_robots": (4, 4)}, "different integers"),
+                       ({"shared_policy": True, "shared_robots": (3, 5), "n_robots": 4}, "not both")]:  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            TrainConfig(out=str(tmp_path / "y"), **bad).validate()

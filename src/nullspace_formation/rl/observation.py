@@ -217,9 +217,45 @@ def _observe_range(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
         observe_1(out[b], b, kslots, bt, ev, vel[b], cs, wsf[:nf], wsi)
 
 
+#: Per teammate in an agent's observation: dx, dy relative to the agent, world vx, vy.
+TEAMMATE_WIDTH = 4
+
+
 def agent_obs_size(n: int, k: int) -> int:
     """Length of one agent's observation (see :mod:`nullspace_formation.frontends.pettingzoo_env`)."""
-    return (2 * n - 3) + 5 + n + 9 + 5 * k + 4 * (n - 1)
+    return (2 * n - 3) + POSTURE_WIDTH + n + ROBOT_WIDTH + SLOT_WIDTH * k + TEAMMATE_WIDTH * (n - 1)
+
+
+def padded_agent_obs_size(n_max: int, k: int) -> int:
+    """Length of one agent's observation padded to ``n_max`` robots (:func:`pad_agent_obs`)."""
+    return (2 * n_max - 3) + POSTURE_WIDTH + n_max + ROBOT_WIDTH + SLOT_WIDTH * k + (1 + TEAMMATE_WIDTH) * (n_max - 1)
+
+
+def pad_agent_obs(aobs: np.ndarray, k: int, n_max: int) -> np.ndarray:
+    """The agent observations ``aobs`` (B, N, agent_obs_size(N, k)) of formations of N <= ``n_max`` robots in
+    one layout of size :func:`padded_agent_obs_size` (``n_max``, ``k``), so that one shared policy serves every N.
+
+    Each N-dependent block is zero-padded to ``n_max``: the shape errors ``rho~_2 .. rho~_N`` to ``n_max - 1``
+    values and ``beta~_3 .. beta~_N`` to ``n_max - 2``, the one-hot index to ``n_max``, and the ``N - 1``
+    teammates to ``n_max - 1`` slots, each led by a presence flag (1 for a teammate, 0 for padding, as the
+    obstacle slots are) so that a padded slot does not read as a teammate at the agent's own position. The
+    shared posture block, the agent's own 9 values and its obstacle slots are copied as they are."""
+    b, n, d = aobs.shape
+    if not 3 <= n <= n_max or d != agent_obs_size(n, k):
+        raise ValueError(f"expected agent observations (B, N, {agent_obs_size(n, k)}) with 3 <= N <= {n_max}, "
+                         f"got shape {aobs.shape} for K = {k}")  # fmt: skip
+    out = np.zeros((b, n, padded_agent_obs_size(n_max, k)), dtype=aobs.dtype)
+    # (source start, padded start, width) of the blocks that keep their values
+    m, mp = 2 * n - 3, 2 * n_max - 3
+    own, own_p = m + POSTURE_WIDTH + n, mp + POSTURE_WIDTH + n_max
+    mates, mates_p = own + ROBOT_WIDTH + SLOT_WIDTH * k, own_p + ROBOT_WIDTH + SLOT_WIDTH * k
+    for src, dst, width in ((0, 0, n - 1), (n - 1, n_max - 1, n - 2), (m, mp, POSTURE_WIDTH),
+                            (m + POSTURE_WIDTH, mp + POSTURE_WIDTH, n), (own, own_p, ROBOT_WIDTH + SLOT_WIDTH * k)):  # fmt: skip
+        out[:, :, dst : dst + width] = aobs[:, :, src : src + width]
+    slots = out[:, :, mates_p:].reshape(b, n, n_max - 1, 1 + TEAMMATE_WIDTH)
+    slots[:, :, : n - 1, 0] = 1.0
+    slots[:, :, : n - 1, 1:] = aobs[:, :, mates:].reshape(b, n, n - 1, TEAMMATE_WIDTH)
+    return out
 
 
 @njit(cache=True, inline="always")
@@ -269,13 +305,13 @@ def _agent_observe_rows(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
             o = out[b, i]
             _write_shared(o, n, qf_err[b], qp_err[b], ref[b])
             for j in range(n):
-                o[m + 5 + j] = 1.0 if j == i else 0.0
-            base = m + 5 + n
+                o[m + POSTURE_WIDTH + j] = 1.0 if j == i else 0.0
+            base = m + POSTURE_WIDTH + n
             _write_robot(o, base, i, pos[b], cs, vel[b], u_base[b], phi[b], cx, cy, cfg[b, C.U_MAX],
                          cfg[b, C.W_MAX])  # fmt: skip
             px = pos[b, i, 0]
             py = pos[b, i, 1]
-            _write_nearest(o, base + 9, 5, kslots, cnt, sx, sy, svx, svy, px, py, dist, order, True)
+            _write_nearest(o, base + ROBOT_WIDTH, SLOT_WIDTH, kslots, cnt, sx, sy, svx, svy, px, py, dist, order, True)
             t = 0
             for j in range(n):
                 if j != i:
@@ -285,7 +321,8 @@ def _agent_observe_rows(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
                     tvx[t] = vx
                     tvy[t] = vy
                     t += 1
-            _write_nearest(o, base + 9 + 5 * kslots, 4, n - 1, n - 1, tx, ty, tvx, tvy, px, py, dist, order, False)
+            _write_nearest(o, base + ROBOT_WIDTH + SLOT_WIDTH * kslots, TEAMMATE_WIDTH, n - 1, n - 1, tx, ty, tvx, tvy,
+                           px, py, dist, order, False)  # fmt: skip
 
 
 @njit(cache=True)

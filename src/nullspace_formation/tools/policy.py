@@ -76,6 +76,10 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
         raise FileNotFoundError(f"{path}: no such policy file")
     return load_sb3_policy(path)
 
+#: The sidecar key of a shared per-robot policy trained on padded agent observations: the N they are padded to
+#: (``frontends/sb3_agents.py``); the policy then acts in formations of any N up to it.
+AGENT_PAD_KEY = "agent_obs_robots"
+
 #: Written by ``train.py`` beside its checkpoints: the env kwargs every checkpoint of the run shares.
 RUN_META = "env.json"
 
@@ -245,7 +249,7 @@ def load_sb3_policy(path: str | Path):
         if meta.get("policy_kind") == "shared_agents":
             from ..frontends.sb3_agents import make_agent_vec_env
 
-            dummy = make_agent_vec_env(1, **env_kwargs)
+            dummy = make_agent_vec_env(1, pad_to=meta.get(AGENT_PAD_KEY), **env_kwargs)
         else:
             dummy = make_vec_env(1, **env_kwargs)
         norm = load_vecnormalize(norm_path, dummy)
@@ -255,7 +259,7 @@ def load_sb3_policy(path: str | Path):
     actor = float64_actor(model, p)
     normalise = float64_normaliser(norm)
     if meta.get("policy_kind") == "shared_agents":
-        return _shared_agent_spec(p, actor, normalise, env_kwargs, want)
+        return _shared_agent_spec(p, actor, normalise, env_kwargs, want, meta.get(AGENT_PAD_KEY))
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
         if obs.shape[1] != want:
@@ -266,13 +270,19 @@ def load_sb3_policy(path: str | Path):
     return PolicySpec(p.stem, act, acting_kwargs(env_kwargs))
 
 
-def _shared_agent_spec(p: Path, actor, normalise, env_kwargs: dict[str, Any], want: int):
-    """A shared-parameter policy over agents (``examples/shared_policy_ppo.py``): one model acts for every robot."""
-    from ..rl.observation import agent_observe
+def _shared_agent_spec(p: Path, actor, normalise, env_kwargs: dict[str, Any], want: int, pad_to: int | None):
+    """A shared-parameter policy over agents (``examples/shared_policy_ppo.py``): one model acts for every robot;
+    with ``pad_to`` (the sidecar's :data:`AGENT_PAD_KEY`) on the padded observation, for any N up to it."""
+    from ..rl.observation import agent_observe, pad_agent_obs
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
         aobs = agent_observe(task.state, task.ev, task.batch, task.k_obs)
-        b, n, d = aobs.shape
+        b, n, _ = aobs.shape
+        if pad_to is not None:
+            if n > pad_to:
+                raise ValueError(f"{p}: the policy acts in formations of up to {pad_to} robots, the task has {n}")
+            aobs = pad_agent_obs(aobs, task.k_obs, pad_to)
+        d = aobs.shape[2]
         if d != want:
             raise ValueError(f"{p}: the policy observes {want} values per agent, the task gives {d}")
         return actor(normalise(aobs.reshape(b * n, d))).reshape(b, 2 * n)

@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .policy import PolicySpec, acting_kwargs, make_policy, read_meta, write_atomic
+from .policy import AGENT_PAD_KEY, PolicySpec, acting_kwargs, make_policy, read_meta, write_atomic
 from .scoring import (
     SCORING_SEED_START,
     VALIDATION_SEED_START,
@@ -70,6 +70,10 @@ class TrainConfig:
     #: ``frontends/sb3_agents.py``); ``timesteps``, ``n_steps``, ``batch_size`` and the evaluation and checkpoint
     #: periods then count agent-slot steps (N per env step)
     shared_policy: bool = False
+    #: with ``shared_policy``: train on formations of these N at once (``n_envs`` environments of each), every
+    #: agent observing the layout padded to the largest (``pad_agent_obs``); the policy then acts for any N up to
+    #: it. Empty: the scenario's N (or ``n_robots``)
+    shared_robots: tuple[int, ...] = ()
     terminate_on_collision: bool = False
     out: str = "runs/train"
     # PPO
@@ -133,8 +137,9 @@ class TrainConfig:
             if not ok:
                 raise ScenarioError(f"{p}: {k}: expected {want}, got {v!r}")
         data.update({k: v for k, v in overrides.items() if v is not None})
-        if "net_arch" in data:
-            data["net_arch"] = tuple(int(v) for v in data["net_arch"])
+        for name in ("net_arch", "shared_robots"):
+            if name in data:
+                data[name] = tuple(int(v) for v in data[name])
         return TrainConfig(**data)
 
     def validate(self) -> None:
@@ -156,8 +161,19 @@ class TrainConfig:
                 raise ValueError(f"{flag(f.name)}: expected a finite number, got {v!r}")
         if not 0 <= self.seed < TRAINING_SEED_LIMIT:
             raise ValueError(f"seed must be in [0, {TRAINING_SEED_LIMIT}) (validation and scoring seeds start there)")
-        if self.seed + self.n_envs > TRAINING_SEED_LIMIT:
-            raise ValueError("seed + n_envs must stay below the validation seeds")
+        if self.seed + self.n_envs * max(1, len(self.shared_robots)) > TRAINING_SEED_LIMIT:
+            raise ValueError("seed + n_envs (times the number of --shared-robots) must stay below the validation seeds")
+        if self.shared_robots:
+            from ..scenarios.family import MAX_ROBOTS
+
+            ns = self.shared_robots
+            if not self.shared_policy:
+                raise ValueError("--shared-robots trains a shared per-robot policy: add --shared-policy true")
+            if self.n_robots is not None:
+                raise ValueError("give either --n-robots or --shared-robots, not both")
+            if (not isinstance(ns, tuple) or len(set(ns)) != len(ns)
+                    or any(isinstance(n, bool) or not isinstance(n, int) or not 3 <= n <= MAX_ROBOTS for n in ns)):  # fmt: skip
+                raise ValueError(f"--shared-robots: expected different integers in [3, {MAX_ROBOTS}], got {ns!r}")
         for name in ("timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_episodes", "eval_every",
                      "checkpoint_every"):  # fmt: skip
             if getattr(self, name) < 1:
@@ -237,6 +253,11 @@ def resume_config(cfg: TrainConfig, given: Collection[str] | None = None) -> tup
         raise ValueError(f"{model_path}: --shared-policy {cfg.shared_policy!r} contradicts the checkpoint "
                          f"({'a shared per-robot policy' if shared else 'one policy for the formation'}; {meta_path})")  # fmt: skip
     updates["shared_policy"] = shared
+    robots = tuple(meta.get("shared_robots", ()))  # the checkpoint's formations, as its kind
+    if "shared_robots" in given and tuple(cfg.shared_robots) != robots:
+        raise ValueError(f"{model_path}: --shared-robots {list(cfg.shared_robots)} contradicts the checkpoint's "
+                         f"{list(robots)} ({meta_path})")  # fmt: skip
+    updates["shared_robots"] = robots
     if wrong and not cfg.allow_env_change:
         raise ValueError(f"{model_path}: resuming keeps the checkpoint's env settings ({meta_path}); these flags "
                          f"contradict them: {', '.join(wrong)}. Drop them, or add --allow-env-change true to "
@@ -244,9 +265,14 @@ def resume_config(cfg: TrainConfig, given: Collection[str] | None = None) -> tup
     return replace(cfg, **updates), saved
 
 
-def policy_kind(cfg: TrainConfig) -> dict[str, str]:
-    """The sidecar key that marks a shared per-robot policy (``load_sb3_policy`` then acts robot by robot)."""
-    return {"policy_kind": "shared_agents"} if cfg.shared_policy else {}
+def policy_kind(cfg: TrainConfig) -> dict[str, Any]:
+    """The sidecar keys that mark a shared per-robot policy (``load_sb3_policy`` then acts robot by robot) and,
+    trained on several N, the N its observations are padded to."""
+    if not cfg.shared_policy:
+        return {}
+    if not cfg.shared_robots:
+        return {"policy_kind": "shared_agents"}
+    return {"policy_kind": "shared_agents", AGENT_PAD_KEY: max(cfg.shared_robots), "shared_robots": list(cfg.shared_robots)}
 
 
 def _saved_setting(saved: dict[str, Any], name: str, defaults: dict[str, Any]) -> Any:
@@ -293,10 +319,11 @@ class BaselineEvalCallback:
     def __new__(cls, cfg: TrainConfig, out: Path, env_kwargs: dict[str, Any], console=None):
         from stable_baselines3.common.callbacks import BaseCallback
 
-        from ..rl.observation import agent_observe
+        from ..rl.observation import agent_observe, pad_agent_obs
         from .policy import save_policy
 
-        entry = SuiteEntry(cfg.scenario, None, cfg.n_robots)
+        entries = [SuiteEntry(cfg.scenario, None, n) for n in (cfg.shared_robots or (cfg.n_robots,))]
+        pad = max(cfg.shared_robots) if cfg.shared_robots else None
         seeds = list(range(VALIDATION_SEED_START, VALIDATION_SEED_START + cfg.eval_episodes))
         policy_kwargs = acting_kwargs(env_kwargs)
 
@@ -308,7 +335,7 @@ class BaselineEvalCallback:
                 self.t0 = time.time()
                 self.first_beat_s: float | None = None
                 self.eval_s = 0.0  # wall time spent in evaluate()
-                self.baseline_rows = run_episodes(entry, seeds, make_policy("baseline"))
+                self.baseline_rows = [r for e in entries for r in run_episodes(e, seeds, make_policy("baseline"))]
                 self._last = 0
 
             def _on_step(self) -> bool:
@@ -326,11 +353,13 @@ class BaselineEvalCallback:
                         a, _ = self.model.predict(venv.normalize_obs(obs), deterministic=True)
                         return a
                     agents = agent_observe(task.state, task.ev, task.batch, task.k_obs)  # (B, N, D)
+                    if pad is not None:
+                        agents = pad_agent_obs(agents, task.k_obs, pad)
                     b, n, d = agents.shape
                     a, _ = self.model.predict(venv.normalize_obs(agents.reshape(b * n, d)), deterministic=True)
                     return a.reshape(b, 2 * n)
 
-                rows = run_episodes(entry, seeds, PolicySpec("ppo", act, policy_kwargs))
+                rows = [r for e in entries for r in run_episodes(e, seeds, PolicySpec("ppo", act, policy_kwargs))]
                 s = summarize(rows, self.baseline_rows)
                 pc = s["primary_cost"]
                 rec = {"timesteps": int(self.num_timesteps), "wall_s": time.time() - self.t0,
@@ -490,7 +519,8 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
     if cfg.shared_policy:
         from ..frontends.sb3_agents import make_agent_vec_env
 
-        base = VecMonitor(make_agent_vec_env(cfg.n_envs, seed=cfg.seed, **env_kwargs))
+        mixed = {"n_robots": cfg.shared_robots} if cfg.shared_robots else {}
+        base = VecMonitor(make_agent_vec_env(cfg.n_envs, seed=cfg.seed, **mixed, **env_kwargs))
     else:
         base = VecMonitor(make_vec_env(cfg.n_envs, seed=cfg.seed, **env_kwargs))
     if cfg.resume:
@@ -534,7 +564,8 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
     evalcb = BaselineEvalCallback(cfg, out, env_kwargs, console=console if progress else None)
     ckpt = AtomicCheckpoints(ckpt_dir, cfg.checkpoint_every)
     timer = RolloutTimer()
-    n_slots = base.num_envs // cfg.n_envs  # agent slots per environment: N for a shared policy, else 1
+    # agent slots per environment: N for a shared policy (their mean over --shared-robots), else 1
+    n_slots = base.num_envs / (cfg.n_envs * max(1, len(cfg.shared_robots)))
     t0 = time.time()
     interrupted = False
     try:
@@ -597,6 +628,8 @@ def add_config_flags(parser, config_type) -> None:
         flag = "--" + f.name.replace("_", "-")
         if f.name == "net_arch":
             parser.add_argument(flag, type=int, nargs="+", default=None, help="hidden layer sizes")
+        elif f.type == "tuple[int, ...]":
+            parser.add_argument(flag, type=int, nargs="+", default=None, help=f"one or more integers, default {f.default}")
         elif f.type == "bool":
             parser.add_argument(flag, type=parse_bool, default=None, help=f"true/false, default {f.default}")
         elif f.type in ("int", "int | None"):
@@ -622,8 +655,9 @@ def parse_bool(text: str) -> bool:
 
 def config_from_args(args) -> TrainConfig:
     overrides = {f.name: getattr(args, f.name) for f in fields(TrainConfig)}
-    if overrides.get("net_arch") is not None:
-        overrides["net_arch"] = tuple(overrides["net_arch"])
+    for name in ("net_arch", "shared_robots"):
+        if overrides.get(name) is not None:
+            overrides[name] = tuple(overrides[name])
     if args.config:
         return TrainConfig.from_toml(args.config, **overrides)
     return TrainConfig(**{k: v for k, v in overrides.items() if v is not None})
