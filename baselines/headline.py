@@ -4,7 +4,7 @@
     python baselines/headline.py            # prints the markdown; --write puts it at the top of README.md
 
 Per suite: the paper's baseline, ``baseline_plus``, the privileged ``planner`` and the learned policies
-(``distilled_realistic``, ``ppo_realistic``), each with its collision rate, success rate and RMS errors (mean
+(``distilled_realistic``, ``shared_mixed_n``, ``ppo_realistic``), each with its collision rate, success rate and RMS errors (mean
 over the episodes, 95% bootstrap CI of the mean), and the share of the baseline's colliding episodes that it
 makes collision-free. A card not made yet shows as n/a. Every card scores the suite's seeds from the first
 scoring seed on, so the cards pair up on the episodes they all have (a card made at a larger episode count
@@ -24,7 +24,8 @@ from nullspace_formation.tools.scoring import paired_bootstrap_ci
 HERE = Path(__file__).resolve().parent
 SUITES = ("paper", "standard", "realistic", "large")
 POLICIES = (("baseline", "paper baseline"), ("baseline_plus", "`baseline_plus`"), ("planner", "`planner` (privileged)"),
-            ("distilled_realistic", "distilled (`distilled_realistic`)"), ("ppo_realistic", "PPO (`ppo_realistic`)"))  # fmt: skip
+            ("distilled_realistic", "distilled (`distilled_realistic`)"),
+            ("shared_mixed_n", "shared per-robot (`shared_mixed_n`)"), ("ppo_realistic", "PPO (`ppo_realistic`)"))  # fmt: skip
 COLUMNS = (("collided", "collision rate", 2), ("success", "success", 2), ("rms_shape_m", "RMS shape (m)", 3),
            ("rms_shape_rad", "RMS shape (rad)", 3), ("rms_centroid_m", "RMS centroid (m)", 3),
            ("rms_theta_rad", "RMS theta (rad)", 3))  # fmt: skip
@@ -39,7 +40,7 @@ def load_card(suite: str, name: str) -> dict | None:
 def episodes(suite: str, name: str) -> list[dict] | None:
     """The policy's episode rows (the baseline's from any card: every card pairs with it)."""
     if name == "baseline":
-        for other in ("baseline", "planner", "baseline_plus", "distilled_realistic", "ppo_realistic"):
+        for other in ("baseline", "planner", "baseline_plus", "distilled_realistic", "shared_mixed_n", "ppo_realistic"):
             card = load_card(suite, other)
             if card is not None:
                 return card["baseline_episodes"]

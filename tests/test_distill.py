@@ -64,6 +64,19 @@ def test_a_tiny_distillation_saves_models_that_score_and_resume(tmp_path):
     assert rc == 0 and (tmp_path / "ft" / "final_model.zip").is_file()
 
 
+def test_distillation_over_baseline_plus_with_a_gate_keeps_both_in_the_policy(tmp_path):
+    """``--inter-robot-avoidance true --residual-gate 1``: the planner plans on, and the student acts on, the
+    gated residual over ``baseline_plus``; the saved policy scores on those settings."""
+    out = tmp_path / "g"
+    cfg = DistillConfig(out=str(out), inter_robot_avoidance=True, residual_gate=1.0, **dict(TINY, dagger_rounds=0))
+    distill(cfg, progress=False)
+    meta = json.loads((out / "best_model.json").read_text())
+    assert meta["env_kwargs"]["residual_gate"] == 1.0
+    assert meta["env_kwargs"]["controller"] == {"inter_robot_avoidance": True}
+    spec = load_sb3_policy(out / "best_model.zip")
+    assert spec.env_kwargs["residual_gate"] == 1.0 and spec.env_kwargs["controller"] == {"inter_robot_avoidance": True}
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [(["--episodes", "0"], "--episodes must be >= 1"),
@@ -71,6 +84,7 @@ def test_a_tiny_distillation_saves_models_that_score_and_resume(tmp_path):
      (["--teacher", "baseline"], "--teacher must be a planner spec"),
      (["--teacher", "planner:samples=0"], "samples"),
      (["--near-weight", "-1"], "--near-weight must be finite and >= 0"),
+     (["--residual-gate", "-1"], "--residual-gate must be finite and >= 0"),
      (["--seed", "499999"], "training seeds"),
      (["--scenario", "nope"], "nope")],
 )  # fmt: skip

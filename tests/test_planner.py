@@ -55,6 +55,22 @@ def test_rollouts_reproduce_the_task_bit_for_bit():
         assert np.all(costs[i] == costs[i, 0])
 
 
+@pytest.mark.parametrize("settings", [{"residual_gate": 1.0}, {"controller": {"inter_robot_avoidance": True}}])
+def test_rollouts_act_as_the_scored_task_with_its_gate_and_controller(settings):
+    """A gated task, or one over ``baseline_plus``, plans with rollouts of the same settings: a random candidate
+    rolled out ends where the scored task goes under the same residuals."""
+    task = FormationTask(2, short_realistic(), residual_scale=1.0, terminate_on_collision=False, **settings)
+    task.reset_envs(np.arange(2), seeded_generators([3, 4], 2))
+    pl = Planner(PlannerSettings(samples=2, horizon=4))
+    pl._prepare(task)
+    cand = np.random.default_rng(0).uniform(-1, 1, (2, 2, 4, task.action_size))
+    pl.rollout_costs(task, cand)
+    for j in range(4):
+        task.step(cand[:, 0, j])
+    np.testing.assert_array_equal(pl._rollout.state.pos[0::2], task.state.pos)
+    np.testing.assert_array_equal(pl._rollout.obs[0::2], task.obs)
+
+
 def test_one_zero_candidate_is_the_baseline():
     """K = 1: the only candidate is the zero sequence, so every episode metric equals the baseline's."""
     entry = SuiteEntry("paper_fig12", "3x_no_dphidt")

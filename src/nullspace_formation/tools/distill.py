@@ -48,6 +48,10 @@ class DistillConfig:
     #: a planner spec (docs/scoring.md); more samples and a longer horizon than the scoring default give labels
     #: with less sampling noise
     teacher: str = "planner:samples=32,horizon=20"
+    #: residuals over ``baseline_plus`` (the planner plans, and the student acts, on that controller)
+    inter_robot_avoidance: bool = False
+    #: the task's ``residual_gate`` (m) for the planner and the student; 0 is off
+    residual_gate: float = 0.0
     episodes: int = 192  #: teacher episodes
     dagger_rounds: int = 4
     dagger_episodes: int = 128  #: student episodes per DAgger round
@@ -60,6 +64,15 @@ class DistillConfig:
     eval_episodes: int = 128
     seed: int = 0
     out: str = "runs/distill"
+
+    def acting_settings(self) -> dict[str, Any]:
+        """The env kwargs of the controller and gate the planner plans on and the student acts on."""
+        kw: dict[str, Any] = {}
+        if self.inter_robot_avoidance:
+            kw["controller"] = {"inter_robot_avoidance": True}
+        if self.residual_gate:
+            kw["residual_gate"] = self.residual_gate
+        return kw
 
     def validate(self) -> None:
         from ..rl.validation import check_task_kwargs
@@ -77,15 +90,17 @@ class DistillConfig:
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"--{name.replace('_', '-')} must be finite and > 0, got {v}")
-        if not (self.near_weight >= 0 and math.isfinite(self.near_weight)):
-            raise ValueError(f"--near-weight must be finite and >= 0, got {self.near_weight}")
+        for name in ("near_weight", "residual_gate"):
+            v = getattr(self, name)
+            if not (v >= 0 and math.isfinite(v)):
+                raise ValueError(f"--{name.replace('_', '-')} must be finite and >= 0, got {v}")
         if self.seed < 0 or self.seed + self.episodes + self.dagger_rounds * self.dagger_episodes > TRAINING_SEED_LIMIT:
             raise ValueError(f"the training seeds [seed, seed + episodes + dagger_rounds * dagger_episodes) must lie in "
                              f"[0, {TRAINING_SEED_LIMIT}) (validation and scoring seeds start there)")  # fmt: skip
         if not (self.teacher == "planner" or self.teacher.startswith("planner:")):
             raise ValueError(f"--teacher must be a planner spec (planner or planner:NAME=VALUE,...), got {self.teacher!r}")
         parse_planner_spec(self.teacher)
-        check_task_kwargs({"n_robots": self.n_robots})
+        check_task_kwargs({"n_robots": self.n_robots, **self.acting_settings()})
         from ..scenarios.family import load_any
 
         load_any(self.scenario)
@@ -165,7 +180,8 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict[str, Any]:
     console = Console()
     th.manual_seed(cfg.seed)
     teacher = make_policy(cfg.teacher, seed=cfg.seed)
-    env_kwargs: dict[str, Any] = {"scenario": cfg.scenario, **teacher.env_kwargs, "terminate_on_collision": False}
+    env_kwargs: dict[str, Any] = {"scenario": cfg.scenario, **teacher.env_kwargs, **cfg.acting_settings(),
+                                  "terminate_on_collision": False}  # fmt: skip
     if cfg.n_robots is not None:
         env_kwargs["n_robots"] = cfg.n_robots
     source = load_any(cfg.scenario)

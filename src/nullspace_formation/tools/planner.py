@@ -118,13 +118,15 @@ class Planner:
         if task.action_mode != "residual":
             raise ValueError(f"the planner plans residuals; the task's action_mode is {task.action_mode!r}")
         s = self.settings
-        key = (task.source.name, task.n, task.num_envs, task.residual_scale, task.terminate_on_collision,
-               task.k_obs, tuple(task.weights.tolist()))  # fmt: skip
+        key = (task.source.name, task.n, task.num_envs, task.residual_scale, task.residual_gate,
+               task.terminate_on_collision, task.k_obs, tuple(task.weights.tolist()))  # fmt: skip
         if key != self._key:
-            # same source and settings as the scored task, so that its snapshot rows restore into this one
+            # same source (its controller included) and settings (the residual gate included) as the scored
+            # task, so that its snapshot rows restore into this one and a candidate's residual acts as it would
             weights = {f"w_{name}": float(w) for name, w in zip(REWARD_TERMS, task.weights, strict=True)}
             self._rollout = FormationTask(task.num_envs * s.samples, task.source, action_mode="residual",
-                                          residual_scale=task.residual_scale, n_nearest_obstacles=task.k_obs,
+                                          residual_scale=task.residual_scale, residual_gate=task.residual_gate,
+                                          n_nearest_obstacles=task.k_obs,
                                           terminate_on_collision=task.terminate_on_collision, **weights)  # fmt: skip
             self._key = key
             self._nominal = np.zeros((task.num_envs, s.horizon, task.action_size))
