@@ -4,6 +4,7 @@
     python baselines/make_scorecards.py                          # baseline, baseline_plus, zero, random on every suite
     python baselines/make_scorecards.py --policies runs/ppo/best_model.zip --suites realistic --tag ppo
     python baselines/make_scorecards.py --planner --policies                 # only the (expensive) planner
+    python baselines/make_scorecards.py --planner planner:samples=32,horizon=20,fixed=1 --tag planner_fixed --policies
 
 Each scorecard is `nsf score --policy P --suite S --out baselines/S/P.json` (default scoring seeds
 1000000:EPISODES, the suite's default episode count). baselines/README.md collects the markdown tables.
@@ -29,9 +30,10 @@ def main() -> None:
     ap.add_argument("--policies", nargs="*", default=["baseline", "baseline_plus", "zero", "random"])
     ap.add_argument("--planner", nargs="?", const="planner", default=None, metavar="SPEC",
                     help="also the privileged planner (expensive: minutes per suite), with its default settings or "
-                    "SPEC = planner:NAME=VALUE,... (its card is then planner.json all the same)")  # fmt: skip
+                    "SPEC = planner:NAME=VALUE,... (its card is then planner.json, or TAG.json with --tag)")  # fmt: skip
     ap.add_argument("--suites", nargs="+", default=list(SUITES))
-    ap.add_argument("--tag", default=None, help="file name for a PATH.zip policy (default: its stem)")
+    ap.add_argument("--tag", default=None, help="file name for a PATH.zip policy (default: its stem) or for the "
+                    "planner given with --planner (default: planner)")  # fmt: skip
     ap.add_argument("--seeds", default=None, metavar="START:COUNT", help="as nsf score (default: the suite's)")
     args = ap.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
@@ -40,7 +42,7 @@ def main() -> None:
         for pol in policies:
             name = args.tag if (args.tag and pol.endswith(".zip")) else Path(pol).stem
             if pol.startswith("planner"):
-                name = "planner"
+                name = args.tag or "planner"
             if args.seeds:
                 name += "_seeds_" + args.seeds.replace(":", "_")
             out = HERE / suite / f"{name}.json"

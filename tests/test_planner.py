@@ -71,6 +71,27 @@ def test_rollouts_act_as_the_scored_task_with_its_gate_and_controller(settings):
     np.testing.assert_array_equal(pl._rollout.obs[0::2], task.obs)
 
 
+def test_the_fixed_planner_acts_as_a_function_of_the_state():
+    """``fixed=1``: the same candidates at every step (zero first, each constant over the horizon), no warm
+    start; asked twice in the same state it gives the same action, where MPPI draws new perturbations."""
+    task = started_task()
+    fixed = Planner(parse_planner_spec("planner:samples=6,horizon=4,fixed=1"))
+    cand = fixed.fixed_candidates(task.action_size)
+    assert cand.shape == (6, 4, task.action_size) and np.all(cand[0] == 0.0)
+    assert np.all(cand == cand[:, :1]) and np.all(np.abs(cand) <= 1.0)
+    first = fixed(task.obs, task)
+    np.testing.assert_array_equal(fixed(task.obs, task), first)
+    np.testing.assert_array_equal(Planner(fixed.settings)(task.obs, task), first)
+    # a convex combination of the candidates' first steps
+    assert first.shape == (task.num_envs, task.action_size) and np.all(np.abs(first) <= np.abs(cand[:, 0]).max(0))
+    mppi = Planner(parse_planner_spec("planner:samples=6,horizon=4"))
+    assert not np.array_equal(mppi(task.obs, task), mppi(task.obs, task))
+    with pytest.raises(ValueError, match="fixed must be 0 or 1"):
+        parse_planner_spec("planner:fixed=2")
+    with pytest.raises(ValueError, match="iterations must be 1"):
+        parse_planner_spec("planner:fixed=1,iterations=2")
+
+
 def test_one_zero_candidate_is_the_baseline():
     """K = 1: the only candidate is the zero sequence, so every episode metric equals the baseline's."""
     entry = SuiteEntry("paper_fig12", "3x_no_dphidt")

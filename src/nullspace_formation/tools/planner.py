@@ -24,6 +24,13 @@ At every control step, for each scored episode:
 
 Compute per control step: ``B * K * H * iterations`` simulated environment steps (plus one restore).
 
+With ``fixed=1`` the candidates are the same at every control step: the zero sequence and ``K - 1``
+residuals drawn once from ``seed`` (``N(0, noise^2)``, clipped), each held constant over the horizon; there is
+no warm start, and the action is the MPPI-weighted mean of their first steps. The action is then a function of
+the (privileged) state alone. MPPI's action also depends on its random draws: two MPPI planners of different
+seeds label the same states with a correlation of about 0.2 (0.4 near obstacles), so a student that imitates
+it can fit little more than that; the fixed planner's labels carry no such noise (``nsf distill``'s teacher).
+
 The policy plans residuals (``action_mode = "residual"``, ``U = U_c + a * residual_scale * U_max``): a
 residual scale of 1 lets it command anything within the actuator limits, the zero residual is the paper's
 controller, so the planner starts from the baseline and departs from it only where its rollouts pay.
@@ -55,8 +62,14 @@ class PlannerSettings:
     clearance_margin: float = 0.2  #: m; clearance below it is shaped
     clearance_weight: float = 1.0
     seed: int = 0  #: of the perturbations
+    #: 1: the same K candidates (constant residuals) at every control step and no warm start (module docstring)
+    fixed: int = 0
 
     def __post_init__(self) -> None:
+        if self.fixed not in (0, 1) or isinstance(self.fixed, bool):
+            raise ValueError(f"planner fixed must be 0 or 1, got {self.fixed!r}")
+        if self.fixed and self.iterations != 1:
+            raise ValueError(f"planner fixed=1 has one set of candidates: iterations must be 1, got {self.iterations}")
         for name in ("samples", "horizon", "iterations"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -153,10 +166,34 @@ class Planner:
         self.stats["env_steps"] += b * k * h
         return (cost / h).reshape(b, k)
 
+    def fixed_candidates(self, action_size: int) -> np.ndarray:
+        """(K, H, 2N) the candidates of ``fixed=1``: the zero sequence, then K - 1 residuals of ``seed`` (the
+        first step of MPPI's first perturbations), each held over the horizon."""
+        s = self.settings
+        draws = np.random.default_rng(s.seed).normal(0.0, s.noise, size=(s.samples, s.horizon, action_size))
+        cand = np.repeat(np.clip(draws[:, :1], -1.0, 1.0), s.horizon, axis=1)
+        cand[0] = 0.0  # the paper's controller
+        return cand
+
+    def _fixed_step(self, task: FormationTask) -> np.ndarray:
+        s = self.settings
+        b = task.num_envs
+        cand = np.broadcast_to(self.fixed_candidates(task.action_size), (b, s.samples, s.horizon, task.action_size))
+        cand = np.ascontiguousarray(cand)
+        cost = self.rollout_costs(task, cand)
+        w = np.exp(-(cost - cost.min(axis=1, keepdims=True)) / s.temperature)
+        w /= w.sum(axis=1, keepdims=True)
+        return np.einsum("bk,bka->ba", w, cand[:, :, 0])
+
     def __call__(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
         t0 = time.perf_counter()
         self._prepare(task)
         s = self.settings
+        if s.fixed:
+            first = self._fixed_step(task)
+            self.stats["control_steps"] += 1
+            self.stats["wall_s"] += time.perf_counter() - t0
+            return first
         b, a = task.num_envs, task.action_size
         nominal = self._nominal
         for _ in range(s.iterations):
