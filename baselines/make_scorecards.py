@@ -43,7 +43,7 @@ def main() -> None:
             name = args.tag if (args.tag and pol.endswith(".zip")) else Path(pol).stem
             if pol.startswith("planner"):
                 name = args.tag or "planner"
-            if args.seeds:
+            if args.seeds and not args.tag:  # a --tag is the card's whole name
                 name += "_seeds_" + args.seeds.replace(":", "_")
             out = HERE / suite / f"{name}.json"
             t0 = time.time()
