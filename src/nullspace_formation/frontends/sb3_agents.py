@@ -27,7 +27,27 @@ from ..scenarios.family import MAX_ROBOTS
 from .env import seeded_generators
 
 
-class AgentSlotsVecEnv(VecEnv):
+class _SlotsVecEnv(VecEnv):
+    """What every slot shares: the attributes and methods are the whole env's (one batched task or several),
+    not a sub-environment's."""
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError("agent slots share batched tasks; set their options when you build the env")
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+class AgentSlotsVecEnv(_SlotsVecEnv):
     """``num_envs * N`` agent slots over ``num_envs`` batched environments (see the module docstring)."""
 
     def __init__(self, num_envs: int, seed: int | None = None, max_episode_steps: int | None = None,
@@ -104,27 +124,12 @@ class AgentSlotsVecEnv(VecEnv):
             obs[slots] = fresh[slots]
         return obs, rew, dones, infos
 
-    def close(self) -> None:
-        pass
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        raise AttributeError("agent slots share one batched task; set its options when you build the env")
-
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
-
     def joint_actions(self, slot_actions: np.ndarray) -> np.ndarray:
         """(B * N, 2) slot actions as the gymnasium env's joint actions (B, 2N)."""
         return np.asarray(slot_actions).reshape(self.n_envs, 2 * self.n_agents)
 
 
-class MixedAgentSlotsVecEnv(VecEnv):
+class MixedAgentSlotsVecEnv(_SlotsVecEnv):
     """Agent slots of formations of several N side by side: ``num_envs`` environments of each N in
     ``n_robots`` (one :class:`AgentSlotsVecEnv` each, every slot padded to ``max(n_robots)`` robots), their slots
     concatenated in the order of ``n_robots``. Environment ``b`` of the j-th N is seeded ``seed + j * num_envs
@@ -170,21 +175,6 @@ class MixedAgentSlotsVecEnv(VecEnv):
             infos += r[3]
         return (np.concatenate([r[0] for r in results]), np.concatenate([r[1] for r in results]),
                 np.concatenate([r[2] for r in results]), infos)  # fmt: skip
-
-    def close(self) -> None:
-        pass
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        raise AttributeError("agent slots share batched tasks; set their options when you build the env")
-
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
 
 
 def make_agent_vec_env(num_envs: int, seed: int | None = None, n_robots: int | Sequence[int] | None = None,
