@@ -441,8 +441,11 @@ def test_a_shared_policy_on_several_n_trains_once_and_acts_for_every_n(tmp_path)
     assert meta["observation_size"] == padded_agent_obs_size(5, 4)
     # 4 environments of each N: 32 slots, 8 environments; an env step is 4 slot steps on average
     assert summary["env_steps_per_s"] == pytest.approx(cfg.timesteps / 4 / summary["wall_s"], rel=1e-9)
-    # the final evaluation ran both N on the validation seeds
-    assert summary["final_validation"]["success_rate"] >= 0.0
+    # the evaluations ran both N on the validation seeds: the baseline's rates are those of both entries
+    base = [r for n in (3, 5) for r in run_episodes(SuiteEntry("random", None, n), [VALIDATION_SEED_START,
+                                                    VALIDATION_SEED_START + 1], make_policy("baseline"))]  # fmt: skip
+    assert summary["final_validation"]["baseline_collision_rate"] == pytest.approx(np.mean([r["collided"] for r in base]))
+    assert summary["final_validation"]["baseline_primary_cost"] == pytest.approx(np.mean([r["primary_cost"] for r in base]))
     spec = load_sb3_policy(tmp_path / "m" / "final_model.zip")
     for n in (3, 4, 5):
         rows = run_episodes(SuiteEntry("random", None, n), [VALIDATION_SEED_START], spec)
@@ -450,11 +453,18 @@ def test_a_shared_policy_on_several_n_trains_once_and_acts_for_every_n(tmp_path)
     with pytest.raises(ValueError, match="formations of up to 5 robots, the task has 6"):
         run_episodes(SuiteEntry("random", None, 6), [VALIDATION_SEED_START], spec)
     resumed = tmp_path / "m" / "final_model.zip"
+    # resuming keeps the formations (and the flags need not repeat them)
+    train(TrainConfig(out=str(tmp_path / "r"), resume=str(resumed), **dict(SMOKE, timesteps=64, eval_every=10**6)),
+          progress=False, given={"timesteps"})  # fmt: skip
+    assert json.loads((tmp_path / "r" / "final_model.json").read_text())["shared_robots"] == [3, 5]
+    with pytest.raises(ValueError, match="give either --n-robots or --shared-robots, not both"):
+        train(TrainConfig(out=str(tmp_path / "x"), resume=str(resumed), n_robots=4, allow_env_change=True,
+                          **dict(SMOKE, timesteps=64)), progress=False, given={"n_robots"})  # fmt: skip
     with pytest.raises(ValueError, match=r"--shared-robots \[3, 4\] contradicts the checkpoint's \[3, 5\]"):
         train(TrainConfig(out=str(tmp_path / "x"), resume=str(resumed), shared_policy=True, shared_robots=(3, 4),
                           **dict(SMOKE, timesteps=64)), progress=False, given={"shared_robots"})  # fmt: skip
     for bad, match in [({"shared_robots": (3, 5)}, "add --shared-policy true"),
-                       ({"shared_policy": True, "shared_robots": (3, 7)}, r"integers in \[3, 6\]"),
+                       ({"shared_policy": True, "shared_robots": (3, 7)}, r"--shared-robots must be an integer in \[3, 6\]"),
                        ({"shared_policy": True, "shared_robots": (4, 4)}, "different integers"),
                        ({"shared_policy": True, "shared_robots": (3, 5), "n_robots": 4}, "not both")]:  # fmt: skip
         with pytest.raises(ValueError, match=match):

@@ -23,6 +23,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 from ..rl.observation import OBS_CLIP, agent_obs_size, agent_observe, pad_agent_obs, padded_agent_obs_size
 from ..rl.streams import Streams
 from ..rl.task import FormationTask
+from ..rl.validation import check_robot_counts
 from ..scenarios.family import MAX_ROBOTS
 from .env import seeded_generators
 
@@ -137,9 +138,7 @@ class MixedAgentSlotsVecEnv(_SlotsVecEnv):
 
     def __init__(self, num_envs: int, n_robots: Sequence[int], seed: int | None = None,
                  max_episode_steps: int | None = None, **env_kwargs: Any) -> None:  # fmt: skip
-        ns = list(n_robots)
-        if not ns or len(set(ns)) != len(ns):
-            raise ValueError(f"n_robots must list one or more different N, got {n_robots!r}")
+        ns = list(check_robot_counts("n_robots", n_robots))
         pad = max(ns)
         self.parts = [AgentSlotsVecEnv(num_envs, max_episode_steps=max_episode_steps, pad_to=pad, n_robots=n,
                                        **env_kwargs) for n in ns]  # fmt: skip
@@ -175,6 +174,15 @@ class MixedAgentSlotsVecEnv(_SlotsVecEnv):
             infos += r[3]
         return (np.concatenate([r[0] for r in results]), np.concatenate([r[1] for r in results]),
                 np.concatenate([r[2] for r in results]), infos)  # fmt: skip
+
+
+def slot_observations(task: FormationTask, pad_to: int | None = None) -> np.ndarray:
+    """(B * N, D) the agent observations of ``task``'s B environments, slot ``b * N + i`` for robot ``i`` of
+    environment ``b`` (padded to ``pad_to`` robots when given): what a shared policy acts on."""
+    aobs = agent_observe(task.state, task.ev, task.batch, task.k_obs)
+    if pad_to is not None:
+        aobs = pad_agent_obs(aobs, task.k_obs, pad_to)
+    return aobs.reshape(task.num_envs * task.n, aobs.shape[2])
 
 
 def make_agent_vec_env(num_envs: int, seed: int | None = None, n_robots: int | Sequence[int] | None = None,

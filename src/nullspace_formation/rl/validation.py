@@ -44,6 +44,18 @@ def check_int(name: str, value: Any, lo: int | None = None, hi: int | None = Non
     return v
 
 
+def check_robot_counts(name: str, values: Any) -> tuple[int, ...]:
+    """One or more different formation sizes N, each an integer in [3, MAX_ROBOTS]."""
+    from ..scenarios.family import MAX_ROBOTS
+
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__len__") or len(values) == 0:
+        raise ValueError(f"{name}: expected one or more different integers in [3, {MAX_ROBOTS}], got {values!r}")
+    out = tuple(check_int(name, v, lo=3, hi=MAX_ROBOTS) for v in values)
+    if len(set(out)) != len(out):
+        raise ValueError(f"{name}: expected different integers in [3, {MAX_ROBOTS}], got {list(out)}")
+    return out
+
+
 def check_real(name: str, value: Any, lo: float = -math.inf, why: str = "") -> float:
     """A finite real number (not a bool nor a string) ``>= lo``; ``why`` is added to the message."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):

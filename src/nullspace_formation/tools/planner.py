@@ -122,6 +122,7 @@ class Planner:
         self._rollout: FormationTask | None = None
         self._nominal: np.ndarray | None = None
         self.stats = {"control_steps": 0, "env_steps": 0, "wall_s": 0.0}
+        self._fixed: dict[int, np.ndarray] = {}  # fixed=1's candidates per action size
 
     def env_kwargs(self) -> dict[str, Any]:
         return {"action_mode": "residual", "residual_scale": self.settings.residual_scale}
@@ -131,7 +132,7 @@ class Planner:
         if task.action_mode != "residual":
             raise ValueError(f"the planner plans residuals; the task's action_mode is {task.action_mode!r}")
         s = self.settings
-        key = (task.source.name, task.n, task.num_envs, task.residual_scale, task.residual_gate,
+        key = (task._scenario_key, task.n, task.num_envs, task.residual_scale, task.residual_gate,
                task.terminate_on_collision, task.k_obs, tuple(task.weights.tolist()))  # fmt: skip
         if key != self._key:
             # same source (its controller included) and settings (the residual gate included) as the scored
@@ -169,10 +170,13 @@ class Planner:
     def fixed_candidates(self, action_size: int) -> np.ndarray:
         """(K, H, 2N) the candidates of ``fixed=1``: the zero sequence, then K - 1 residuals of ``seed`` (the
         first step of MPPI's first perturbations), each held over the horizon."""
+        if action_size in self._fixed:
+            return self._fixed[action_size]
         s = self.settings
         draws = np.random.default_rng(s.seed).normal(0.0, s.noise, size=(s.samples, s.horizon, action_size))
         cand = np.repeat(np.clip(draws[:, :1], -1.0, 1.0), s.horizon, axis=1)
         cand[0] = 0.0  # the paper's controller
+        self._fixed[action_size] = cand
         return cand
 
     def _fixed_step(self, task: FormationTask) -> np.ndarray:

@@ -79,6 +79,8 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
 #: The sidecar key of a shared per-robot policy trained on padded agent observations: the N they are padded to
 #: (``frontends/sb3_agents.py``); the policy then acts in formations of any N up to it.
 AGENT_PAD_KEY = "agent_obs_robots"
+#: The sidecar key of the formation sizes such a policy was trained on (``train.py --shared-robots``).
+SHARED_ROBOTS_KEY = "shared_robots"
 
 #: Written by ``train.py`` beside its checkpoints: the env kwargs every checkpoint of the run shares.
 RUN_META = "env.json"
@@ -273,18 +275,14 @@ def load_sb3_policy(path: str | Path):
 def _shared_agent_spec(p: Path, actor, normalise, env_kwargs: dict[str, Any], want: int, pad_to: int | None):
     """A shared-parameter policy over agents (``examples/shared_policy_ppo.py``): one model acts for every robot;
     with ``pad_to`` (the sidecar's :data:`AGENT_PAD_KEY`) on the padded observation, for any N up to it."""
-    from ..rl.observation import agent_observe, pad_agent_obs
+    from ..frontends.sb3_agents import slot_observations
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
-        aobs = agent_observe(task.state, task.ev, task.batch, task.k_obs)
-        b, n, _ = aobs.shape
-        if pad_to is not None:
-            if n > pad_to:
-                raise ValueError(f"{p}: the policy acts in formations of up to {pad_to} robots, the task has {n}")
-            aobs = pad_agent_obs(aobs, task.k_obs, pad_to)
-        d = aobs.shape[2]
-        if d != want:
-            raise ValueError(f"{p}: the policy observes {want} values per agent, the task gives {d}")
-        return actor(normalise(aobs.reshape(b * n, d))).reshape(b, 2 * n)
+        if pad_to is not None and task.n > pad_to:
+            raise ValueError(f"{p}: the policy acts in formations of up to {pad_to} robots, the task has {task.n}")
+        x = slot_observations(task, pad_to)
+        if x.shape[1] != want:
+            raise ValueError(f"{p}: the policy observes {want} values per agent, the task gives {x.shape[1]}")
+        return actor(normalise(x)).reshape(task.num_envs, 2 * task.n)
 
     return PolicySpec(p.stem, act, acting_kwargs(env_kwargs))

@@ -27,7 +27,15 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .policy import AGENT_PAD_KEY, PolicySpec, acting_kwargs, make_policy, read_meta, write_atomic
+from .policy import (
+    AGENT_PAD_KEY,
+    SHARED_ROBOTS_KEY,
+    PolicySpec,
+    acting_kwargs,
+    make_policy,
+    read_meta,
+    write_atomic,
+)
 from .scoring import (
     SCORING_SEED_START,
     VALIDATION_SEED_START,
@@ -94,6 +102,11 @@ class TrainConfig:
     checkpoint_every: int = 50_000
     resume: str | None = None
     allow_env_change: bool = False
+
+    @property
+    def agent_pad(self) -> int | None:
+        """The N a shared policy's observations are padded to: the largest of ``shared_robots`` (None without)."""
+        return max(self.shared_robots) if self.shared_robots else None
 
     def env_kwargs(self) -> dict[str, Any]:
         kw: dict[str, Any] = {"scenario": self.scenario, "action_mode": self.action_mode,
@@ -164,16 +177,14 @@ class TrainConfig:
         if self.seed + self.n_envs * max(1, len(self.shared_robots)) > TRAINING_SEED_LIMIT:
             raise ValueError("seed + n_envs (times the number of --shared-robots) must stay below the validation seeds")
         if self.shared_robots:
-            from ..scenarios.family import MAX_ROBOTS
+            from ..rl.validation import check_robot_counts
 
-            ns = self.shared_robots
-            if not self.shared_policy:
+            # (a resumed run takes its policy kind from the checkpoint, then is validated again)
+            if not self.shared_policy and not self.resume:
                 raise ValueError("--shared-robots trains a shared per-robot policy: add --shared-policy true")
             if self.n_robots is not None:
                 raise ValueError("give either --n-robots or --shared-robots, not both")
-            if (not isinstance(ns, tuple) or len(set(ns)) != len(ns)
-                    or any(isinstance(n, bool) or not isinstance(n, int) or not 3 <= n <= MAX_ROBOTS for n in ns)):  # fmt: skip
-                raise ValueError(f"--shared-robots: expected different integers in [3, {MAX_ROBOTS}], got {ns!r}")
+            check_robot_counts("--shared-robots", self.shared_robots)
         for name in ("timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_episodes", "eval_every",
                      "checkpoint_every"):  # fmt: skip
             if getattr(self, name) < 1:
@@ -253,7 +264,7 @@ def resume_config(cfg: TrainConfig, given: Collection[str] | None = None) -> tup
         raise ValueError(f"{model_path}: --shared-policy {cfg.shared_policy!r} contradicts the checkpoint "
                          f"({'a shared per-robot policy' if shared else 'one policy for the formation'}; {meta_path})")  # fmt: skip
     updates["shared_policy"] = shared
-    robots = tuple(meta.get("shared_robots", ()))  # the checkpoint's formations, as its kind
+    robots = tuple(meta.get(SHARED_ROBOTS_KEY, ()))  # the checkpoint's formations, as its kind
     if "shared_robots" in given and tuple(cfg.shared_robots) != robots:
         raise ValueError(f"{model_path}: --shared-robots {list(cfg.shared_robots)} contradicts the checkpoint's "
                          f"{list(robots)} ({meta_path})")  # fmt: skip
@@ -272,7 +283,7 @@ def policy_kind(cfg: TrainConfig) -> dict[str, Any]:
         return {}
     if not cfg.shared_robots:
         return {"policy_kind": "shared_agents"}
-    return {"policy_kind": "shared_agents", AGENT_PAD_KEY: max(cfg.shared_robots), "shared_robots": list(cfg.shared_robots)}
+    return {"policy_kind": "shared_agents", AGENT_PAD_KEY: cfg.agent_pad, SHARED_ROBOTS_KEY: list(cfg.shared_robots)}
 
 
 def _saved_setting(saved: dict[str, Any], name: str, defaults: dict[str, Any]) -> Any:
@@ -319,11 +330,10 @@ class BaselineEvalCallback:
     def __new__(cls, cfg: TrainConfig, out: Path, env_kwargs: dict[str, Any], console=None):
         from stable_baselines3.common.callbacks import BaseCallback
 
-        from ..rl.observation import agent_observe, pad_agent_obs
+        from ..frontends.sb3_agents import slot_observations
         from .policy import save_policy
 
         entries = [SuiteEntry(cfg.scenario, None, n) for n in (cfg.shared_robots or (cfg.n_robots,))]
-        pad = max(cfg.shared_robots) if cfg.shared_robots else None
         seeds = list(range(VALIDATION_SEED_START, VALIDATION_SEED_START + cfg.eval_episodes))
         policy_kwargs = acting_kwargs(env_kwargs)
 
@@ -352,12 +362,9 @@ class BaselineEvalCallback:
                     if not cfg.shared_policy:
                         a, _ = self.model.predict(venv.normalize_obs(obs), deterministic=True)
                         return a
-                    agents = agent_observe(task.state, task.ev, task.batch, task.k_obs)  # (B, N, D)
-                    if pad is not None:
-                        agents = pad_agent_obs(agents, task.k_obs, pad)
-                    b, n, d = agents.shape
-                    a, _ = self.model.predict(venv.normalize_obs(agents.reshape(b * n, d)), deterministic=True)
-                    return a.reshape(b, 2 * n)
+                    x = slot_observations(task, cfg.agent_pad)  # (B * N, D)
+                    a, _ = self.model.predict(venv.normalize_obs(x), deterministic=True)
+                    return a.reshape(task.num_envs, 2 * task.n)
 
                 rows = [r for e in entries for r in run_episodes(e, seeds, PolicySpec("ppo", act, policy_kwargs))]
                 s = summarize(rows, self.baseline_rows)
@@ -510,6 +517,7 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
     saved_env: dict[str, Any] = {}
     if cfg.resume:
         cfg, saved_env = resume_config(cfg, given)
+        cfg.validate()  # the checkpoint's settings with the flags given, e.g. its formations with --n-robots
         given = set(given) if given is not None else {f.name for f in fields(TrainConfig)
                                                       if getattr(cfg, f.name) != f.default}  # fmt: skip
     check_out_dir(cfg.out)
