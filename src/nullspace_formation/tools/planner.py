@@ -29,7 +29,8 @@ residuals drawn once from ``seed`` (``N(0, noise^2)``, clipped), each held const
 no warm start, and the action is the MPPI-weighted mean of their first steps. The action is then a function of
 the (privileged) state alone. MPPI's action also depends on its random draws: two MPPI planners of different
 seeds label the same states with a correlation of about 0.2 (0.4 near obstacles), so a student that imitates
-it can fit little more than that; the fixed planner's labels carry no such noise (``nsf distill``'s teacher).
+it can fit little more than that; the fixed planner's labels carry no such noise (``nsf distill --teacher
+planner:samples=32,horizon=20,fixed=1``).
 
 The policy plans residuals (``action_mode = "residual"``, ``U = U_c + a * residual_scale * U_max``): a
 residual scale of 1 lets it command anything within the actuator limits, the zero residual is the paper's
