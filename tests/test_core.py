@@ -674,7 +674,7 @@ def test_kernel_calls_pass_no_literal_arguments():
     root = Path(nullspace_formation.__file__).parent
     trees = {path: ast.parse(path.read_text()) for path in root.rglob("*.py")}
     kernels = set().union(*(_separately_compiled_kernels(tree) for tree in trees.values()))
-    assert {"_eval_range", "_step_range", "_advance_range", "_transition_range"} <= kernels
+    assert {"_eval_range", "control_1", "_advance_range", "_transition_range"} <= kernels
     literal_calls = []
     for path, tree in trees.items():
         for node in ast.walk(tree):
@@ -693,6 +693,7 @@ def test_each_step_kernel_compiled_here_has_no_literal_signature():
     import numpy as np
 
     import nullspace_formation  # noqa: F401
+    from nullspace_formation.physics import controller
     from nullspace_formation.rl import transition
 
     env = gym.make("NullSpaceFormation-v0")
@@ -701,6 +702,6 @@ def test_each_step_kernel_compiled_here_has_no_literal_signature():
     venv = gym.make_vec("NullSpaceFormation-v0", num_envs=4, vectorization_mode="vector_entry_point")
     venv.reset(seed=0)
     venv.step(np.zeros(venv.action_space.shape, np.float32))
-    for kernel in (core._eval_range, core._step_range, core._advance_range, transition._transition_range):
+    for kernel in (core._eval_range, controller.control_1, core._advance_range, transition._transition_range):
         sigs = [str(s) for s in kernel.signatures]
         assert not any("Literal" in s for s in sigs), (kernel.__name__, sigs)

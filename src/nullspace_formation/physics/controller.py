@@ -110,7 +110,7 @@ def formation_pairs_1(p, n, qfd, cfg, g, phi_out):
     return total
 
 
-@njit(cache=True, inline="always")  # inlined into the core's kernel: about 5 % of a step
+@njit(cache=True, _nrt=False, error_model="numpy")  # compiled on its own: sim/core.py, "compiled kernels"
 def control_1(
     p,
     cs,

@@ -279,6 +279,17 @@ class Scratch(NamedTuple):
 # compiles a function once per literal value of an argument, and ``_eval_range``, the largest kernel, would
 # be compiled three times over (about half of a first use's compile time; ``tests/test_core.py`` counts the
 # signatures).
+# What numba inlines is chosen for the first use's compile time, which every new cache pays:
+# - ``inline="always"`` splices a function's code into each caller before numba types the caller, and
+#   typing time grows faster than the code. The controller, ``physics.controller.control_1``, the largest
+#   function, is compiled once on its own instead, with the same ``_nrt=False, error_model="numpy"`` as the
+#   kernels that call it, so it computes the same bits. Inlined, it made ``_eval_range`` take about 30 s
+#   more to compile; called, it costs about 5 % of the serial step (a call passes every array as its
+#   pointer, shape and strides). The observation and the reward stay inlined: called, they cost 5 % more
+#   for a few seconds of compile time.
+# - numba optimises each compiled function's module again after linking its callees in, so every level of
+#   calls re-optimises all the code below it. Thin wrappers (``_step_range``, ``transition._restart_rows``)
+#   are therefore inlined: a level fewer above the controller.
 @njit(cache=True, inline="always")
 def _scratch_sizes(r_all, n_obs, n):
     """Sizes of the float and the bool scratch of one ``_eval_range`` call."""
@@ -599,7 +610,7 @@ def _advance_range(lo, hi, idx, st, u_cmd, cfg, cs_in, have_cs_in, nxt, o_cs):
         o_k[b] = k[b] + 1
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, inline="always")  # a thin wrapper (see above)
 def _step_range(lo, hi, idx, st, u_cmd, cs_in, have_cs_in, bt, nxt, ev, ws):
     """``_advance_range`` of ``st`` into ``nxt``, then ``_eval_range`` of ``nxt`` into ``ev``, for environments
     ``idx[lo:hi]``; ``ws.cs`` receives ``(cos, sin)`` of the sensed headings."""
