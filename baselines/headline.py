@@ -3,8 +3,8 @@
 
     python baselines/headline.py            # prints the markdown; --write puts it at the top of README.md
 
-Per suite: the paper's baseline, ``baseline_plus``, the privileged planners (``planner``: MPPI; ``planner_fixed``:
-``planner:samples=32,horizon=20,fixed=1``) and the learned policies
+Per suite: the paper's baseline, ``baseline_plus``, the planners (``planner``: MPPI; ``planner_fixed``:
+``planner:samples=32,horizon=20,fixed=1``; ``planner_observed``: the same with ``observed=1``) and the learned policies
 (``distilled_realistic``, ``shared_mixed_n``, ``ppo_realistic``), each with its collision rate, success rate and RMS errors (mean
 over the episodes, 95% bootstrap CI of the mean), and the share of the baseline's colliding episodes that it
 makes collision-free. A card not made yet shows as n/a. Every card scores the suite's seeds from the first
@@ -26,6 +26,7 @@ HERE = Path(__file__).resolve().parent
 SUITES = ("paper", "standard", "realistic", "large")
 POLICIES = (("baseline", "paper baseline"), ("baseline_plus", "`baseline_plus`"), ("planner", "`planner` (privileged)"),
             ("planner_fixed", "`planner`, fixed candidates (privileged)"),
+            ("planner_observed", "`planner`, fixed candidates, from what a policy observes"),
             ("distilled_realistic", "distilled (`distilled_realistic`)"),
             ("shared_mixed_n", "shared per-robot (`shared_mixed_n`)"), ("ppo_realistic", "PPO (`ppo_realistic`)"))  # fmt: skip
 COLUMNS = (("collided", "collision rate", 2), ("success", "success", 2), ("rms_shape_m", "RMS shape (m)", 3),

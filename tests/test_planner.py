@@ -92,6 +92,61 @@ def test_the_fixed_planner_acts_as_a_function_of_the_state():
         parse_planner_spec("planner:fixed=1,iterations=2")
 
 
+def test_observed_planner_fits_straight_obstacle_tracks():
+    """``observed=1``: each obstacle's velocity and position are the least-squares line through the sensed
+    positions of the episode so far (at most ``track`` of them)."""
+    task = started_task(b=2)
+    pl = Planner(parse_planner_spec("planner:samples=2,horizon=3,observed=1,track=4"))
+    pl._prepare(task)
+    o = task.batch.n_obstacles
+    v_true = np.array([0.3, -1.2])
+    for j in range(4):  # a line with 0.01 m of scatter around it in environment 0; one sample in environment 1
+        pl._tracks[0, j] = np.array([1.0, 2.0]) + v_true * j * task.dt + 0.01 * (-1) ** j
+    pl._tracked[:] = [4, 1]
+    vel, pos = pl._obstacle_lines(task)
+    steps = np.arange(4) * task.dt
+    for axis in range(2):
+        slope, icpt = np.polyfit(steps, pl._tracks[0, :, 0, axis], 1)
+        np.testing.assert_allclose(vel[0, :, axis], slope, rtol=1e-12)
+        np.testing.assert_allclose(pos[0, :, axis], icpt + slope * steps[-1], rtol=1e-12)
+    assert vel.shape == (2, o, 2) and np.all(vel[1] == 0.0)  # one sample: at rest where it was seen
+    np.testing.assert_array_equal(pos[1], pl._tracks[1, -1])
+    with pytest.raises(ValueError, match="observed must be 0 or 1"):
+        parse_planner_spec("planner:observed=2")
+    with pytest.raises(ValueError, match="track must be an integer >= 1"):
+        parse_planner_spec("planner:observed=1,track=0")
+
+
+def test_observed_planner_plans_from_the_sensed_state():
+    """The rollouts of ``observed=1`` start from the sensed poses, at rest in their history, with straight
+    obstacle lines and other noise seeds; without sensing and with obstacles that go straight (the `random`
+    family) that belief is the truth, and the planner acts as the privileged one."""
+    task = started_task()
+    pl = Planner(parse_planner_spec("planner:samples=2,horizon=2,observed=1"))
+    pl(task.obs, task)
+    ro = pl._rollout
+    rows = np.repeat(np.arange(task.num_envs), 2)
+    ro.set_state(task.get_state(rows))
+    pl._believe_observed(task, ro, rows)
+    np.testing.assert_array_equal(ro.state.pos, task.ev.s_pos[rows])
+    np.testing.assert_array_equal(ro.state.hist_pos[:, 0], task.ev.s_pos[rows])
+    assert np.all(ro.state.noise_seed != task.state.noise_seed[rows])
+    on = task.batch.obs_kind[rows] != 0
+    assert np.all((ro.batch.obs_kind == 2) == on)  # linear where an obstacle is on, off elsewhere
+
+    b = 4
+    free = FormationTask(b, "random", residual_scale=1.0, terminate_on_collision=False)
+    free.reset_envs(np.arange(b), seeded_generators(list(range(20, 20 + b)), b))
+    truth = Planner(parse_planner_spec("planner:samples=4,horizon=5,fixed=1"))
+    seen = Planner(parse_planner_spec("planner:samples=4,horizon=5,fixed=1,observed=1"))
+    for _ in range(3):
+        a_seen = seen(free.obs, free)
+        a_truth = truth(free.obs, free)
+        free.step(a_truth)
+    # the same up to the rounding of the line fits (exact lines: no sensor noise)
+    np.testing.assert_allclose(a_seen, a_truth, atol=1e-9)
+
+
 def test_one_zero_candidate_is_the_baseline():
     """K = 1: the only candidate is the zero sequence, so every episode metric equals the baseline's."""
     entry = SuiteEntry("paper_fig12", "3x_no_dphidt")

@@ -283,10 +283,10 @@ class Scratch(NamedTuple):
 # - ``inline="always"`` splices a function's code into each caller before numba types the caller, and
 #   typing time grows faster than the code. The controller, ``physics.controller.control_1``, the largest
 #   function, is compiled once on its own instead, with the same ``_nrt=False, error_model="numpy"`` as the
-#   kernels that call it, so it computes the same bits. Inlined, it made ``_eval_range`` take about 30 s
-#   more to compile; called, it costs about 5 % of the serial step (a call passes every array as its
-#   pointer, shape and strides). The observation and the reward stay inlined: called, they cost 5 % more
-#   for a few seconds of compile time.
+#   kernels that call it, so it computes the same bits. Inlined, it made the first ``env.step`` about 20 s
+#   slower to compile and the compile's peak memory twice as large; called, it costs about 5 % of the
+#   serial step (a call passes every array as its pointer, shape and strides). The observation and the
+#   reward stay inlined: called, they cost about 4 % more for a few seconds of compile time.
 # - numba optimises each compiled function's module again after linking its callees in, so every level of
 #   calls re-optimises all the code below it. Thin wrappers (``_step_range``, ``transition._restart_rows``)
 #   are therefore inlined: a level fewer above the controller.

@@ -32,6 +32,13 @@ seeds label the same states with a correlation of about 0.2 (0.4 near obstacles)
 it can fit little more than that; the fixed planner's labels carry no such noise (``nsf distill --teacher
 planner:samples=32,horizon=20,fixed=1``).
 
+With ``observed=1`` the planner plans from what a policy observes instead of the truth: its rollouts start from
+the sensed (noisy, delayed) poses, with a history at rest there, and move every obstacle in a straight line
+fitted by least squares to its last ``track`` sensed positions (a policy sees the same positions); the
+rollouts' sensor noise is drawn from other seeds than the scored episode's. What it still has that a policy
+has not is the model (the simulator) and the search. It measures how much of the privileged planner's lead
+comes from knowing the truth and the future.
+
 The policy plans residuals (``action_mode = "residual"``, ``U = U_c + a * residual_scale * U_max``): a
 residual scale of 1 lets it command anything within the actuator limits, the zero residual is the paper's
 controller, so the planner starts from the baseline and departs from it only where its rollouts pay.
@@ -45,6 +52,8 @@ from typing import Any
 
 import numpy as np
 
+from ..physics import config as C
+from ..physics.trajectory import OBS_LINEAR, OBS_OFF, OBS_X0, OBS_X1, OBS_Y0, OBS_Y1
 from ..rl.reward import REWARD_TERMS
 from ..rl.task import FormationTask
 
@@ -65,13 +74,19 @@ class PlannerSettings:
     seed: int = 0  #: of the perturbations
     #: 1: the same K candidates (constant residuals) at every control step and no warm start (module docstring)
     fixed: int = 0
+    #: 1: plan from the sensed state and straight-line obstacle tracks (module docstring)
+    observed: int = 0
+    #: sensed positions per obstacle that ``observed=1`` fits its straight lines to
+    track: int = 10
 
     def __post_init__(self) -> None:
-        if self.fixed not in (0, 1) or isinstance(self.fixed, bool):
-            raise ValueError(f"planner fixed must be 0 or 1, got {self.fixed!r}")
+        for name in ("fixed", "observed"):
+            v = getattr(self, name)
+            if v not in (0, 1) or isinstance(v, bool):
+                raise ValueError(f"planner {name} must be 0 or 1, got {v!r}")
         if self.fixed and self.iterations != 1:
             raise ValueError(f"planner fixed=1 has one set of candidates: iterations must be 1, got {self.iterations}")
-        for name in ("samples", "horizon", "iterations"):
+        for name in ("samples", "horizon", "iterations", "track"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"planner {name} must be an integer >= 1, got {v!r}")
@@ -124,6 +139,8 @@ class Planner:
         self._nominal: np.ndarray | None = None
         self.stats = {"control_steps": 0, "env_steps": 0, "wall_s": 0.0}
         self._fixed: dict[int, np.ndarray] = {}  # fixed=1's candidates per action size
+        self._tracks: np.ndarray | None = None  # observed=1: (B, track, O, 2) sensed obstacle positions, newest last
+        self._tracked: np.ndarray | None = None  # (B,) how many of them are this episode's
 
     def env_kwargs(self) -> dict[str, Any]:
         return {"action_mode": "residual", "residual_scale": self.settings.residual_scale}
@@ -145,8 +162,50 @@ class Planner:
                                           terminate_on_collision=task.terminate_on_collision, **weights)  # fmt: skip
             self._key = key
             self._nominal = np.zeros((task.num_envs, s.horizon, task.action_size))
+            self._tracks = np.zeros((task.num_envs, s.track, task.batch.n_obstacles, 2))
+            self._tracked = np.zeros(task.num_envs, dtype=np.int64)
         # a new episode starts from the paper's controller
         self._nominal[task.elapsed == 0] = 0.0
+        if s.observed:
+            self._tracked[task.elapsed == 0] = 0
+            self._tracks[:, :-1] = self._tracks[:, 1:].copy()
+            self._tracks[:, -1] = task.ev.s_obs_pos
+            self._tracked = np.minimum(self._tracked + 1, s.track)
+
+    def _obstacle_lines(self, task: FormationTask) -> tuple[np.ndarray, np.ndarray]:
+        """observed=1: each obstacle's straight line, fitted by least squares to its last sensed positions:
+        its velocity (B, O, 2) and its position (B, O, 2) at the time of the newest measurement."""
+        m = self._tracked  # (B,) samples of this episode, the newest m of the track
+        steps = np.arange(-self.settings.track + 1, 1, dtype=float)  # the samples' times, in steps, newest 0
+        w = (steps[None, :] > -m[:, None]).astype(float)  # (B, track): the samples that belong to the episode
+        t_mean = (w * steps).sum(1) / m
+        p_mean = np.einsum("bt,btoj->boj", w, self._tracks) / m[:, None, None]
+        dt_ = (steps[None, :] - t_mean[:, None]) * w  # (B, track)
+        var = (dt_**2).sum(1)
+        cov = np.einsum("bt,btoj->boj", dt_, self._tracks - p_mean[:, None])
+        slope = np.divide(cov, var[:, None, None], out=np.zeros_like(cov), where=var[:, None, None] > 0)
+        return slope / task.dt, p_mean - slope * t_mean[:, None, None]
+
+    def _believe_observed(self, task: FormationTask, ro: FormationTask, rows: np.ndarray) -> None:
+        """observed=1: replace the truth in the rollout task (its environments restored from the scored task's
+        environments ``rows``) by what a policy observes (module docstring)."""
+        ev, st, bt = task.ev, ro.state, ro.batch
+        st.pos[:] = ev.s_pos[rows]
+        st.psi[:] = ev.s_psi[rows]
+        st.restart_history()
+        st.noise_seed[:] = st.noise_seed + 0x5EED  # other sensor-noise draws than the episode's
+        ro.ev.cs[:] = np.stack([np.cos(st.psi), np.sin(st.psi)], axis=-1)  # the integration starts from these
+        vel, pos = self._obstacle_lines(task)
+        delay = np.minimum(bt.cfg[:, C.DELAY].astype(np.int64), st.hist_pos.shape[1])
+        t_seen = np.maximum(st.k - delay, 0) * task.dt  # the time of the newest measurement
+        on = bt.obs_kind != OBS_OFF
+        start = pos[rows] - vel[rows] * t_seen[:, None, None]
+        par = bt.obs_par
+        par[..., OBS_X0] = np.where(on, start[..., 0], par[..., OBS_X0])
+        par[..., OBS_Y0] = np.where(on, start[..., 1], par[..., OBS_Y0])
+        par[..., OBS_X1] = np.where(on, vel[rows][..., 0], par[..., OBS_X1])
+        par[..., OBS_Y1] = np.where(on, vel[rows][..., 1], par[..., OBS_Y1])
+        bt.obs_kind[:] = np.where(on, OBS_LINEAR, OBS_OFF)
 
     def rollout_costs(self, task: FormationTask, candidates: np.ndarray) -> np.ndarray:
         """Roll ``candidates`` (B, K, H, 2N) out from the scored task's current state; their costs (B, K)."""
@@ -154,7 +213,10 @@ class Planner:
         b, k, h, a = candidates.shape
         ro = self._rollout
         n = task.n
-        ro.set_state(task.get_state(np.repeat(np.arange(b), k)))
+        rows = np.repeat(np.arange(b), k)
+        ro.set_state(task.get_state(rows))
+        if s.observed:
+            self._believe_observed(task, ro, rows)
         cost = np.zeros(b * k)
         flat = candidates.reshape(b * k, h, a)
         for j in range(h):
