@@ -675,6 +675,17 @@ def test_kernel_calls_pass_no_literal_arguments():
     trees = {path: ast.parse(path.read_text()) for path in root.rglob("*.py")}
     kernels = set().union(*(_separately_compiled_kernels(tree) for tree in trees.values()))
     assert {"_eval_range", "control_1", "_advance_range", "_transition_range"} <= kernels
+    # an inlined function that calls a kernel hands its arguments on: a literal passed to it reaches the kernel
+    forwarders = {
+        node.name
+        for tree in trees.values()
+        for node in ast.walk(tree)
+        if isinstance(node, ast.FunctionDef) and node.decorator_list and node.name not in kernels
+        and any(isinstance(c, ast.Call) and getattr(c.func, "id", None) in kernels for c in ast.walk(node))
+        and any("njit" in ast.unparse(d) for d in node.decorator_list)
+    }  # fmt: skip
+    assert "_step_range" in forwarders
+    kernels |= forwarders
     literal_calls = []
     for path, tree in trees.items():
         for node in ast.walk(tree):

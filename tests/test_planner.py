@@ -9,6 +9,15 @@ import numpy as np
 import pytest
 
 from nullspace_formation.frontends.env import seeded_generators
+from nullspace_formation.physics.trajectory import (
+    OBS_LINEAR,
+    OBS_OFF,
+    OBS_STATIC,
+    OBS_X0,
+    OBS_X1,
+    OBS_Y0,
+    OBS_Y1,
+)
 from nullspace_formation.rl.task import FormationTask
 from nullspace_formation.scenarios.family import Family, load_any
 from nullspace_formation.tools.planner import Planner, PlannerSettings, parse_planner_spec
@@ -94,33 +103,66 @@ def test_the_fixed_planner_acts_as_a_function_of_the_state():
 
 def test_observed_planner_fits_straight_obstacle_tracks():
     """``observed=1``: each obstacle's velocity and position are the least-squares line through the sensed
-    positions of the episode so far (at most ``track`` of them)."""
-    task = started_task(b=2)
+    positions of the episode so far (at most ``track`` of them), at their measurement times."""
+    task = started_task(b=3)
     pl = Planner(parse_planner_spec("planner:samples=2,horizon=3,observed=1,track=4"))
     pl._prepare(task)
     o = task.batch.n_obstacles
-    v_true = np.array([0.3, -1.2])
-    for j in range(4):  # a line with 0.01 m of scatter around it in environment 0; one sample in environment 1
-        pl._tracks[0, j] = np.array([1.0, 2.0]) + v_true * j * task.dt + 0.01 * (-1) ** j
-    pl._tracked[:] = [4, 1]
+    times = np.array([0.0, 0.0, 1.0, 2.0])  # two measurements of t = 0 (before the delay has passed), then one a step
+    pl._track_t[:] = times + 5.0
+    line = np.array([1.0, 2.0]) + np.array([0.3, -1.2]) * times[:, None] * task.dt
+    pl._tracks[:] = (line + 0.01 * np.array([1, -1, -1, 1])[:, None])[None, :, None]  # 0.01 m of scatter
+    pl._tracked[:] = [4, 3, 1]  # the whole track; its last 3 samples; one sample
     vel, pos = pl._obstacle_lines(task)
-    steps = np.arange(4) * task.dt
-    for axis in range(2):
-        slope, icpt = np.polyfit(steps, pl._tracks[0, :, 0, axis], 1)
-        np.testing.assert_allclose(vel[0, :, axis], slope, rtol=1e-12)
-        np.testing.assert_allclose(pos[0, :, axis], icpt + slope * steps[-1], rtol=1e-12)
-    assert vel.shape == (2, o, 2) and np.all(vel[1] == 0.0)  # one sample: at rest where it was seen
-    np.testing.assert_array_equal(pos[1], pl._tracks[1, -1])
+    assert vel.shape == pos.shape == (3, o, 2)
+    for env, m in ((0, 4), (1, 3)):
+        t = times[-m:] * task.dt
+        for axis in range(2):
+            slope, icpt = np.polyfit(t, pl._tracks[env, -m:, 0, axis], 1)
+            np.testing.assert_allclose(vel[env, :, axis], slope, rtol=1e-12)
+            np.testing.assert_allclose(pos[env, :, axis], icpt + slope * t[-1], rtol=1e-12)
+    assert np.all(vel[2] == 0.0)  # one sample: at rest where it was seen
+    np.testing.assert_array_equal(pos[2], pl._tracks[2, -1])
     with pytest.raises(ValueError, match="observed must be 0 or 1"):
         parse_planner_spec("planner:observed=2")
     with pytest.raises(ValueError, match="track must be an integer >= 1"):
         parse_planner_spec("planner:observed=1,track=0")
 
 
+def test_observed_planner_tracks_follow_the_step_counter():
+    """One sample per step of an episode: a second call in the same state adds none, the count stops at
+    ``track``, and a new episode (or a state that does not follow the last one) starts the track anew."""
+    task = started_task(b=2)
+    pl = Planner(parse_planner_spec("planner:samples=2,horizon=2,observed=1,track=3"))
+    rng = np.random.default_rng(1)
+    counts = []
+    for _ in range(4):
+        pl(task.obs, task)
+        pl(task.obs, task)  # the same state again: nothing added
+        counts.append(pl._tracked.copy())
+        np.testing.assert_array_equal(pl._tracks[:, -1], task.ev.s_obs_pos)
+        task.step(rng.uniform(-1, 1, (2, task.action_size)))
+    np.testing.assert_array_equal(np.array(counts), [[1, 1], [2, 2], [3, 3], [3, 3]])
+    np.testing.assert_array_equal(np.diff(pl._track_t, axis=1), 1.0)  # one step apart (the delay has passed)
+    task.reset_envs(np.array([0]), seeded_generators([50], 1))
+    pl(task.obs, task)
+    np.testing.assert_array_equal(pl._tracked, [1, 3])
+    task.step(np.zeros((2, task.action_size)))
+    pl(task.obs, task)
+    np.testing.assert_array_equal(pl._tracked, [2, 3])
+    snap = task.get_state()
+    task.step(np.zeros((2, task.action_size)))
+    pl(task.obs, task)
+    np.testing.assert_array_equal(pl._tracked, [3, 3])
+    task.set_state(snap)  # a step back: not the continuation of the tracks
+    pl(task.obs, task)
+    np.testing.assert_array_equal(pl._tracked, [1, 1])
+
+
 def test_observed_planner_plans_from_the_sensed_state():
     """The rollouts of ``observed=1`` start from the sensed poses, at rest in their history, with straight
-    obstacle lines and other noise seeds; without sensing and with obstacles that go straight (the `random`
-    family) that belief is the truth, and the planner acts as the privileged one."""
+    obstacle lines and other noise seeds; without sensing noise and with obstacles that go straight (the
+    `random` family) the lines are the obstacles' own, and the planner acts as the privileged one."""
     task = started_task()
     pl = Planner(parse_planner_spec("planner:samples=2,horizon=2,observed=1"))
     pl(task.obs, task)
@@ -131,8 +173,8 @@ def test_observed_planner_plans_from_the_sensed_state():
     np.testing.assert_array_equal(ro.state.pos, task.ev.s_pos[rows])
     np.testing.assert_array_equal(ro.state.hist_pos[:, 0], task.ev.s_pos[rows])
     assert np.all(ro.state.noise_seed != task.state.noise_seed[rows])
-    on = task.batch.obs_kind[rows] != 0
-    assert np.all((ro.batch.obs_kind == 2) == on)  # linear where an obstacle is on, off elsewhere
+    on = task.batch.obs_kind[rows] != OBS_OFF
+    assert np.all((ro.batch.obs_kind == OBS_LINEAR) == on)  # linear where an obstacle is on, off elsewhere
 
     b = 4
     free = FormationTask(b, "random", residual_scale=1.0, terminate_on_collision=False)
@@ -143,7 +185,21 @@ def test_observed_planner_plans_from_the_sensed_state():
         a_seen = seen(free.obs, free)
         a_truth = truth(free.obs, free)
         free.step(a_truth)
-    # the same up to the rounding of the line fits (exact lines: no sensor noise)
+    a_seen, a_truth = seen(free.obs, free), truth(free.obs, free)
+    ro = seen._rollout
+    rows = np.repeat(np.arange(b), 4)
+    ro.set_state(free.get_state(rows))
+    seen._believe_observed(free, ro, rows)
+    kind, par = free.batch.obs_kind[rows], free.batch.obs_par[rows]
+    on = kind != OBS_OFF
+    assert np.any(kind == OBS_LINEAR) and np.any(kind == OBS_STATIC)
+    for start, velocity in ((OBS_X0, OBS_X1), (OBS_Y0, OBS_Y1)):  # a static obstacle's line has no velocity
+        np.testing.assert_allclose(ro.batch.obs_par[..., start][on], par[..., start][on], atol=1e-9)
+        true_velocity = np.where(kind == OBS_LINEAR, par[..., velocity], 0.0)
+        np.testing.assert_allclose(ro.batch.obs_par[..., velocity][on], true_velocity[on], atol=1e-9)
+    np.testing.assert_array_equal(ro.state.pos, free.state.pos[rows])  # exact sensing: the truth
+    np.testing.assert_array_equal(ro.ev.cs, free.ev.cs[rows])
+    # the same actions up to the rounding of the line fits
     np.testing.assert_allclose(a_seen, a_truth, atol=1e-9)
 
 

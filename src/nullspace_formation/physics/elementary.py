@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 # tanh (Cephes tanh.c): x + x^3 P(x^2) / Q(x^2) for |x| < 0.625, else 1 - 2 / (exp(2|x|) + 1)
@@ -131,3 +132,20 @@ def atan2(y: float, x: float) -> float:
     if math.copysign(1.0, x) < 0.0:  # x < 0 or x = -0.0: the left half-plane
         a = math.pi - a
     return math.copysign(a, y)
+
+
+@njit(cache=True)
+def _cos_sin_flat(x, out):
+    for i in range(x.shape[0]):
+        s, c = sincos(x[i])
+        out[i, 0] = c
+        out[i, 1] = s
+
+
+def cos_sin(angles: np.ndarray) -> np.ndarray:
+    """``(cos, sin)`` of ``angles`` (any shape), shape ``angles.shape + (2,)``: the bits the kernels compute
+    (:func:`sincos`), for Python code that must hand them the same values (an evaluation's ``cs``)."""
+    x = np.ascontiguousarray(angles, dtype=np.float64)
+    out = np.empty((x.size, 2))
+    _cos_sin_flat(x.reshape(x.size), out)
+    return out.reshape(x.shape + (2,))

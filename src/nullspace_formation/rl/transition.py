@@ -195,7 +195,7 @@ def _split(mask):
     return keep, hit
 
 
-@njit(cache=True, inline="always")  # a thin wrapper: sim/core.py, "compiled kernels"
+@njit(cache=True)
 def _restart_rows(idx, u, seeds, start, st, bt, ev, kslots, out, ws):
     """New episodes in environments ``idx``, as :meth:`FormationTask.reset_envs
     <nullspace_formation.rl.task.FormationTask.reset_envs>` starts them: drawn by the family from the uniforms

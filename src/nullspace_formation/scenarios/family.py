@@ -193,7 +193,7 @@ U_PER_OBSTACLE = 6
 U_OB_TIME, U_OB_LATERAL, U_OB_MOVING, U_OB_SPEED, U_OB_ANGLE = 0, 1, 2, 3, 4  # encounter time, offset, ...
 
 
-@njit(cache=True)  # not inlined by numba: sim/core.py, "compiled kernels"
+@njit(cache=True)  # compiled once, not inlined by numba at each of _sample_kernel's dozen calls (compile time)
 def _lerp(rng2, u):
     return rng2[0] + (rng2[1] - rng2[0]) * u
 

@@ -269,7 +269,7 @@ class Scratch(NamedTuple):
 # --------------------------------------------------------------------------------------------------------
 # compiled kernels
 # --------------------------------------------------------------------------------------------------------
-# The per-environment kernels ``_eval_range``, ``_sense_1``, ``_advance_range`` and ``_step_range`` are
+# The per-environment kernels ``_eval_range``, ``_sense_1``, ``_advance_range`` and the controller are
 # compiled without numba's reference counting (``_nrt=False``): they allocate nothing and only take views of
 # arrays that their caller owns for the whole call, so no count could drop to zero. With reference counting
 # on, every view such as ``pos[b]`` costs an atomic increment and decrement, a large share of a step that
@@ -288,8 +288,9 @@ class Scratch(NamedTuple):
 #   serial step (a call passes every array as its pointer, shape and strides). The observation and the
 #   reward stay inlined: called, they cost about 4 % more for a few seconds of compile time.
 # - numba optimises each compiled function's module again after linking its callees in, so every level of
-#   calls re-optimises all the code below it. Thin wrappers (``_step_range``, ``transition._restart_rows``)
-#   are therefore inlined: a level fewer above the controller.
+#   calls re-optimises all the code below it. The thin wrapper ``_step_range`` is therefore inlined: a level
+#   fewer above the controller. (``transition._restart_rows``, inlined the same way, started the episodes of
+#   a fixed scenario wrongly inside the step: ``tests/test_transition.py`` caught it.)
 @njit(cache=True, inline="always")
 def _scratch_sizes(r_all, n_obs, n):
     """Sizes of the float and the bool scratch of one ``_eval_range`` call."""

@@ -1,7 +1,7 @@
 """A privileged sampling planner: MPPI over a receding horizon, with the simulator as its model.
 
 It is a *reference* for what is achievable in an episode, not a real-time policy. It sees what no sensor
-gives: the true state and the obstacles' future motion. Its model is the task itself: a rollout
+gives: the true state and the obstacles' future motion (unless ``observed=1``, below). Its model is the task itself: a rollout
 :class:`~nullspace_formation.rl.task.FormationTask` of ``B * K`` environments (``B`` scored episodes, ``K``
 candidates each) restored from the scored task's snapshot (:meth:`FormationTask.get_state` /
 :meth:`~FormationTask.set_state`), so a candidate's rollout is the exact future that candidate would have,
@@ -32,12 +32,14 @@ seeds label the same states with a correlation of about 0.2 (0.4 near obstacles)
 it can fit little more than that; the fixed planner's labels carry no such noise (``nsf distill --teacher
 planner:samples=32,horizon=20,fixed=1``).
 
-With ``observed=1`` the planner plans from what a policy observes instead of the truth: its rollouts start from
-the sensed (noisy, delayed) poses, with a history at rest there, and move every obstacle in a straight line
-fitted by least squares to its last ``track`` sensed positions (a policy sees the same positions); the
+With ``observed=1`` the planner plans from what is sensed instead of the truth: its rollouts start from the
+sensed (noisy, delayed) poses taken as the current ones, as the controller takes them, with a history at rest
+there, and move every obstacle in the straight line fitted by least squares to its last ``track`` sensed
+positions at their measurement times (the positions a policy observes, for the obstacles in its K slots); the
 rollouts' sensor noise is drawn from other seeds than the scored episode's. What it still has that a policy
 has not is the model (the simulator) and the search. It measures how much of the privileged planner's lead
-comes from knowing the truth and the future.
+comes from knowing the truth and the future. The tracks follow each episode's step counter: a call in the
+same state adds nothing, and a step counter that does not follow the last one starts the tracks anew.
 
 The policy plans residuals (``action_mode = "residual"``, ``U = U_c + a * residual_scale * U_max``): a
 residual scale of 1 lets it command anything within the actuator limits, the zero residual is the paper's
@@ -53,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from ..physics import config as C
+from ..physics.elementary import cos_sin
 from ..physics.trajectory import OBS_LINEAR, OBS_OFF, OBS_X0, OBS_X1, OBS_Y0, OBS_Y1
 from ..rl.reward import REWARD_TERMS
 from ..rl.task import FormationTask
@@ -126,10 +129,23 @@ def parse_planner_spec(spec: str) -> PlannerSettings:
     return replace(PlannerSettings(), **kw)
 
 
+#: observed=1: added to the rollouts' sensor-noise seeds, so that they do not draw the scored episode's noise
+OBSERVED_NOISE_SEED_OFFSET = 0x5EED
+
+
+def measurement_step(task: FormationTask) -> np.ndarray:
+    """(B,) the step whose poses the task's environments sense now: ``k`` less the measurement delay (at rest
+    before 0), as ``sim.core._sense_1`` measures; ``k`` without sensing."""
+    cfg = task.batch.cfg
+    delay = np.minimum(cfg[:, C.DELAY].astype(np.int64), task.state.hist_pos.shape[1])
+    delay = np.where(cfg[:, C.SENSING_ON] > 0.5, delay, 0)
+    return np.maximum(task.state.k - delay, 0).astype(float)
+
+
 class Planner:
     """The MPPI planner as a policy ``act(obs, task)`` (``make_policy("planner")`` wraps it): the residuals (B, 2N) of the scored task's B
-    environments. Keeps one nominal sequence per environment (reset when an episode starts) and one rollout
-    task per scored task shape. ``stats`` counts control steps, simulated environment steps and wall time."""
+    environments. Keeps one nominal sequence per environment (reset when an episode starts), with
+    ``observed=1`` its obstacle tracks, and one rollout task per scored task shape. ``stats`` counts control steps, simulated environment steps and wall time."""
 
     def __init__(self, settings: PlannerSettings | None = None) -> None:
         self.settings = settings or PlannerSettings()
@@ -139,8 +155,13 @@ class Planner:
         self._nominal: np.ndarray | None = None
         self.stats = {"control_steps": 0, "env_steps": 0, "wall_s": 0.0}
         self._fixed: dict[int, np.ndarray] = {}  # fixed=1's candidates per action size
-        self._tracks: np.ndarray | None = None  # observed=1: (B, track, O, 2) sensed obstacle positions, newest last
-        self._tracked: np.ndarray | None = None  # (B,) how many of them are this episode's
+        # observed=1: per scored environment, the last `track` sensed obstacle positions (B, track, O, 2) and
+        # their measurement times in steps (B, track), newest last; how many are this episode's (B,); and the
+        # step counter of the newest (B,)
+        self._tracks: np.ndarray | None = None
+        self._track_t: np.ndarray | None = None
+        self._tracked: np.ndarray | None = None
+        self._track_k: np.ndarray | None = None
 
     def env_kwargs(self) -> dict[str, Any]:
         return {"action_mode": "residual", "residual_scale": self.settings.residual_scale}
@@ -163,26 +184,39 @@ class Planner:
             self._key = key
             self._nominal = np.zeros((task.num_envs, s.horizon, task.action_size))
             self._tracks = np.zeros((task.num_envs, s.track, task.batch.n_obstacles, 2))
+            self._track_t = np.zeros((task.num_envs, s.track))
             self._tracked = np.zeros(task.num_envs, dtype=np.int64)
+            self._track_k = np.full(task.num_envs, -2, dtype=np.int64)
         # a new episode starts from the paper's controller
         self._nominal[task.elapsed == 0] = 0.0
         if s.observed:
-            self._tracked[task.elapsed == 0] = 0
-            self._tracks[:, :-1] = self._tracks[:, 1:].copy()
-            self._tracks[:, -1] = task.ev.s_obs_pos
-            self._tracked = np.minimum(self._tracked + 1, s.track)
+            self._extend_tracks(task)
+
+    def _extend_tracks(self, task: FormationTask) -> None:
+        """observed=1: add the obstacle positions sensed at this step to the tracks (see the module docstring)."""
+        k = task.state.k
+        push = (k != self._track_k) | (task.elapsed == 0)
+        fresh = push & ((k != self._track_k + 1) | (task.elapsed == 0))
+        self._tracked[fresh] = 0
+        self._tracks[push, :-1] = self._tracks[push, 1:]
+        self._track_t[push, :-1] = self._track_t[push, 1:]
+        self._tracks[push, -1] = task.ev.s_obs_pos[push]
+        self._track_t[push, -1] = measurement_step(task)[push]
+        self._tracked[push] = np.minimum(self._tracked[push] + 1, self.settings.track)
+        self._track_k[:] = k
 
     def _obstacle_lines(self, task: FormationTask) -> tuple[np.ndarray, np.ndarray]:
         """observed=1: each obstacle's straight line, fitted by least squares to its last sensed positions:
         its velocity (B, O, 2) and its position (B, O, 2) at the time of the newest measurement."""
-        m = self._tracked  # (B,) samples of this episode, the newest m of the track
-        steps = np.arange(-self.settings.track + 1, 1, dtype=float)  # the samples' times, in steps, newest 0
-        w = (steps[None, :] > -m[:, None]).astype(float)  # (B, track): the samples that belong to the episode
+        m = self._tracked  # (B,) samples of this episode: the newest m of the track
+        steps = self._track_t - self._track_t[:, -1:]  # (B, track) their times in steps, the newest at 0
+        track = self.settings.track
+        w = (np.arange(track)[None, :] >= track - m[:, None]).astype(float)  # (B, track): this episode's samples
         t_mean = (w * steps).sum(1) / m
         p_mean = np.einsum("bt,btoj->boj", w, self._tracks) / m[:, None, None]
-        dt_ = (steps[None, :] - t_mean[:, None]) * w  # (B, track)
-        var = (dt_**2).sum(1)
-        cov = np.einsum("bt,btoj->boj", dt_, self._tracks - p_mean[:, None])
+        dev = (steps - t_mean[:, None]) * w  # (B, track)
+        var = (dev**2).sum(1)
+        cov = np.einsum("bt,btoj->boj", dev, self._tracks - p_mean[:, None])
         slope = np.divide(cov, var[:, None, None], out=np.zeros_like(cov), where=var[:, None, None] > 0)
         return slope / task.dt, p_mean - slope * t_mean[:, None, None]
 
@@ -193,11 +227,10 @@ class Planner:
         st.pos[:] = ev.s_pos[rows]
         st.psi[:] = ev.s_psi[rows]
         st.restart_history()
-        st.noise_seed[:] = st.noise_seed + 0x5EED  # other sensor-noise draws than the episode's
-        ro.ev.cs[:] = np.stack([np.cos(st.psi), np.sin(st.psi)], axis=-1)  # the integration starts from these
+        st.noise_seed[:] = st.noise_seed + OBSERVED_NOISE_SEED_OFFSET
+        ro.ev.cs[:] = cos_sin(st.psi)  # the integration starts from these, as the kernels compute them
         vel, pos = self._obstacle_lines(task)
-        delay = np.minimum(bt.cfg[:, C.DELAY].astype(np.int64), st.hist_pos.shape[1])
-        t_seen = np.maximum(st.k - delay, 0) * task.dt  # the time of the newest measurement
+        t_seen = self._track_t[rows, -1] * task.dt  # the time of the newest measurement
         on = bt.obs_kind != OBS_OFF
         start = pos[rows] - vel[rows] * t_seen[:, None, None]
         par = bt.obs_par
