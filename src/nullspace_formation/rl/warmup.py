@@ -27,7 +27,7 @@ PATHS = {
     "vector": "large vector env (B >= {min_batch}: the parallel kernels)",
 }
 #: Roughly what a cold compile takes on a quiet 2-core machine (docs/benchmarks.md, "First use").
-TYPICAL_S = {"single": 75, "vector": 30}
+TYPICAL_S = {"single": 100, "vector": 30}
 
 _DONE: set[str] = set()
 _BUSY: list[str] = []

@@ -283,7 +283,7 @@ class Scratch(NamedTuple):
 # - ``inline="always"`` splices a function's code into each caller before numba types the caller, and
 #   typing time grows faster than the code. The controller, ``physics.controller.control_1``, the largest
 #   function, is compiled once on its own instead, with the same ``_nrt=False, error_model="numpy"`` as the
-#   kernels that call it, so it computes the same bits. Inlined, it made the first ``env.step`` about 20 s
+#   kernels that call it, so it computes the same bits. Inlined, it made the first ``env.step`` 12-19 %
 #   slower to compile and the compile's peak memory twice as large; called, it costs about 5 % of the
 #   serial step (a call passes every array as its pointer, shape and strides). The observation and the
 #   reward stay inlined: called, they cost about 4 % more for a few seconds of compile time.
