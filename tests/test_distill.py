@@ -64,6 +64,19 @@ def test_a_tiny_distillation_saves_models_that_score_and_resume(tmp_path):
     assert rc == 0 and (tmp_path / "ft" / "final_model.zip").is_file()
 
 
+def test_a_shared_per_robot_distillation_fits_each_robots_residual(tmp_path):
+    """``--shared-policy true``: N pairs per step (each robot's agent observation and its two residuals), a
+    model marked as a shared per-robot policy, which scores acting for every robot."""
+    out = tmp_path / "s"
+    summary = distill(DistillConfig(out=str(out), shared_policy=True, **dict(TINY, dagger_rounds=0)), progress=False)
+    assert [r["pairs"] for r in summary["history"]] == [2 * 500 * 3]
+    meta = json.loads((out / "best_model.json").read_text())
+    assert meta["policy_kind"] == "shared_agents" and meta["action_size"] == 2
+    spec = load_sb3_policy(out / "best_model.zip")
+    rows = run_episodes(SuiteEntry("random"), [VALIDATION_SEED_START], spec)
+    assert len(rows) == 1 and np.isfinite(rows[0]["primary_cost"])
+
+
 def test_distillation_over_baseline_plus_with_a_gate_keeps_both_in_the_policy(tmp_path):
     """``--inter-robot-avoidance true --residual-gate 1``: the planner plans on, and the student acts on, the
     gated residual over ``baseline_plus``; the saved policy scores on those settings."""
@@ -75,6 +88,7 @@ def test_distillation_over_baseline_plus_with_a_gate_keeps_both_in_the_policy(tm
     assert meta["env_kwargs"]["controller"] == {"inter_robot_avoidance": True}
     spec = load_sb3_policy(out / "best_model.zip")
     assert spec.env_kwargs["residual_gate"] == 1.0 and spec.env_kwargs["controller"] == {"inter_robot_avoidance": True}
+    assert DistillConfig(obstacle_track=10).acting_settings() == {"controller": {"obstacle_track": 10}}
 
 
 @pytest.mark.parametrize(
@@ -85,6 +99,7 @@ def test_distillation_over_baseline_plus_with_a_gate_keeps_both_in_the_policy(tm
      (["--teacher", "planner:samples=0"], "samples"),
      (["--near-weight", "-1"], "--near-weight must be finite and >= 0"),
      (["--residual-gate", "-1"], "--residual-gate must be finite and >= 0"),
+     (["--obstacle-track", "1"], "--obstacle-track must be an integer in [2, 1000], got 1"),
      (["--seed", "499999"], "training seeds"),
      (["--scenario", "nope"], "nope")],
 )  # fmt: skip

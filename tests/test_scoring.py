@@ -455,3 +455,23 @@ def test_unwritable_out_fails_before_any_episode(tmp_path, capsys, monkeypatch, 
     assert main(["score", "--policy", "zero", "--suite", "paper", "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert f"--out {out}" in err and calls == []
+
+
+def test_baseline_with_controller_fields_scores_that_controller():
+    """``baseline:NAME=VALUE,...`` is the analytical controller with those ``[controller]`` fields (zero
+    residuals); ``baseline_plus:...`` keeps inter-robot avoidance on; bad fields fail naming them."""
+    from nullspace_formation.scenarios.scenario import ScenarioError
+
+    spec = make_policy("baseline:obstacle_track=10")
+    assert spec.env_kwargs == {"action_mode": "residual", "controller": {"obstacle_track": 10}}
+    plus = make_policy("baseline_plus:obstacle_track=5,k_phi=2.5")
+    assert plus.env_kwargs["controller"] == {"inter_robot_avoidance": True, "obstacle_track": 5, "k_phi": 2.5}
+    seeds = [VALIDATION_SEED_START + i for i in range(4)]
+    rows = run_episodes(SuiteEntry("realistic"), seeds, spec)
+    same = run_episodes(SuiteEntry("realistic"), seeds, make_policy("baseline:obstacle_track=2"))
+    base = run_episodes(SuiteEntry("realistic"), seeds, make_policy("baseline"))
+    assert same == base and rows != base  # 2 is the default; 10 changes what the controller senses
+    with pytest.raises(ScenarioError, match="controller.obstacle_tracks: unknown field"):
+        make_policy("baseline:obstacle_tracks=10")
+    with pytest.raises(ValueError, match="expected NAME=VALUE"):
+        make_policy("baseline:obstacle_track")

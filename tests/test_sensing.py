@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import math
+import re
 from dataclasses import fields
 
 import numpy as np
@@ -221,6 +222,54 @@ def test_noisy_obstacle_velocity_is_the_finite_difference_of_sensed_positions(d)
     assert np.std(est[:, 0]) == pytest.approx(math.sqrt(2) * 0.03 / dt, rel=0.2)
     assert np.abs(est.mean(0) - true).max() < 0.1
     assert on.all() and not np.array_equal(evs[20].s_obs_pos, evs[20].obs_pos)
+
+
+@pytest.mark.parametrize("d", [0, 2])
+def test_obstacle_track_is_the_least_squares_line_through_the_sensed_positions(d):
+    """``[controller] obstacle_track = T``: the sensed obstacle position and velocity are the value at the newest
+    measurement and the slope of ``np.polyfit``'s line through the last ``min(T, k + 2)`` measurements (each
+    the true position of ``d`` steps before, clamped at t = 0, plus the seeded noise of its step), 1 dt apart.
+    The tolerance: two least-squares solutions in float64 of 10 points of magnitude ~10 m."""
+    dt, std, seed, track = 0.1, 0.03, 5, 10
+    scen = exp1(sensing=Sensing(obstacle_position_std=std, delay_steps=d, seed=seed))
+    scen = dc.replace(scen, controller=dc.replace(scen.controller, obstacle_track=track))
+    batch, states, evs = logged(scen, steps=60)
+    assert batch.cfg[0, C.OBS_TRACK] == track
+    r = states[0].pos.shape[1]
+    o = 2  # the linear obstacle
+    truth = [e.obs_pos[0, o] for e in evs]  # true positions at steps 0..60
+    for k in (0, 1, 4, 9, 30, 60):
+        n = min(track, k + 2)
+        steps = np.arange(k, k - n, -1)
+        pos = np.array([truth[max(s - d, 0)] for s in steps])
+        pos = pos + std * gaussian_samples(seed, np.repeat(steps, 2), np.tile([3 * r + 2 * o, 3 * r + 2 * o + 1], n)).reshape(n, 2)
+        for c in range(2):
+            slope, value = np.polyfit(-dt * np.arange(n), pos[:, c], 1)
+            assert evs[k].s_obs_pos[0, o, c] == pytest.approx(value, abs=1e-9), (k, c)
+            assert evs[k].s_obs_vel[0, o, c] == pytest.approx(slope, abs=1e-9), (k, c)
+    # 10 positions instead of 2: the velocity's noise falls from 0.42 m/s to 0.03 / (dt sqrt(82.5)) = 0.033
+    est = np.array([e.s_obs_vel[0, o] for e in evs[track + d :]])
+    assert np.std(est, axis=0).max() < 0.06
+    assert np.abs(est.mean(0) - [-0.3, 0.1]).max() < 0.03
+
+
+def test_obstacle_track_default_is_the_finite_difference():
+    """The default, 2, takes the finite-difference path (bit for bit, the test above); a track of 3 starts
+    from the same two measurements at step 0 (equal up to rounding) and then differs."""
+    scen = exp1(sensing=Sensing(obstacle_position_std=0.03, delay_steps=1, seed=5))
+    assert scen.controller.obstacle_track == 2
+    _, _, a = logged(scen, steps=30)
+    _, _, b = logged(dc.replace(scen, controller=dc.replace(scen.controller, obstacle_track=3)), steps=30)
+    np.testing.assert_allclose(b[0].s_obs_vel, a[0].s_obs_vel, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b[0].s_obs_pos, a[0].s_obs_pos, rtol=0, atol=1e-12)
+    assert np.abs(a[30].s_obs_vel - b[30].s_obs_vel).max() > 1e-3
+
+
+@pytest.mark.parametrize("value, message", [(1, "controller.obstacle_track: must be in [2, 1000]"),
+                                            (2.5, "controller.obstacle_track: expected an integer")])
+def test_obstacle_track_is_checked(value, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        FormationTask(1, "realistic", controller={"obstacle_track": value})
 
 
 def test_true_and_sensed_errors_differ_under_noise():

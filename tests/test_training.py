@@ -25,7 +25,7 @@ from nullspace_formation.scenarios.scenario import ScenarioError  # noqa: E402
 from nullspace_formation.tools.cli import main as nsf  # noqa: E402
 from nullspace_formation.tools.policy import load_sb3_policy, make_policy  # noqa: E402
 from nullspace_formation.tools.scoring import VALIDATION_SEED_START, SuiteEntry, run_episodes  # noqa: E402
-from nullspace_formation.tools.training import TrainConfig, init_residual_head, train  # noqa: E402
+from nullspace_formation.tools.training import TrainConfig, init_residual_head, resume_config, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = {"timesteps": 2048, "n_envs": 4, "n_steps": 128, "batch_size": 256, "n_epochs": 2, "eval_every": 1024,
@@ -308,6 +308,7 @@ def test_ctrl_c_saves_a_checkpoint_and_the_summary(tmp_path):
      (["--w-collision", "-1"], "w_collision must be finite and >= 0"),
      (["--learning-rate", "0"], "--learning-rate must be in (0, inf]"),
      (["--gamma", "1.5"], "--gamma must be in (0, 1]"),
+     (["--obstacle-track", "1001"], "--obstacle-track must be an integer in [2, 1000], got 1001"),
      (["--action-mode", "residul"], "action_mode must be one of"),
      (["--terminate-on-collision", "maybe"], "expected true or false, got 'maybe'")],
 )  # fmt: skip
@@ -469,3 +470,21 @@ def test_a_shared_policy_on_several_n_trains_once_and_acts_for_every_n(tmp_path)
                        ({"shared_policy": True, "shared_robots": (3, 5), "n_robots": 4}, "not both")]:  # fmt: skip
         with pytest.raises(ValueError, match=match):
             TrainConfig(out=str(tmp_path / "y"), **bad).validate()
+
+
+def test_resume_reads_and_writes_the_controller_fields_of_the_sidecar(tmp_path):
+    """``inter_robot_avoidance`` and ``obstacle_track`` ride in the sidecar's ``controller`` table: a resumed
+    run takes both from it, a flag that contradicts one is an error naming it, and an allowed change writes
+    the new value there (the default value leaves the table)."""
+    model = tmp_path / "m.zip"
+    model.write_bytes(b"")
+    saved = {"scenario": "realistic", "controller": {"inter_robot_avoidance": True, "obstacle_track": 10}}
+    (tmp_path / "m.json").write_text(json.dumps({"env_kwargs": saved}))
+    cfg, kw = resume_config(TrainConfig(resume=str(model)))
+    assert cfg.inter_robot_avoidance is True and cfg.obstacle_track == 10 and kw["controller"] == saved["controller"]
+    assert cfg.env_kwargs()["controller"] == saved["controller"]
+    with pytest.raises(ValueError, match=r"--obstacle-track 5 \(the checkpoint has 10\)"):
+        resume_config(TrainConfig(resume=str(model), obstacle_track=5))
+    cfg, kw = resume_config(TrainConfig(resume=str(model), obstacle_track=2, allow_env_change=True),
+                            given={"obstacle_track"})  # fmt: skip
+    assert cfg.obstacle_track == 2 and kw["controller"] == {"inter_robot_avoidance": True}

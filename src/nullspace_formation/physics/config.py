@@ -30,7 +30,9 @@ COLL_ROB = 25  # collision threshold robot - robot (m)
 SENSING_ON = 26  # 1.0: the controller and the policy see delayed, noisy measurements (below)
 NOISE_POS = 27  # std of the sensed robot positions (m)
 NOISE_PSI = 28  # std of the sensed headings (rad)
-NOISE_OBS = 29  # std of the sensed obstacle positions (m); > 0: obstacle velocities by finite differences
+NOISE_OBS = 29  # std of the sensed obstacle positions (m); > 0: obstacle velocities estimated (OBS_TRACK)
 DELAY = 30  # measurement delay (control periods)
 PAIR_ON = 31  # 1.0: inter-robot avoidance in the formation's primary task (controller.py; not in the paper)
-CFG_SIZE = 32
+OBS_TRACK = 32  # > 2: obstacles from the least-squares line through this many sensed positions, else the last
+#                position and a finite difference (the default, 2; sensing.obstacle_track_1)
+CFG_SIZE = 33

@@ -27,6 +27,7 @@ formation sees the free robots' velocities of this step (they are computed first
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 from numba import njit
 
@@ -110,51 +111,41 @@ def formation_pairs_1(p, n, qfd, cfg, g, phi_out):
     return total
 
 
+#: The formation's references: the shape ``qfd`` (m,), the posture ``qpd`` (3,) and its derivative ``dqpd`` (3,).
+Reference = namedtuple("Reference", ("qfd", "qpd", "dqpd"))
+#: One environment's obstacles as the controller sees them: ``pos``, ``vel`` (O, 2), the potential's source rows
+#: ``par`` (O, 4) ``[r_v, l_o, p_o, r_o]`` and the slots in use ``on`` (O,) bool.
+ObstacleView = namedtuple("ObstacleView", ("pos", "vel", "par", "on"))
+#: The free robots' nominal speed ``vnom`` (M,) and heading ``psinom`` (M,).
+FreeRobots = namedtuple("FreeRobots", ("vnom", "psinom"))
+#: Scratch of :func:`control_1`: the sources ``src_pos``, ``src_vel`` (O + R, 2), ``src_par`` (O + R, 4),
+#: ``src_on`` (O + R,); the Jacobians ``jf`` (m, 2N), ``jp`` (3, 2N); the solves' matrices ``a`` (m, m),
+#: ``ap`` (3, 3); vectors ``vec`` (6, 2N).
+ControllerScratch = namedtuple("ControllerScratch", ("src_pos", "src_vel", "src_par", "src_on", "jf", "jp", "a", "ap",
+                                                     "vec"))  # fmt: skip
+#: What :func:`control_1` writes: the commands ``u`` (R, 2) ``(u, omega)``, ``qf_err`` (m,) ``q~_f``, ``qp_err``
+#: (3,) ``q~_p``, each robot's potential ``phi`` (R,) and its ``dphidt`` (R,).
+ControllerOutputs = namedtuple("ControllerOutputs", ("u", "qf_err", "qp_err", "phi", "dphidt"))
+
+
 @njit(cache=True, _nrt=False, error_model="numpy")  # compiled on its own: sim/core.py, "compiled kernels"
-def control_1(
-    p,
-    cs,
-    vel,
-    n,
-    cfg,
-    qfd,
-    qpd,
-    dqpd,
-    obs_pos,
-    obs_vel,
-    obs_par,
-    obs_on,
-    free_vnom,
-    free_psinom,
-    ws_src_pos,
-    ws_src_vel,
-    ws_src_par,
-    ws_src_on,
-    ws_jf,
-    ws_jp,
-    ws_a,
-    ws_ap,
-    ws_vec,
-    u_out,
-    qf_err,
-    qp_err,
-    phi_out,
-    dphi_out,
-):
+def control_1(p, cs, vel, n, cfg, reference, obstacles, free, ws, out):
     """Baseline commands of one environment.
 
     Args (shapes; R = N + M robots, the N formation robots first; O obstacle slots; m = 2N - 3):
         p (R, 2), cs (R, 2) ``(cos psi_i, sin psi_i)`` of the headings, vel (R, 2) the inputs applied in the
-        last step, n = N, cfg (CFG_SIZE,),
-        qfd (m,) the shape reference, qpd (3,) and dqpd (3,) the posture reference and its derivative,
-        obs_pos / obs_vel (O, 2), obs_par (O, 4) rows ``[r_v, l_o, p_o, r_o]``, obs_on (O,) bool,
-        free_vnom (M,), free_psinom (M,) the free robots' nominal speed and heading.
-        ws_*: scratch, ``(O + R, 2)``, ``(O + R, 2)``, ``(O + R, 4)``, ``(O + R,)``, ``(m, 2N)``, ``(3, 2N)``,
-        ``(m, m)``, ``(3, 3)``, ``(6, 2N)``.
+        last step, n = N, cfg (CFG_SIZE,);
+        reference: :data:`Reference`, obstacles: :data:`ObstacleView`, free: :data:`FreeRobots`;
+        ws: :data:`ControllerScratch`, overwritten.
 
-    Outputs (written): u_out (R, 2) the commands ``(u, omega)``, qf_err (m,) ``q~_f``, qp_err (3,) ``q~_p``,
-    phi_out (R,) each robot's potential, dphi_out (R,) its ``dphi/dt``.
+    Outputs: ``out`` (:data:`ControllerOutputs`), written.
     """
+    qfd, qpd, dqpd = reference.qfd, reference.qpd, reference.dqpd
+    obs_pos, obs_vel, obs_par, obs_on = obstacles.pos, obstacles.vel, obstacles.par, obstacles.on
+    free_vnom, free_psinom = free.vnom, free.psinom
+    ws_src_pos, ws_src_vel, ws_src_par, ws_src_on = ws.src_pos, ws.src_vel, ws.src_par, ws.src_on
+    ws_jf, ws_jp, ws_a, ws_ap, ws_vec = ws.jf, ws.jp, ws.a, ws.ap, ws.vec
+    u_out, qf_err, qp_err, phi_out, dphi_out = out.u, out.qf_err, out.qp_err, out.phi, out.dphidt
     a = cfg[C.A]
     k_phi = cfg[C.K_PHI]
     eps = cfg[C.EPS]

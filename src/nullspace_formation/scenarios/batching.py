@@ -31,6 +31,7 @@ def _cfg_row(s: Scenario) -> np.ndarray:
     row[C.LAM_PHI] = s.controller.lambda_phi
     row[C.USE_DPHIDT] = 1.0 if s.controller.use_dphidt else 0.0
     row[C.PAIR_ON] = 1.0 if s.controller.inter_robot_avoidance else 0.0
+    row[C.OBS_TRACK] = s.controller.obstacle_track
     row[C.ROBOT_RV] = s.potential.r_v
     row[C.ROBOT_L] = s.potential.l_o
     row[C.ROBOT_P] = s.potential.p_o

@@ -26,7 +26,8 @@ tables below; every field has a default except the formation's start. Unknown fi
     position = [10.0, 2.0]
     heading_deg = -145.0
     speed = 0.6
-    [controller]  # k_f, k_p, k_phi, use_dphidt, lambda_j, lambda_phi, inter_robot_avoidance (off: the paper's)
+    [controller]  # k_f, k_p, k_phi, use_dphidt, lambda_j, lambda_phi, inter_robot_avoidance (off: the paper's),
+                  # obstacle_track (2: the finite difference)
     [robot]       # a, limits, u_max, w_max, dynamics, substeps, theta
     [potential]   # eps, r_v, l_o, p_o, r_o of a robot seen as an obstacle
     [collision]   # obstacle_distance, robot_distance
@@ -132,6 +133,9 @@ class Controller:
     lambda_phi: float = 0.05
     #: formation robot pairs as potentials of the primary task (docs/design.md; not in the paper)
     inter_robot_avoidance: bool = False
+    #: with noisy obstacle sensing, the number of sensed positions an obstacle's position and velocity are
+    #: estimated from (a least-squares line); 2, the default, is the last position and a finite difference
+    obstacle_track: int = 2
 
 
 @dataclass(frozen=True)
@@ -316,7 +320,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "horizon_s": (0.01, 1e5),
     "dt": (1e-3, 1.0),
     "controller.k_f": (1e-3, 100.0), "controller.k_p": (1e-3, 100.0), "controller.k_phi": (1e-3, 1e3),
-    "controller.lambda_j": (1e-12, 1.0), "controller.lambda_phi": (1e-6, 10.0),
+    "controller.lambda_j": (1e-12, 1.0), "controller.lambda_phi": (1e-6, 10.0), "controller.obstacle_track": (2, 1000),
     "robot.a": (0.01, 2.0), "robot.u_max": (0.01, 10.0), "robot.w_max": (0.01, 50.0), "robot.substeps": (1, 1000),
     "potential.eps": (0.0, 10.0), "potential.r_v": (1e-3, 100.0), "potential.l_o": (1e-3, 100.0),
     "potential.p_o": (1e-3, 100.0), "potential.r_o": (0.0, 100.0),

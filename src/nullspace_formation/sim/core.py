@@ -31,12 +31,20 @@ from numba import (
 )
 
 from ..physics import config as C
-from ..physics.controller import control_1, formation_errors_1
+from ..physics.controller import (
+    ControllerOutputs,
+    ControllerScratch,
+    FreeRobots,
+    ObstacleView,
+    Reference,
+    control_1,
+    formation_errors_1,
+)
 from ..physics.elementary import sincos
 from ..physics.geometry import wrap_angle
 from ..physics.kinematics import clip_inputs, dynamics_step, jr_apply, zoh_step_from
 from ..physics.potential import SRC_PARAMS
-from ..physics.sensing import gauss
+from ..physics.sensing import gauss, obstacle_track_1
 from ..physics.trajectory import OBS_OFF, OBS_SOURCE, obstacle_1, reference_1
 from .runtime import configure_threads
 
@@ -447,9 +455,10 @@ def _eval_range(lo, hi, idx, st, bt, ev, ws, have_cs):
                     ev.s_obs_pos[b, o, j] = ev.obs_pos[b, o, j]
                     ev.s_obs_vel[b, o, j] = ev.obs_vel[b, o, j]
         control_1(
-            ev.s_pos[b], csb, vel[b], n, cfg[b], qfd[b], qpd, dqpd, ev.s_obs_pos[b], ev.s_obs_vel[b], obs_p4,
-            obs_on, free_vnom[b], free_psinom[b], src_pos, src_vel, src_par, src_on, jf, jp, wa, wap, wv,
-            ev.u_base[b], ev.s_qf_err[b], ev.s_qp_err[b], ev.phi[b], ev.dphidt[b],
+            ev.s_pos[b], csb, vel[b], n, cfg[b], Reference(qfd[b], qpd, dqpd),
+            ObstacleView(ev.s_obs_pos[b], ev.s_obs_vel[b], obs_p4, obs_on), FreeRobots(free_vnom[b], free_psinom[b]),
+            ControllerScratch(src_pos, src_vel, src_par, src_on, jf, jp, wa, wap, wv),
+            ControllerOutputs(ev.u_base[b], ev.s_qf_err[b], ev.s_qp_err[b], ev.phi[b], ev.dphidt[b]),
         )  # fmt: skip
         if cfg[b, C.SENSING_ON] > 0.5:
             formation_errors_1(pos[b], n, qfd[b], qpd, wv[0], wv[1], ev.qf_err[b], ev.qp_err[b])  # the true errors
@@ -528,10 +537,15 @@ def _sense_1(b, st, bt, ev):
         s_psi[i] = h
     t_now = max(kb - d, 0) * dt
     t_prev = max(kb - d - 1, 0) * dt
+    track = int(cfg[C.OBS_TRACK])
     for o in range(obs_kind.shape[0]):
-        ox, oy, vx, vy = obstacle_1(obs_kind[o], obs_par[o], t_now)
-        if so > 0.0:
-            j = 3 * r_all + 2 * o
+        j = 3 * r_all + 2 * o
+        if so > 0.0 and track > 2:
+            # the oldest measurement is step -1's, the one the finite difference takes at step 0
+            ox, oy, vx, vy = obstacle_track_1(obs_kind[o], obs_par[o], seed, kb, d, dt, so, j, min(track, kb + 2))
+        else:
+            ox, oy, vx, vy = obstacle_1(obs_kind[o], obs_par[o], t_now)
+        if so > 0.0 and track <= 2:
             ox += so * gauss(seed, kb, j)
             oy += so * gauss(seed, kb, j + 1)
             px, py, _, _ = obstacle_1(obs_kind[o], obs_par[o], t_prev)

@@ -230,8 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "(envs/suites/NAME.toml) and print, per metric, both means, the paired difference with a "
                     "95%% bootstrap CI and a verdict. See docs/scoring.md.",
     )  # fmt: skip
-    sp.add_argument("--policy", required=True, help="baseline, baseline_plus, zero, random, planner (privileged MPPI; "
-                    "options as planner:samples=16,horizon=15,..., see docs/scoring.md) or PATH.zip (saved by train.py)")
+    sp.add_argument("--policy", required=True, help="baseline, baseline_plus (controller fields as "
+                    "baseline:obstacle_track=10), zero, random, planner (privileged MPPI; options as "
+                    "planner:samples=16,horizon=15,..., see docs/scoring.md) or PATH.zip (saved by train.py)")
     sp.add_argument("--suite", required=True, help="paper, standard, realistic, large, or a suite TOML path")
     sp.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")
     sp.add_argument("--seeds", default=None, metavar="START:COUNT",

@@ -15,6 +15,10 @@
    training episodes while the planner labels every state the student visits; the fit is repeated on all
    pairs so far. Behaviour cloning alone trains on the teacher's states only, and the student's own
    mistakes lead it to states it never saw labelled.
+With ``shared_policy`` the student is one shared per-robot model (the kind ``train.py --shared-policy true``
+trains): every robot's agent observation (its own relative view) is a pair with that robot's two residuals,
+so a formation of N robots gives N pairs per step, and the model acts for every robot.
+
 4. After every fit the student is scored against the paper's controller on the validation seeds; the one
    with the lowest primary cost is ``OUT/best_model.zip``.
 
@@ -50,8 +54,14 @@ class DistillConfig:
     teacher: str = "planner:samples=32,horizon=20"
     #: residuals over ``baseline_plus`` (the planner plans, and the student acts, on that controller)
     inter_robot_avoidance: bool = False
+    #: the controller's and the observation's obstacles from the least-squares line through this many sensed
+    #: positions (``[controller] obstacle_track``; 2 is the scenario's finite difference), for both
+    obstacle_track: int = 2
     #: the task's ``residual_gate`` (m) for the planner and the student; 0 is off
     residual_gate: float = 0.0
+    #: a shared per-robot student (``train.py --shared-policy true``'s kind): one model acts for every robot on
+    #: that robot's own view, fitted to each robot's two residuals
+    shared_policy: bool = False
     episodes: int = 192  #: teacher episodes
     dagger_rounds: int = 4
     dagger_episodes: int = 128  #: student episodes per DAgger round
@@ -67,9 +77,9 @@ class DistillConfig:
 
     def acting_settings(self) -> dict[str, Any]:
         """The env kwargs of the controller and gate the planner plans on and the student acts on."""
-        kw: dict[str, Any] = {}
-        if self.inter_robot_avoidance:
-            kw["controller"] = {"inter_robot_avoidance": True}
+        from .training import controller_kwarg
+
+        kw: dict[str, Any] = controller_kwarg(self)
         if self.residual_gate:
             kw["residual_gate"] = self.residual_gate
         return kw
@@ -77,7 +87,7 @@ class DistillConfig:
     def validate(self) -> None:
         from ..rl.validation import check_task_kwargs
         from .planner import parse_planner_spec
-        from .training import TRAINING_SEED_LIMIT
+        from .training import TRAINING_SEED_LIMIT, check_controller_fields
 
         for name in ("episodes", "dagger_episodes", "epochs", "batch_size", "eval_episodes"):
             if getattr(self, name) < 1:
@@ -100,26 +110,40 @@ class DistillConfig:
         if not (self.teacher == "planner" or self.teacher.startswith("planner:")):
             raise ValueError(f"--teacher must be a planner spec (planner or planner:NAME=VALUE,...), got {self.teacher!r}")
         parse_planner_spec(self.teacher)
+        check_controller_fields(self)
         check_task_kwargs({"n_robots": self.n_robots, **self.acting_settings()})
         from ..scenarios.family import load_any
 
         load_any(self.scenario)
 
 
-def rollout_pairs(task, actor: PolicySpec, teacher: PolicySpec, progress=None) -> tuple[np.ndarray, np.ndarray]:
-    """Run ``task``'s episodes to their horizon under ``actor``; return every visited observation (T * B, D)
-    and the ``teacher``'s residual there (T * B, 2N). With ``actor`` the teacher, its own actions."""
+def rollout_pairs(task, actor: PolicySpec, teacher: PolicySpec, shared: bool = False,
+                  progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Run ``task``'s episodes to their horizon under ``actor`` (with ``actor`` the teacher, its own actions).
+    Returns, for every visited state, the observation, the ``teacher``'s residual there and the distance of
+    the nearest obstacle to a robot: (T * B, D), (T * B, 2N), (T * B,); with ``shared``, per robot: its agent
+    observation, its two residuals and the same distance, (T * B * N, D_agent), (T * B * N, 2), (T * B * N,)."""
+    from ..frontends.sb3_agents import slot_observations
+    from ..rl.observation import nearest_source_distance
+
     steps = int(task.horizon.max())
-    obs, labels = [], []
+    obs, labels, nearest = [], [], []
     for _ in range(steps):
         o = task.obs.copy()
         label = np.asarray(teacher.act(o, task), dtype=np.float32)
-        obs.append(o)
-        labels.append(label.copy())
+        near = nearest_source_distance(o, task.n, task.k_obs).min(axis=1)
+        if shared:
+            obs.append(slot_observations(task))
+            labels.append(label.reshape(-1, 2))
+            nearest.append(np.repeat(near, task.n))
+        else:
+            obs.append(o)
+            labels.append(label.copy())
+            nearest.append(near)
         task.step(label if actor is teacher else actor.act(o, task))
         if progress is not None:
             progress(1)
-    return np.concatenate(obs), np.concatenate(labels)
+    return np.concatenate(obs), np.concatenate(labels), np.concatenate(nearest)
 
 
 def fit_student(model, obs: np.ndarray, labels: np.ndarray, weights: np.ndarray, epochs: int, batch_size: int,
@@ -170,7 +194,7 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict[str, Any]:
 
     from ..frontends.env import seeded_generators
     from ..frontends.sb3 import make_vec_env
-    from ..rl.observation import nearest_source_distance
+    from ..frontends.sb3_agents import make_agent_vec_env, slot_observations
     from ..rl.task import FormationTask
     from ..scenarios.family import load_any
 
@@ -189,7 +213,8 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict[str, Any]:
     entry = SuiteEntry(cfg.scenario, None, cfg.n_robots)
     val_seeds = list(range(VALIDATION_SEED_START, VALIDATION_SEED_START + cfg.eval_episodes))
     baseline_rows = run_episodes(entry, val_seeds, make_policy("baseline"))
-    venv = VecNormalize(make_vec_env(1, seed=cfg.seed, **env_kwargs), norm_obs=True, norm_reward=False, clip_obs=10.0)
+    student_env = (make_agent_vec_env if cfg.shared_policy else make_vec_env)(1, seed=cfg.seed, **env_kwargs)
+    venv = VecNormalize(student_env, norm_obs=True, norm_reward=False, clip_obs=10.0)
 
     def new_student():
         return PPO("MlpPolicy", venv, device="cpu", seed=cfg.seed, verbose=0,
@@ -197,15 +222,20 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict[str, Any]:
 
     def student_spec(model) -> PolicySpec:
         def act(obs, task):
+            if cfg.shared_policy:
+                a, _ = model.predict(venv.normalize_obs(slot_observations(task)), deterministic=True)
+                return a.reshape(task.num_envs, 2 * task.n)
             a, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
             return a
 
         return PolicySpec("student", act, task_kwargs)
 
+    kind = {"policy_kind": "shared_agents"} if cfg.shared_policy else {}  # the sidecar key train.py writes
     rounds = [("teacher", cfg.episodes)] + [(f"DAgger {r + 1}", cfg.dagger_episodes) for r in range(cfg.dagger_rounds)]
     horizon = int(round(source.horizon_s / source.dt))
     obs_all: list[np.ndarray] = []
     lab_all: list[np.ndarray] = []
+    near_all: list[np.ndarray] = []
     history: list[dict[str, Any]] = []
     best, model, next_seed = math.inf, None, cfg.seed
     # about 1.2 s per episode at the default teacher's 640 simulated steps per control step (2 cores, measured)
@@ -224,13 +254,14 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict[str, Any]:
             next_seed += count
             task.reset_envs(np.arange(count), seeded_generators(seeds, count))
             actor = teacher if model is None else student_spec(model)
-            o, y = rollout_pairs(task, actor, teacher, progress=lambda k, bar=bar: prog.advance(bar, k))
+            o, y, d = rollout_pairs(task, actor, teacher, cfg.shared_policy, lambda k, bar=bar: prog.advance(bar, k))
             obs_all.append(o)
             lab_all.append(y)
+            near_all.append(d)
             obs = np.concatenate(obs_all).astype(np.float64)
             labels = np.concatenate(lab_all)
             venv.obs_rms.mean, venv.obs_rms.var, venv.obs_rms.count = obs.mean(0), obs.var(0), float(len(obs))
-            near = nearest_source_distance(obs, task.n, task.k_obs).min(axis=1) < cfg.near_m
+            near = np.concatenate(near_all) < cfg.near_m
             model = new_student()
             fit = fit_student(model, venv.normalize_obs(obs), labels, 1.0 + cfg.near_weight * near, cfg.epochs,
                               cfg.batch_size, cfg.learning_rate, cfg.seed)  # fmt: skip
@@ -248,11 +279,12 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict[str, Any]:
                           f"{fit['held_out_mse_zero_action']:.4f})  validation: success {rec['success_rate']:.2f} vs "
                           f"{rec['baseline_success_rate']:.2f}, collisions {rec['collision_rate']:.2f} vs "
                           f"{rec['baseline_collision_rate']:.2f}")  # fmt: skip
-            meta = {"config": asdict(cfg), "validation": rec, "trained_by": "nsf distill"}
+            meta = {"config": asdict(cfg), "validation": rec, "trained_by": "nsf distill", **kind}
             if rec["primary_cost"] < best:
                 best = rec["primary_cost"]
                 save_policy(model, venv, out / "best_model.zip", env_kwargs, meta)
-    save_policy(model, venv, out / "final_model.zip", env_kwargs, {"config": asdict(cfg), "trained_by": "nsf distill"})
+    save_policy(model, venv, out / "final_model.zip", env_kwargs,
+                {"config": asdict(cfg), "trained_by": "nsf distill", **kind})  # fmt: skip
     summary = {"config": asdict(cfg), "wall_s": time.time() - t0, "env_kwargs": env_kwargs, "history": history,
                "best_model": str(out / "best_model.zip"), "final_model": str(out / "final_model.zip")}  # fmt: skip
     write_atomic(out / "summary.json", lambda t: t.write_text(json.dumps(summary, indent=1, default=str)))

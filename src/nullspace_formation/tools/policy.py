@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..rl.task import FormationTask
+from ..scenarios.scenario import Controller, controller_with
 
 #: ``act(obs, task)``: the actions (B, 2N) of the task's B environments.
 Policy = Callable[[np.ndarray, FormationTask], np.ndarray]
@@ -40,6 +41,24 @@ def acting_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in env_kwargs.items() if k in ACTING_KWARGS}
 
 
+def _fields(spec: str, opts: str) -> dict[str, Any]:
+    """``NAME=VALUE,...`` of ``[controller]`` fields: numbers, or ``true`` / ``false``."""
+    table: dict[str, Any] = {}
+    for item in opts.split(","):
+        name, eq, value = (t.strip() for t in item.partition("="))
+        if not eq or not name or not value:
+            raise ValueError(f"--policy {spec!r}: expected NAME=VALUE,... of [controller] fields, got {item!r}")
+        if value.lower() in ("true", "false"):
+            table[name] = value.lower() == "true"
+            continue
+        try:
+            table[name] = int(value) if re.fullmatch(r"[+-]?\d+", value) else float(value)
+        except ValueError as exc:
+            raise ValueError(f"--policy {spec!r}: {name}={value!r} is not a number or true/false") from exc
+    controller_with(Controller(), table, source=f"--policy {spec}")  # unknown fields and bad values, named
+    return table
+
+
 def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
     return np.zeros((task.num_envs, task.action_size))
 
@@ -49,12 +68,18 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
     :mod:`.planner`) or the path of an SB3 ``.zip`` saved by ``train.py``.
 
     ``baseline_plus`` is the analytical controller with inter-robot avoidance (zero residuals on the task with
-    ``controller={"inter_robot_avoidance": True}``; docs/design.md)."""
+    ``controller={"inter_robot_avoidance": True}``; docs/design.md). ``baseline:NAME=VALUE,...`` (and
+    ``baseline_plus:...``) is that controller with ``[controller]`` fields changed, e.g.
+    ``baseline:obstacle_track=10``; the task validates them as it does the env kwarg ``controller``."""
     if spec == "baseline":
         return PolicySpec("baseline", zero_policy, {"action_mode": "residual"})
     if spec == "baseline_plus":
         return PolicySpec("baseline_plus", zero_policy,
                           {"action_mode": "residual", "controller": {"inter_robot_avoidance": True}})  # fmt: skip
+    if spec.startswith(("baseline:", "baseline_plus:")):
+        head, _, opts = spec.partition(":")
+        table = {"inter_robot_avoidance": True} if head == "baseline_plus" else {}
+        return PolicySpec(spec, zero_policy, {"action_mode": "residual", "controller": {**table, **_fields(spec, opts)}})
     if spec == "zero":
         return PolicySpec("zero", zero_policy, {})
     if spec == "random":

@@ -47,7 +47,11 @@ from .scoring import (
 TRAINING_SEED_LIMIT = VALIDATION_SEED_START
 #: The TrainConfig fields that are env settings: on resume they come from the checkpoint's sidecar.
 ENV_FIELDS = ("scenario", "n_robots", "action_mode", "residual_scale", "w_shape", "w_posture", "w_collision",
-              "w_proximity", "w_residual", "residual_gate", "inter_robot_avoidance", "terminate_on_collision")  # fmt: skip
+              "w_proximity", "w_residual", "residual_gate", "inter_robot_avoidance", "obstacle_track",
+              "terminate_on_collision")  # fmt: skip
+#: The TrainConfig fields that ride in the env kwarg ``controller`` (``[controller]`` fields), with the values
+#: that leave them out of it (the scenario's own).
+CONTROLLER_FIELDS = {"inter_robot_avoidance": False, "obstacle_track": 2}
 #: PPO settings that a resumed run takes from its flags when they are given (else from the checkpoint).
 PPO_FIELDS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range", "ent_coef")
 #: The exit code of a run ended by Ctrl-C (128 + SIGINT, the shell's convention).
@@ -74,6 +78,9 @@ class TrainConfig:
     w_residual: float = 0.0
     #: residual over ``baseline_plus``: the paper's controller with inter-robot avoidance (docs/design.md item 9)
     inter_robot_avoidance: bool = False
+    #: the controller's and the observation's obstacles from the least-squares line through this many sensed
+    #: positions (``[controller] obstacle_track``); 2 is the scenario's finite difference
+    obstacle_track: int = 2
     #: one residual policy shared by every robot, each acting on its own view (the agent slots of
     #: ``frontends/sb3_agents.py``); ``timesteps``, ``n_steps``, ``batch_size`` and the evaluation and checkpoint
     #: periods then count agent-slot steps (N per env step)
@@ -116,8 +123,7 @@ class TrainConfig:
                               "terminate_on_collision": self.terminate_on_collision}  # fmt: skip
         if self.residual_gate:
             kw["residual_gate"] = self.residual_gate
-        if self.inter_robot_avoidance:
-            kw["controller"] = {"inter_robot_avoidance": True}
+        kw.update(controller_kwarg(self))
         if self.n_robots is not None:
             kw["n_robots"] = self.n_robots
         return kw
@@ -203,6 +209,7 @@ class TrainConfig:
             v = getattr(self, name)
             if not ((v >= lo if closed else v > lo) and v <= hi):
                 raise ValueError(f"{flag(name)} must be in {'[' if closed else '('}{lo:g}, {hi:g}], got {v!r}")
+        check_controller_fields(self)
         check_task_kwargs(self.env_kwargs())
         from ..scenarios.family import load_any
 
@@ -286,11 +293,28 @@ def policy_kind(cfg: TrainConfig) -> dict[str, Any]:
     return {"policy_kind": "shared_agents", AGENT_PAD_KEY: cfg.agent_pad, SHARED_ROBOTS_KEY: list(cfg.shared_robots)}
 
 
+def controller_kwarg(cfg: Any) -> dict[str, Any]:
+    """``{"controller": {...}}``: the :data:`CONTROLLER_FIELDS` of ``cfg`` (a TrainConfig or DistillConfig) that
+    differ from the scenario's own, or ``{}``."""
+    table = {k: getattr(cfg, k) for k, off in CONTROLLER_FIELDS.items() if getattr(cfg, k) != off}
+    return {"controller": table} if table else {}
+
+
+def check_controller_fields(cfg: Any) -> None:
+    """The :data:`CONTROLLER_FIELDS` of ``cfg`` within the ``[controller]`` table's ranges; errors name the flag."""
+    from ..scenarios.scenario import RANGES
+
+    lo, hi = RANGES["controller.obstacle_track"]
+    v = cfg.obstacle_track
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ValueError(f"--obstacle-track must be an integer in [{lo}, {hi}], got {v!r}")
+
+
 def _saved_setting(saved: dict[str, Any], name: str, defaults: dict[str, Any]) -> Any:
-    """The TrainConfig field ``name`` as the env kwargs ``saved`` hold it (``inter_robot_avoidance`` rides in
+    """The TrainConfig field ``name`` as the env kwargs ``saved`` hold it (:data:`CONTROLLER_FIELDS` ride in
     ``controller``); a field absent from an older sidecar has its default."""
-    if name == "inter_robot_avoidance":
-        return bool(saved.get("controller", {}).get("inter_robot_avoidance", False))
+    if name in CONTROLLER_FIELDS:
+        return type(defaults[name])(saved.get("controller", {}).get(name, CONTROLLER_FIELDS[name]))
     if name == "residual_gate":
         return saved.get("residual_gate") or 0.0
     return saved.get(name, None if name == "n_robots" else defaults[name])
@@ -301,12 +325,12 @@ def _save_setting(saved: dict[str, Any], name: str, value: Any) -> None:
         saved.pop(name, None)
         if value:
             saved[name] = value
-    elif name != "inter_robot_avoidance":
+    elif name not in CONTROLLER_FIELDS:
         saved[name] = value
-    elif value:
-        saved["controller"] = {**saved.get("controller", {}), "inter_robot_avoidance": True}
+    elif value != CONTROLLER_FIELDS[name]:
+        saved["controller"] = {**saved.get("controller", {}), name: value}
     else:
-        saved.get("controller", {}).pop("inter_robot_avoidance", None)
+        saved.get("controller", {}).pop(name, None)
 
 
 def init_residual_head(model, head_scale: float) -> float:
