@@ -37,6 +37,8 @@ def main() -> None:
     ap.add_argument("--policy", default="baseline", help="a policy spec of nsf score (default: baseline)")
     ap.add_argument("--inter-robot-avoidance", action="store_true", help="the baseline_plus controller")
     args = ap.parse_args()
+    if args.inter_robot_avoidance and args.policy != "baseline":
+        ap.error("--inter-robot-avoidance is --policy baseline_plus: give one of them")
     start, count = parse_seeds(args.seeds, 128)
     policy = make_policy("baseline_plus" if args.inter_robot_avoidance else args.policy)
     t = FormationTask(count, args.scenario, **{**policy.env_kwargs, "terminate_on_collision": False})

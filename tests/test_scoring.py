@@ -475,3 +475,5 @@ def test_baseline_with_controller_fields_scores_that_controller():
         make_policy("baseline:obstacle_tracks=10")
     with pytest.raises(ValueError, match="expected NAME=VALUE"):
         make_policy("baseline:obstacle_track")
+    with pytest.raises(ValueError, match="obstacle_track is given twice"):
+        make_policy("baseline:obstacle_track=3,obstacle_track=4")

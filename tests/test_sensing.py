@@ -254,8 +254,9 @@ def test_obstacle_track_is_the_least_squares_line_through_the_sensed_positions(d
 
 
 def test_obstacle_track_default_is_the_finite_difference():
-    """The default, 2, takes the finite-difference path (bit for bit, the test above); a track of 3 starts
-    from the same two measurements at step 0 (equal up to rounding) and then differs."""
+    """The default, 2, takes the finite-difference path (the test above; every committed scorecard and
+    ``benchmarks/fingerprint.py`` hold it bit for bit); a track of 3 starts from the same two measurements at
+    step 0 (equal up to rounding) and then differs. Without obstacle noise a track changes nothing."""
     scen = exp1(sensing=Sensing(obstacle_position_std=0.03, delay_steps=1, seed=5))
     assert scen.controller.obstacle_track == 2
     _, _, a = logged(scen, steps=30)
@@ -263,6 +264,10 @@ def test_obstacle_track_default_is_the_finite_difference():
     np.testing.assert_allclose(b[0].s_obs_vel, a[0].s_obs_vel, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b[0].s_obs_pos, a[0].s_obs_pos, rtol=0, atol=1e-12)
     assert np.abs(a[30].s_obs_vel - b[30].s_obs_vel).max() > 1e-3
+    exact = exp1(sensing=Sensing(delay_steps=1, position_std=0.02, seed=5))
+    _, _, c = logged(exact, steps=30)
+    _, _, d = logged(dc.replace(exact, controller=dc.replace(exact.controller, obstacle_track=10)), steps=30)
+    assert all(same_log(x, y) for x, y in zip(c, d, strict=True))
 
 
 @pytest.mark.parametrize("value, message", [(1, "controller.obstacle_track: must be in [2, 1000]"),

@@ -488,3 +488,7 @@ def test_resume_reads_and_writes_the_controller_fields_of_the_sidecar(tmp_path):
     cfg, kw = resume_config(TrainConfig(resume=str(model), obstacle_track=2, allow_env_change=True),
                             given={"obstacle_track"})  # fmt: skip
     assert cfg.obstacle_track == 2 and kw["controller"] == {"inter_robot_avoidance": True}
+    # a sidecar written before these fields (no controller table) resumes on the scenario's own controller
+    (tmp_path / "m.json").write_text(json.dumps({"env_kwargs": {"scenario": "realistic"}}))
+    cfg, kw = resume_config(TrainConfig(resume=str(model)))
+    assert cfg.inter_robot_avoidance is False and cfg.obstacle_track == 2 and "controller" not in cfg.env_kwargs()

@@ -15,12 +15,12 @@
    training episodes while the planner labels every state the student visits; the fit is repeated on all
    pairs so far. Behaviour cloning alone trains on the teacher's states only, and the student's own
    mistakes lead it to states it never saw labelled.
+4. After every fit the student is scored against the paper's controller on the validation seeds; the one
+   with the lowest primary cost is ``OUT/best_model.zip``.
+
 With ``shared_policy`` the student is one shared per-robot model (the kind ``train.py --shared-policy true``
 trains): every robot's agent observation (its own relative view) is a pair with that robot's two residuals,
 so a formation of N robots gives N pairs per step, and the model acts for every robot.
-
-4. After every fit the student is scored against the paper's controller on the validation seeds; the one
-   with the lowest primary cost is ``OUT/best_model.zip``.
 
 The saved models are ordinary ``train.py`` models (sidecars with the env kwargs and the ``VecNormalize``
 statistics): ``nsf score --policy OUT/best_model.zip`` scores one, and ``train.py --resume`` fine-tunes one
@@ -110,11 +110,11 @@ class DistillConfig:
         if not (self.teacher == "planner" or self.teacher.startswith("planner:")):
             raise ValueError(f"--teacher must be a planner spec (planner or planner:NAME=VALUE,...), got {self.teacher!r}")
         parse_planner_spec(self.teacher)
-        check_controller_fields(self)
         check_task_kwargs({"n_robots": self.n_robots, **self.acting_settings()})
         from ..scenarios.family import load_any
 
         load_any(self.scenario)
+        check_controller_fields(self)
 
 
 def rollout_pairs(task, actor: PolicySpec, teacher: PolicySpec, shared: bool = False,

@@ -48,6 +48,8 @@ def _fields(spec: str, opts: str) -> dict[str, Any]:
         name, eq, value = (t.strip() for t in item.partition("="))
         if not eq or not name or not value:
             raise ValueError(f"--policy {spec!r}: expected NAME=VALUE,... of [controller] fields, got {item!r}")
+        if name in table:
+            raise ValueError(f"--policy {spec!r}: {name} is given twice")
         if value.lower() in ("true", "false"):
             table[name] = value.lower() == "true"
             continue
@@ -55,8 +57,8 @@ def _fields(spec: str, opts: str) -> dict[str, Any]:
             table[name] = int(value) if re.fullmatch(r"[+-]?\d+", value) else float(value)
         except ValueError as exc:
             raise ValueError(f"--policy {spec!r}: {name}={value!r} is not a number or true/false") from exc
-    controller_with(Controller(), table, source=f"--policy {spec}")  # unknown fields and bad values, named
-    return table
+    checked = controller_with(Controller(), table, source=f"--policy {spec}")  # unknown fields, bad values: named
+    return {name: getattr(checked, name) for name in table}
 
 
 def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:

@@ -50,7 +50,7 @@ ENV_FIELDS = ("scenario", "n_robots", "action_mode", "residual_scale", "w_shape"
               "w_proximity", "w_residual", "residual_gate", "inter_robot_avoidance", "obstacle_track",
               "terminate_on_collision")  # fmt: skip
 #: The TrainConfig fields that ride in the env kwarg ``controller`` (``[controller]`` fields), with the values
-#: that leave them out of it (the scenario's own).
+#: that leave them out of it: the scenario keeps its own (off, and the finite difference, in every shipped file).
 CONTROLLER_FIELDS = {"inter_robot_avoidance": False, "obstacle_track": 2}
 #: PPO settings that a resumed run takes from its flags when they are given (else from the checkpoint).
 PPO_FIELDS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range", "ent_coef")
@@ -209,11 +209,11 @@ class TrainConfig:
             v = getattr(self, name)
             if not ((v >= lo if closed else v > lo) and v <= hi):
                 raise ValueError(f"{flag(name)} must be in {'[' if closed else '('}{lo:g}, {hi:g}], got {v!r}")
-        check_controller_fields(self)
         check_task_kwargs(self.env_kwargs())
         from ..scenarios.family import load_any
 
         load_any(self.scenario)  # a ScenarioError naming the file, before anything is built
+        check_controller_fields(self)
 
 
 def check_out_dir(out: str | Path) -> None:
@@ -301,13 +301,20 @@ def controller_kwarg(cfg: Any) -> dict[str, Any]:
 
 
 def check_controller_fields(cfg: Any) -> None:
-    """The :data:`CONTROLLER_FIELDS` of ``cfg`` within the ``[controller]`` table's ranges; errors name the flag."""
+    """``cfg.obstacle_track`` (a TrainConfig or DistillConfig; ``inter_robot_avoidance`` is a checked bool) in
+    the ``[controller]`` table's range, and not where it would change nothing: on a scenario whose obstacle
+    positions are sensed without noise. Errors name the flag."""
+    from ..scenarios.family import load_any
     from ..scenarios.scenario import RANGES
 
     lo, hi = RANGES["controller.obstacle_track"]
     v = cfg.obstacle_track
     if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
         raise ValueError(f"--obstacle-track must be an integer in [{lo}, {hi}], got {v!r}")
+    if v > 2 and load_any(cfg.scenario).sensing.obstacle_position_std == 0:
+        raise ValueError(f"--obstacle-track {v} changes nothing on {cfg.scenario!r}: its obstacle positions are "
+                         "sensed without noise (sensing.obstacle_position_std = 0), so the controller uses their "
+                         "true velocities")  # fmt: skip
 
 
 def _saved_setting(saved: dict[str, Any], name: str, defaults: dict[str, Any]) -> Any:
@@ -329,8 +336,10 @@ def _save_setting(saved: dict[str, Any], name: str, value: Any) -> None:
         saved[name] = value
     elif value != CONTROLLER_FIELDS[name]:
         saved["controller"] = {**saved.get("controller", {}), name: value}
-    else:
-        saved.get("controller", {}).pop(name, None)
+    elif name in saved.get("controller", {}):
+        saved["controller"] = {k: v for k, v in saved["controller"].items() if k != name}
+        if not saved["controller"]:
+            del saved["controller"]
 
 
 def init_residual_head(model, head_scale: float) -> float:
