@@ -99,6 +99,7 @@ def test_distillation_over_baseline_plus_with_a_gate_keeps_both_in_the_policy(tm
      (["--teacher", "planner:samples=0"], "samples"),
      (["--near-weight", "-1"], "--near-weight must be finite and >= 0"),
      (["--residual-gate", "-1"], "--residual-gate must be finite and >= 0"),
+     (["--near-s", "-1"], "--near-s must be finite and >= 0"),
      (["--obstacle-track", "1"], "--obstacle-track must be an integer in [2, 1000], got 1"),
      (["--scenario", "random", "--obstacle-track", "10"], "--obstacle-track 10 changes nothing on 'random'"),
      (["--seed", "499999"], "training seeds"),

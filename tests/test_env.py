@@ -502,6 +502,40 @@ def test_nearest_source_distance_reads_the_observation_layout():
     assert np.all(nearest_source_distance(task.obs, task.n, 0) == np.inf)  # no slots: nothing observed
 
 
+def test_nearest_source_distance_ahead_is_the_closest_approach():
+    """``ahead_s``: the closest approach within that many seconds, the source at its observed velocity and the
+    robots at the reference velocity (a synthetic observation: one robot at the centroid, one slot)."""
+    from nullspace_formation.rl.observation import (
+        OBS_VEL_SCALE,
+        POS_SCALE,
+        POSTURE_WIDTH,
+        REF_VEL_SCALE,
+        ROBOT_WIDTH,
+        nearest_source_distance,
+        obs_size,
+    )
+
+    n, k = 3, 1
+    m = 2 * n - 3
+    slot = m + POSTURE_WIDTH + ROBOT_WIDTH * n
+
+    def obs(vx, ref_vx=0.0):
+        o = np.zeros((1, obs_size(n, k)))
+        for i, x in enumerate((0.0, -1.0, -1.0)):  # robots 1 and 2 behind robot 0, at the centroid's x - 1
+            o[0, m + POSTURE_WIDTH + ROBOT_WIDTH * i] = x / POS_SCALE
+            o[0, m + POSTURE_WIDTH + ROBOT_WIDTH * i + 1] = (0.0, 1.0, -1.0)[i] / POS_SCALE
+        o[0, m + 3] = ref_vx / REF_VEL_SCALE
+        o[0, slot : slot + 5] = 1.0, 3.0 / POS_SCALE, 0.0, vx / OBS_VEL_SCALE, 0.0
+        return o
+
+    approaching = obs(-1.0)
+    np.testing.assert_allclose(nearest_source_distance(approaching, n, k)[0, 0], 3.0)
+    np.testing.assert_allclose(nearest_source_distance(approaching, n, k, 1.0)[0, 0], 2.0)
+    np.testing.assert_allclose(nearest_source_distance(approaching, n, k, 10.0)[0], [0.0, 1.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(nearest_source_distance(obs(1.0), n, k, 10.0)[0, 0], 3.0)  # moving away
+    np.testing.assert_allclose(nearest_source_distance(obs(-1.0, -1.0), n, k, 10.0)[0, 0], 3.0)  # moving along
+
+
 def test_the_residual_gate_runs_the_baseline_away_from_obstacles():
     """``residual_gate=g``: a robot farther than 2 g from every observed obstacle gets no residual (the step is
     the zero action's, bit for bit); within g it gets all of it."""

@@ -58,20 +58,33 @@ def obs_size(n: int, k: int) -> int:
     return (2 * n - 3) + POSTURE_WIDTH + ROBOT_WIDTH * n + SLOT_WIDTH * k
 
 
-def nearest_source_distance(obs: np.ndarray, n: int, k: int) -> np.ndarray:
+def nearest_source_distance(obs: np.ndarray, n: int, k: int, ahead_s: float = 0.0) -> np.ndarray:
     """(B, N) distance (m) from each formation robot to the nearest obstacle or free robot of the K observed
     slots of ``obs`` (B, obs_size(n, k)), as the observation has them (sensed, clipped); ``inf`` where no slot
-    is occupied. Read from the layout of the module docstring."""
+    is occupied. Read from the layout of the module docstring.
+
+    With ``ahead_s > 0``, the closest approach within the next ``ahead_s`` seconds instead, every source moving
+    on at its observed velocity and every robot at the reference velocity: ``|r + v t*|`` with ``r`` the
+    source's position relative to the robot, ``v`` its relative velocity and ``t* = clip(-r.v / |v|^2, 0,
+    ahead_s)``."""
     obs = np.asarray(obs, dtype=np.float64)
     if k == 0:
         return np.full((obs.shape[0], n), np.inf)
-    first_robot = 2 * n - 3 + POSTURE_WIDTH
+    m = 2 * n - 3
+    first_robot = m + POSTURE_WIDTH
     first_slot = first_robot + ROBOT_WIDTH * n
     robots = obs[:, first_robot:first_slot].reshape(-1, n, ROBOT_WIDTH)[:, :, 0:2] * POS_SCALE  # (B, N, 2)
     slots = obs[:, first_slot : first_slot + SLOT_WIDTH * k].reshape(-1, k, SLOT_WIDTH)  # (B, K, 5)
     occupied = slots[:, :, 0] > 0.5
     where = slots[:, :, 1:3] * POS_SCALE  # (B, K, 2)
-    d = np.linalg.norm(robots[:, :, None, :] - where[:, None, :, :], axis=-1)  # (B, N, K)
+    r = where[:, None, :, :] - robots[:, :, None, :]  # (B, N, K, 2)
+    if ahead_s > 0.0:
+        v_ref = obs[:, m + 3 : m + 5] * REF_VEL_SCALE  # (B, 2)
+        v = slots[:, :, 3:5] * OBS_VEL_SCALE - v_ref[:, None, :]  # (B, K, 2), the same for every robot
+        v2 = np.maximum((v * v).sum(axis=-1), 1e-12)[:, None, :]  # (B, 1, K)
+        t = np.clip(-(r * v[:, None]).sum(axis=-1) / v2, 0.0, ahead_s)  # (B, N, K)
+        r = r + v[:, None] * t[..., None]
+    d = np.linalg.norm(r, axis=-1)  # (B, N, K)
     d[~np.broadcast_to(occupied[:, None, :], d.shape)] = np.inf
     return d.min(axis=2, initial=np.inf)
 

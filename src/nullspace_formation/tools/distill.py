@@ -66,6 +66,8 @@ class DistillConfig:
     dagger_rounds: int = 4
     dagger_episodes: int = 128  #: student episodes per DAgger round
     near_m: float = 1.5  #: a pair with an obstacle this close (m) to a robot ...
+    #: ... or coming this close within the next near_s seconds, at the observed velocities (0: now only) ...
+    near_s: float = 0.0
     near_weight: float = 5.0  #: ... weighs 1 + near_weight in the fit
     net_arch: tuple[int, ...] = (256, 256)
     epochs: int = 15
@@ -100,7 +102,7 @@ class DistillConfig:
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"--{name.replace('_', '-')} must be finite and > 0, got {v}")
-        for name in ("near_weight", "residual_gate"):
+        for name in ("near_weight", "residual_gate", "near_s"):
             v = getattr(self, name)
             if not (v >= 0 and math.isfinite(v)):
                 raise ValueError(f"--{name.replace('_', '-')} must be finite and >= 0, got {v}")
@@ -117,11 +119,12 @@ class DistillConfig:
         check_controller_fields(self)
 
 
-def rollout_pairs(task, actor: PolicySpec, teacher: PolicySpec, shared: bool = False,
+def rollout_pairs(task, actor: PolicySpec, teacher: PolicySpec, shared: bool = False, ahead_s: float = 0.0,
                   progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """Run ``task``'s episodes to their horizon under ``actor`` (with ``actor`` the teacher, its own actions).
     Returns, for every visited state, the observation, the ``teacher``'s residual there and the distance of
-    the nearest obstacle to a robot: (T * B, D), (T * B, 2N), (T * B,); with ``shared``, per robot: its agent
+    the nearest obstacle to a robot (its closest approach within ``ahead_s`` seconds:
+    ``nearest_source_distance``): (T * B, D), (T * B, 2N), (T * B,); with ``shared``, per robot: its agent
     observation, its two residuals and the same distance, (T * B * N, D_agent), (T * B * N, 2), (T * B * N,)."""
     from ..frontends.sb3_agents import slot_observations
     from ..rl.observation import nearest_source_distance
@@ -131,7 +134,7 @@ def rollout_pairs(task, actor: PolicySpec, teacher: PolicySpec, shared: bool = F
     for _ in range(steps):
         o = task.obs.copy()
         label = np.asarray(teacher.act(o, task), dtype=np.float32)
-        near = nearest_source_distance(o, task.n, task.k_obs).min(axis=1)
+        near = nearest_source_distance(o, task.n, task.k_obs, ahead_s).min(axis=1)
         if shared:
             obs.append(slot_observations(task))
             labels.append(label.reshape(-1, 2))
@@ -254,7 +257,8 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict[str, Any]:
             next_seed += count
             task.reset_envs(np.arange(count), seeded_generators(seeds, count))
             actor = teacher if model is None else student_spec(model)
-            o, y, d = rollout_pairs(task, actor, teacher, cfg.shared_policy, lambda k, bar=bar: prog.advance(bar, k))
+            o, y, d = rollout_pairs(task, actor, teacher, cfg.shared_policy, cfg.near_s,
+                                    lambda k, bar=bar: prog.advance(bar, k))  # fmt: skip
             obs_all.append(o)
             lab_all.append(y)
             near_all.append(d)
