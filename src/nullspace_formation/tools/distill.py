@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from .policy import PolicySpec, make_policy, save_policy, write_atomic
+from .policy import POLICY_KIND_KEY, SHARED_AGENTS, PolicySpec, make_policy, save_policy, write_atomic
 from .scoring import VALIDATION_SEED_START, SuiteEntry, run_episodes, summarize
 
 
@@ -233,7 +233,7 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict[str, Any]:
 
         return PolicySpec("student", act, task_kwargs)
 
-    kind = {"policy_kind": "shared_agents"} if cfg.shared_policy else {}  # the sidecar key train.py writes
+    kind = {POLICY_KIND_KEY: SHARED_AGENTS} if cfg.shared_policy else {}
     rounds = [("teacher", cfg.episodes)] + [(f"DAgger {r + 1}", cfg.dagger_episodes) for r in range(cfg.dagger_rounds)]
     horizon = int(round(source.horizon_s / source.dt))
     obs_all: list[np.ndarray] = []

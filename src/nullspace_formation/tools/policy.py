@@ -30,6 +30,10 @@ class PolicySpec:
     env_kwargs: dict[str, Any]
 
 
+#: The sidecar key and value that mark a shared per-robot policy (one model acting for every robot on its own
+#: view; ``train.py --shared-policy true`` and ``nsf distill --shared-policy true`` write them).
+POLICY_KIND_KEY, SHARED_AGENTS = "policy_kind", "shared_agents"
+
 #: The env kwargs a saved policy's actions and observations depend on; the suite gives the scenario, the scorer
 #: the rewards. ``controller`` carries ``inter_robot_avoidance`` for a residual trained over ``baseline_plus``;
 #: ``residual_gate`` fades the residual out away from obstacles.
@@ -275,7 +279,7 @@ def load_sb3_policy(path: str | Path):
     model = load_model(p, meta_path, meta)
     norm = None
     if meta.get("vecnormalize", True):  # absent in files written before the key: train.py always saved one
-        if meta.get("policy_kind") == "shared_agents":
+        if meta.get(POLICY_KIND_KEY) == SHARED_AGENTS:
             from ..frontends.sb3_agents import make_agent_vec_env
 
             dummy = make_agent_vec_env(1, pad_to=meta.get(AGENT_PAD_KEY), **env_kwargs)
@@ -287,7 +291,7 @@ def load_sb3_policy(path: str | Path):
     want = int(np.prod(model.observation_space.shape))
     actor = float64_actor(model, p)
     normalise = float64_normaliser(norm)
-    if meta.get("policy_kind") == "shared_agents":
+    if meta.get(POLICY_KIND_KEY) == SHARED_AGENTS:
         return _shared_agent_spec(p, actor, normalise, env_kwargs, want, meta.get(AGENT_PAD_KEY))
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:

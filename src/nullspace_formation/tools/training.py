@@ -29,6 +29,8 @@ from typing import Any
 
 from .policy import (
     AGENT_PAD_KEY,
+    POLICY_KIND_KEY,
+    SHARED_AGENTS,
     SHARED_ROBOTS_KEY,
     PolicySpec,
     acting_kwargs,
@@ -266,7 +268,7 @@ def resume_config(cfg: TrainConfig, given: Collection[str] | None = None) -> tup
                 _save_setting(saved, name, mine)
                 continue
         updates[name] = theirs
-    shared = meta.get("policy_kind") == "shared_agents"  # the policy's kind is the checkpoint's, always
+    shared = meta.get(POLICY_KIND_KEY) == SHARED_AGENTS  # the policy's kind is the checkpoint's, always
     if "shared_policy" in given and cfg.shared_policy != shared:
         raise ValueError(f"{model_path}: --shared-policy {cfg.shared_policy!r} contradicts the checkpoint "
                          f"({'a shared per-robot policy' if shared else 'one policy for the formation'}; {meta_path})")  # fmt: skip
@@ -289,8 +291,8 @@ def policy_kind(cfg: TrainConfig) -> dict[str, Any]:
     if not cfg.shared_policy:
         return {}
     if not cfg.shared_robots:
-        return {"policy_kind": "shared_agents"}
-    return {"policy_kind": "shared_agents", AGENT_PAD_KEY: cfg.agent_pad, SHARED_ROBOTS_KEY: list(cfg.shared_robots)}
+        return {POLICY_KIND_KEY: SHARED_AGENTS}
+    return {POLICY_KIND_KEY: SHARED_AGENTS, AGENT_PAD_KEY: cfg.agent_pad, SHARED_ROBOTS_KEY: list(cfg.shared_robots)}
 
 
 def controller_kwarg(cfg: Any) -> dict[str, Any]:
