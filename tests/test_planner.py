@@ -101,6 +101,34 @@ def test_the_fixed_planner_acts_as_a_function_of_the_state():
         parse_planner_spec("planner:fixed=1,iterations=2")
 
 
+def test_candidate_costs_are_each_candidates_future_cost():
+    """``candidate_costs``: candidate k's cost is the mean over the horizon of what the task itself then
+    measures under that candidate (the module docstring's cost, recomputed here from the task's outputs), and
+    the fixed planner's action is the candidates' first steps under ``mppi_weights``. MPPI refuses it."""
+    h = 4
+    fixed = Planner(parse_planner_spec(f"planner:samples=3,horizon={h},fixed=1"))
+    s = fixed.settings
+    cand, cost = fixed.candidate_costs(started_task())
+    assert cand.shape[:2] == (3, h) and cost.shape == (3, 3)
+    for k in range(3):
+        task = started_task()  # the same state, stepped for real under candidate k
+        n, want = task.n, np.zeros(task.num_envs)
+        for j in range(h):
+            task.step(np.broadcast_to(cand[k, j], (task.num_envs, task.action_size)))
+            qf, qp, ev = task.ev.qf_err, task.ev.qp_err, task.ev
+            want += (s.collision_weight * ev.collision + (qf[:, : n - 1] ** 2).mean(1) + (qf[:, n - 1 :] ** 2).mean(1)
+                     + (qp**2).sum(1) + s.clearance_weight * np.maximum(0.0, 1.0 - ev.clearance / s.clearance_margin) ** 2)  # fmt: skip
+        # the rollouts are the task bit for bit (the first test); only the order of the sums differs
+        np.testing.assert_allclose(cost[:, k], want / h, rtol=1e-12, atol=1e-15)
+    assert len(set(cost[0].tolist())) > 1  # the candidates differ, so a mix-up of k would fail above
+    task = started_task()
+    w = fixed.mppi_weights(cost)
+    np.testing.assert_allclose(w.sum(1), 1.0)
+    np.testing.assert_array_equal(np.einsum("bk,ka->ba", w, cand[:, 0]), Planner(s)(task.obs, task))
+    with pytest.raises(ValueError, match="fixed=1"):
+        Planner(parse_planner_spec("planner:samples=3,horizon=4")).candidate_costs(task)
+
+
 def test_observed_planner_fits_straight_obstacle_tracks():
     """``observed=1``: each obstacle's velocity and position are the least-squares line through the sensed
     positions of the episode so far (at most ``track`` of them), at their measurement times."""

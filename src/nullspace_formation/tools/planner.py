@@ -30,7 +30,8 @@ no warm start, and the action is the MPPI-weighted mean of their first steps. Th
 the (privileged) state alone. MPPI's action also depends on its random draws: two MPPI planners of different
 seeds label the same states with a correlation of about 0.2 (0.4 near obstacles), so a student that imitates
 it can fit little more than that; the fixed planner's labels carry no such noise (``nsf distill --teacher
-planner:samples=32,horizon=20,fixed=1``).
+planner:samples=32,horizon=20,fixed=1``). :meth:`Planner.candidate_costs` gives the candidates and their costs
+(a student that picks one of them: ``baselines/choice_student.py``).
 
 With ``observed=1`` the planner plans from what is sensed instead of the truth: its rollouts start from the
 sensed (noisy, delayed) poses taken as the current ones, as the controller takes them, with a history at rest
@@ -275,25 +276,31 @@ class Planner:
         self._fixed[action_size] = cand
         return cand
 
-    def _fixed_step(self, task: FormationTask) -> np.ndarray:
-        s = self.settings
-        b = task.num_envs
-        cand = np.broadcast_to(self.fixed_candidates(task.action_size), (b, s.samples, s.horizon, task.action_size))
-        cand = np.ascontiguousarray(cand)
-        cost = self.rollout_costs(task, cand)
-        w = np.exp(-(cost - cost.min(axis=1, keepdims=True)) / s.temperature)
-        w /= w.sum(axis=1, keepdims=True)
-        return np.einsum("bk,bka->ba", w, cand[:, :, 0])
+    def candidate_costs(self, task: FormationTask) -> tuple[np.ndarray, np.ndarray]:
+        """``fixed=1``: the candidates (K, H, 2N) and their rollout costs (B, K) from the task's current state,
+        as a call would plan them. Like a call it keeps state: with ``observed=1`` it extends the obstacle
+        tracks by this step, so it is called at every step of the episodes, in order, as the planner is."""
+        if not self.settings.fixed:
+            raise ValueError("candidate_costs needs the fixed planner (fixed=1): MPPI's candidates change every call")
+        self._prepare(task)
+        cand = self.fixed_candidates(task.action_size)
+        return cand, self.rollout_costs(task, np.ascontiguousarray(np.broadcast_to(cand, (task.num_envs, *cand.shape))))
+
+    def mppi_weights(self, cost: np.ndarray) -> np.ndarray:
+        """(B, K) ``w_k = exp(-(S_k - min S) / temperature)`` of the costs (B, K), normalised per row."""
+        w = np.exp(-(cost - cost.min(axis=1, keepdims=True)) / self.settings.temperature)
+        return w / w.sum(axis=1, keepdims=True)
 
     def __call__(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
         t0 = time.perf_counter()
-        self._prepare(task)
         s = self.settings
         if s.fixed:
-            first = self._fixed_step(task)
+            cand, cost = self.candidate_costs(task)
+            first = np.einsum("bk,ka->ba", self.mppi_weights(cost), cand[:, 0])
             self.stats["control_steps"] += 1
             self.stats["wall_s"] += time.perf_counter() - t0
             return first
+        self._prepare(task)
         b, a = task.num_envs, task.action_size
         nominal = self._nominal
         for _ in range(s.iterations):
@@ -302,10 +309,7 @@ class Planner:
             cand[:, 0] = 0.0  # the paper's controller
             if s.samples > 1:
                 cand[:, 1] = nominal  # the warm-started plan itself
-            cost = self.rollout_costs(task, cand)
-            w = np.exp(-(cost - cost.min(axis=1, keepdims=True)) / s.temperature)
-            w /= w.sum(axis=1, keepdims=True)
-            nominal = np.einsum("bk,bkha->bha", w, cand)
+            nominal = np.einsum("bk,bkha->bha", self.mppi_weights(self.rollout_costs(task, cand)), cand)
         first = nominal[:, 0].copy()
         self._nominal = np.concatenate([nominal[:, 1:], np.zeros((b, 1, a))], axis=1)
         self.stats["control_steps"] += 1
