@@ -159,7 +159,8 @@ def label(source, seeds: list[int], planner: Planner, task_kwargs: dict, student
         cand, c = planner.candidate_costs(task)
         w = planner.mppi_weights(c)
         keep = near(o, task, args) if args.near_only else np.ones(len(o), dtype=bool)
-        obs.append(o[keep]), costs.append(c[keep]), weights.append(w[keep]), episode.append(np.asarray(seeds)[keep])
+        for pairs, value in zip((obs, costs, weights, episode), (o, c, w, np.asarray(seeds)), strict=True):
+            pairs.append(value[keep])
         if student is None:
             a = np.einsum("bk,ka->ba", w, cand[:, 0])
             task.step(np.where(keep[:, None], a, 0.0))
