@@ -96,9 +96,9 @@ class ChoiceStudent:
 
 def fit(obs: np.ndarray, costs: np.ndarray, weights: np.ndarray, episode: np.ndarray, args):
     """A new :class:`ChoiceStudent` fitted to the pairs: observations (P, D), candidate costs (P, K), MPPI
-    weights (P, K), each pair's episode seed (P,), the training seeds from ``--seed``. Returns it and, on the held-out episodes, how often its pick
-    is the planner's best, its mean regret (clipped at :data:`REGRET_CLIP`) and how often that exceeds
-    ``--regret``."""
+    weights (P, K) and each pair's episode seed (P,), the training seeds counted from ``--seed``. Returns it
+    and, on the held-out episodes, how often its pick is the planner's best, its mean regret (clipped at
+    :data:`REGRET_CLIP`) and how often that exceeds ``--regret``."""
     student = ChoiceStudent(obs, costs.shape[1], args.net_arch)
     x = th.as_tensor((obs - student.mean) / student.scale, dtype=th.float32)
     regret = th.as_tensor(np.minimum(costs - costs.min(1, keepdims=True), REGRET_CLIP), dtype=th.float32)
