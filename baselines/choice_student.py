@@ -4,6 +4,7 @@ putting it right on a few steps buys.
 
     python baselines/choice_student.py --out runs/choice_student          # realistic: about 12 min on 2 cores
     python baselines/choice_student.py --episodes 16 --dagger-rounds 1 --eval-episodes 8   # a quick look
+    python baselines/choice_student.py --resume runs/choice_student/pairs.npz --dagger-rounds 0 --epochs 40 --no-planner-rows --out runs/refit
 
 The teacher is the planner that plans from what a policy observes (``--teacher``, by default
 ``planner:samples=32,horizon=20,fixed=1,observed=1``, docs/scoring.md). Its candidates are the same at every
@@ -21,7 +22,8 @@ and the rollout cost of each candidate (``Planner.candidate_costs``).
    controller elsewhere (the planner too, in the teacher round), and it is trained on those states only.
    The held-out pairs of each fit are whole episodes (one in twenty), so that its held-out figures are not
    those of the neighbouring steps it was trained on.
-2. **The last student, put right** on the validation seeds, three ways; "put right" is the planner's best
+2. **The selected student, put right** (the round's student with the largest success minus collisions on the
+   validation seeds, below) on the validation seeds, three ways; "put right" is the planner's best
    candidate (its lowest cost) instead of the student's pick:
    - *where it errs*: wherever the student's pick costs more than ``--regret`` above the best. This needs
      the planner's costs at every step, so it is an analysis, not a policy. It counts the steps that
@@ -36,6 +38,14 @@ and the rollout cost of each candidate (``Planner.candidate_costs``).
 It prints a table (success and collision rates, RMS centroid error, the share of steps planned) and writes it
 to ``OUT/summary.json``. Training seeds start at ``--seed`` and the validation seeds are ``--seeds``, within
 ``[VALIDATION_SEED_START, SCORING_SEED_START)``; the scoring seeds are never used.
+
+**What it saves.** ``OUT/students/ROUND.npz`` (with its sidecar ``.json``) is each round's student, and
+``OUT/choice_student.npz`` the one with the largest success minus collisions on the validation seeds; ``nsf score --policy OUT/choice_student.npz`` scores
+it (a choice policy: ``tools/choice_policy.py``, docs/scoring.md). ``OUT/pairs.npz`` keeps every labelled pair
+and the next training seed: ``--resume OUT/pairs.npz`` fits on them and goes on with ``--dagger-rounds`` more
+rounds (0: only a new fit, e.g. with another ``--net-arch``), labelling costs 0.5 s per episode that a refit
+does not pay again. ``--no-planner-rows`` skips the validations with the planner (its row and the put-right
+rows).
 """
 
 from __future__ import annotations
@@ -43,6 +53,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -52,11 +63,18 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from nullspace_formation.frontends.env import seeded_generators
-from nullspace_formation.rl.observation import nearest_source_distance
 from nullspace_formation.rl.task import FormationTask
 from nullspace_formation.scenarios.family import load_any
+from nullspace_formation.tools.choice_policy import ChoicePolicy, NearGate
 from nullspace_formation.tools.planner import Planner, parse_planner_spec
-from nullspace_formation.tools.policy import PolicySpec, make_policy
+from nullspace_formation.tools.policy import (
+    PolicySpec,
+    acting_kwargs,
+    make_policy,
+    read_choice_policy,
+    save_choice_policy,
+    write_atomic,
+)
 from nullspace_formation.tools.scoring import (
     SCORING_SEED_START,
     VALIDATION_SEED_START,
@@ -65,45 +83,28 @@ from nullspace_formation.tools.scoring import (
     run_episodes,
     summarize,
 )
+from nullspace_formation.tools.training import check_controller_fields
 
 #: a pick's regret is clipped here in the loss: one step of collision costs collision_weight / horizon = 5
 REGRET_CLIP = 10.0
-#: how the last student is put right: where its pick's regret exceeds --regret, or where a source is near
+#: how the selected student is put right: where its pick's regret exceeds --regret, or where a source is near
 WHERE_IT_ERRS, NEAR_OBSTACLES = "errs", "near"
 #: one episode in this many is held out of each fit
 HELD_OUT_EVERY = 20
+#: the student saved in OUT (the best on the validation seeds), and the arrays of OUT/pairs.npz
+STUDENT, PAIRS = "choice_student.npz", ("obs", "costs", "weights", "episode")
+#: the settings the pairs depend on: --resume takes pairs labelled with the same
+RESUME_SAME = ("scenario", "teacher", "near_only", "near_m", "near_s", "obstacle_track", "seed")
 
 
-class ChoiceStudent:
-    """Logits over the K candidates from the observation; ``pick(obs)`` (B,) the index of the largest."""
-
-    def __init__(self, obs: np.ndarray, k: int, net_arch: list[int]) -> None:
-        self.mean, self.scale = obs.mean(0), obs.std(0) + 1e-6
-        sizes = [obs.shape[1], *net_arch]
-        layers: list[th.nn.Module] = []
-        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
-            layers += [th.nn.Linear(a, b), th.nn.Tanh()]
-        self.net = th.nn.Sequential(*layers, th.nn.Linear(sizes[-1], k))
-
-    def logits(self, obs: np.ndarray) -> th.Tensor:
-        """(B, K) from the observations (B, D), normalised by the statistics of the training pairs."""
-        return self.net(th.as_tensor((obs - self.mean) / self.scale, dtype=th.float32))
-
-    def pick(self, obs: np.ndarray) -> np.ndarray:
-        with th.no_grad():
-            return self.logits(obs).argmax(1).numpy()
-
-
-def fit(obs: np.ndarray, costs: np.ndarray, weights: np.ndarray, episode: np.ndarray, args):
-    """A new :class:`ChoiceStudent` fitted to the pairs: observations (P, D), candidate costs (P, K), MPPI
-    weights (P, K) and each pair's episode seed (P,), the training seeds counted from ``--seed``. Returns it
-    and, on the held-out episodes, how often its pick is the planner's best, its mean regret (clipped at
-    :data:`REGRET_CLIP`) and how often that exceeds ``--regret``."""
-    student = ChoiceStudent(obs, costs.shape[1], args.net_arch)
-    x = th.as_tensor((obs - student.mean) / student.scale, dtype=th.float32)
-    regret = th.as_tensor(np.minimum(costs - costs.min(1, keepdims=True), REGRET_CLIP), dtype=th.float32)
-    target = th.as_tensor(weights, dtype=th.float32)
-    rng = np.random.default_rng(args.seed)
+def fit(obs: np.ndarray, costs: np.ndarray, weights: np.ndarray, episode: np.ndarray, candidates: np.ndarray, args):
+    """A new student (:class:`ChoicePolicy`) fitted to the pairs: observations (P, D), candidate costs (P, K),
+    MPPI weights (P, K) and each pair's episode seed (P,), the training seeds counted from ``--seed``; it acts
+    with ``candidates`` (K, 2N). Returns it and, on the held-out episodes, how often its pick is the planner's
+    best, its mean regret (clipped at :data:`REGRET_CLIP`) and how often that exceeds ``--regret``."""
+    mean, scale = obs.mean(0, dtype=np.float64), obs.std(0, dtype=np.float64) + 1e-6
+    x = th.as_tensor((obs - mean) / scale, dtype=th.float32)
+    regret = np.minimum(costs - costs.min(1, keepdims=True), REGRET_CLIP)
     out = (episode - args.seed) % HELD_OUT_EVERY == 0  # the first teacher episode is always held out
     held, train = np.flatnonzero(out), np.flatnonzero(~out)
     if held.size == 0:  # --near-only: those episodes came near nothing; hold out the first that did instead
@@ -111,46 +112,57 @@ def fit(obs: np.ndarray, costs: np.ndarray, weights: np.ndarray, episode: np.nda
         held, train = np.flatnonzero(out), np.flatnonzero(~out)
     if train.size == 0:
         raise SystemExit("choice_student.py: too few labelled episodes to fit and hold one out (more --episodes)")
-    opt = th.optim.Adam(student.net.parameters(), lr=args.learning_rate)
+    net = fit_one(x, th.as_tensor(regret, dtype=th.float32), th.as_tensor(weights, dtype=th.float32), train,
+                  costs.shape[1], args, np.random.default_rng(args.seed))  # fmt: skip
+    layers = [(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy())
+              for m in net if isinstance(m, th.nn.Linear)]  # fmt: skip
+    student = ChoicePolicy(mean, scale, layers, candidates, NearGate(args.near_m, args.near_s) if args.near_only else None)
+    pick = student.logits(obs[held]).argmax(1)
+    r = regret[held, pick]
+    return student, {"held_out_best_pick": float((regret[held].argmin(1) == pick).mean()),
+                     "held_out_mean_regret": float(r.mean()),
+                     "held_out_regret_above": float((r > args.regret).mean())}  # fmt: skip
+
+
+def fit_one(x: th.Tensor, regret: th.Tensor, target: th.Tensor, train: np.ndarray, k: int, args, rng) -> th.nn.Module:
+    """One MLP (``--net-arch``, tanh) of K logits fitted on the rows ``train`` of the normalised observations
+    ``x`` (P, D): cross-entropy to the MPPI weights ``target`` (P, K) plus ``--regret-weight`` times the
+    expected clipped ``regret`` (P, K) of its softmax."""
+    sizes = [x.shape[1], *args.net_arch]
+    layers: list[th.nn.Module] = []
+    for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+        layers += [th.nn.Linear(a, b), th.nn.Tanh()]
+    net = th.nn.Sequential(*layers, th.nn.Linear(sizes[-1], k))
+    opt = th.optim.Adam(net.parameters(), lr=args.learning_rate)
+    train = train.copy()
     for _ in range(args.epochs):
         rng.shuffle(train)
         for i in range(0, len(train), args.batch_size):
             b = train[i : i + args.batch_size]
-            logit = student.net(x[b])
+            logit = net(x[b])
             loss = -(target[b] * th.log_softmax(logit, 1)).sum(1).mean()
             loss = loss + args.regret_weight * (th.softmax(logit, 1) * regret[b]).sum(1).mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
-    with th.no_grad():
-        pick = student.net(x[held]).argmax(1)
-    r = regret[held].gather(1, pick[:, None])[:, 0]
-    return student, {"held_out_best_pick": float((regret[held].argmin(1) == pick).float().mean()),
-                     "held_out_mean_regret": float(r.mean()),
-                     "held_out_regret_above": float((r > args.regret).float().mean())}  # fmt: skip
+    return net
 
 
-def near(obs: np.ndarray, task: FormationTask, args) -> np.ndarray:
-    """(B,) whether an obstacle or free robot comes within ``--near-m`` of a robot in the next ``--near-s``
-    seconds (``observation.nearest_source_distance``)."""
-    return nearest_source_distance(obs, task.n, task.k_obs, args.near_s).min(1) < args.near_m
-
-
-def choose(student: ChoiceStudent | None, obs: np.ndarray, task: FormationTask, args) -> np.ndarray:
-    """(B,) the candidate the policy acts with: the student's pick (with ``--near-only``, only where
-    :func:`near`), else candidate 0, the zero residual (the paper's controller)."""
+def choose(student: ChoicePolicy | None, obs: np.ndarray, task: FormationTask) -> np.ndarray:
+    """(B,) the candidate the policy acts with: the student's pick (with ``--near-only``, only where an obstacle
+    is near: its gate), else candidate 0, the zero residual (the paper's controller)."""
     if student is None:
         return np.zeros(len(obs), dtype=np.int64)
-    pick = student.pick(obs)
-    return np.where(near(obs, task, args), pick, 0) if args.near_only else pick
+    return np.maximum(student.pick(obs, task), 0)  # -1, the shut gate, is the zero residual
 
 
-def label(source, seeds: list[int], planner: Planner, task_kwargs: dict, student: ChoiceStudent | None, args,
+def label(source, seeds: list[int], planner: Planner, task_kwargs: dict, student: ChoicePolicy | None, args,
           advance):  # fmt: skip
     """Run the episodes of ``seeds`` under the planner (``student`` None) or the student's picks (:func:`choose`;
     with ``--near-only`` the paper's controller away from obstacles); every visited state's (with
-    ``--near-only``, every near state's) observation, candidate costs, MPPI weights and episode seed: (P, D),
-    (P, K), (P, K), (P,)."""
+    ``--near-only``, every near state's: :class:`NearGate`) observation, candidate costs, MPPI weights and
+    episode seed: (P, D), (P, K), (P, K), (P,)."""
+    gate = NearGate(args.near_m, args.near_s)
     task = FormationTask(len(seeds), source, **task_kwargs)
     task.reset_envs(np.arange(len(seeds)), seeded_generators(seeds, len(seeds)))
     obs, costs, weights, episode = [], [], [], []
@@ -158,28 +170,31 @@ def label(source, seeds: list[int], planner: Planner, task_kwargs: dict, student
         o = task.obs.copy()
         cand, c = planner.candidate_costs(task)
         w = planner.mppi_weights(c)
-        keep = near(o, task, args) if args.near_only else np.ones(len(o), dtype=bool)
-        for pairs, value in zip((obs, costs, weights, episode), (o, c, w, np.asarray(seeds)), strict=True):
-            pairs.append(value[keep])
+        keep = gate.open(o, task) if args.near_only else np.ones(len(o), dtype=bool)
+        for pairs, value in zip((obs, costs, weights), (o, c, w), strict=True):
+            pairs.append(value[keep].astype(np.float32))  # as OUT/pairs.npz keeps them
+        episode.append(np.asarray(seeds)[keep])
         if student is None:
             a = np.einsum("bk,ka->ba", w, cand[:, 0])
             task.step(np.where(keep[:, None], a, 0.0))
         else:
-            task.step(cand[choose(student, o, task, args), 0])
+            task.step(cand[choose(student, o, task), 0])
         advance(1)
     return np.concatenate(obs), np.concatenate(costs), np.concatenate(weights), np.concatenate(episode)
 
 
-def put_right(planner: Planner, student: ChoiceStudent | None, where: str, args, counts: list[int]):
+def put_right(planner: Planner, student: ChoicePolicy | None, where: str, args, counts: list[int]):
     """``act(obs, task)``: the student's pick (the zero residual if ``student`` is None), replaced by the
     planner's best candidate where ``where`` is :data:`WHERE_IT_ERRS` (the pick's regret above ``--regret``)
     or :data:`NEAR_OBSTACLES` (a source within ``--near-m`` in ``--near-s`` s). ``counts`` gets [steps
     replaced, steps]."""
 
+    gate = NearGate(args.near_m, args.near_s)
+
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
         cand, c = planner.candidate_costs(task)  # every step: it keeps the planner's tracks current
-        pick = choose(student, obs, task, args)
-        replace = near(obs, task, args)
+        pick = choose(student, obs, task)
+        replace = gate.open(obs, task)
         if where == WHERE_IT_ERRS:  # with --near-only, the student's own (near) steps only
             errs = c[np.arange(len(c)), pick] - c.min(1) > args.regret
             replace = errs & replace if args.near_only else errs
@@ -188,6 +203,47 @@ def put_right(planner: Planner, student: ChoiceStudent | None, where: str, args,
         return cand[np.where(replace, c.argmin(1), pick), 0]
 
     return act
+
+
+def keep_if_best(student: ChoicePolicy, row: dict, rows: list[dict], out: Path, env_kwargs: dict) -> None:
+    """Save ``student`` as ``OUT/`` :data:`STUDENT` if its validation ``row`` has the largest success minus
+    collisions of the students in ``rows`` (model selection on the validation seeds only); mark the row."""
+    row["selection_score"] = row["success"] - row["collisions"]
+    name = row["policy"].removeprefix("student, ").replace(" ", "_").lower()
+    save_choice_policy(student, out / "students" / f"{name}.npz", acting_kwargs(env_kwargs), {"trained": row["policy"]})
+    best = [r for r in rows if r.get("selected")]
+    if best and best[0]["selection_score"] >= row["selection_score"]:
+        return
+    for r in best:
+        r["selected"] = False
+    row["selected"] = True
+    save_choice_policy(student, out / STUDENT, acting_kwargs(env_kwargs), {"trained": row["policy"]})
+
+
+def save_pairs(path: Path, pairs: tuple[np.ndarray, ...], next_seed: int, args) -> None:
+    """The labelled pairs (observations, candidate costs, MPPI weights, episode seeds), the next training seed
+    and the settings they depend on, for ``--resume``; atomically."""
+    same = {k: getattr(args, k) for k in RESUME_SAME}
+
+    def write(t: Path) -> None:
+        with open(t, "wb") as f:
+            np.savez(f, **dict(zip(PAIRS, pairs, strict=True)), next_seed=next_seed, settings=json.dumps(same))
+
+    write_atomic(path, write)
+
+
+def load_pairs(path: Path, args) -> tuple[tuple[np.ndarray, ...], int]:
+    """The pairs and next seed :func:`save_pairs` wrote; settings other than this run's are an error."""
+    with np.load(path, allow_pickle=False) as f:  # a .npy renamed .npz loads as an array: TypeError here
+        same = json.loads(str(f["settings"]))
+        differ = {k: (same.get(k), getattr(args, k)) for k in RESUME_SAME if same.get(k) != getattr(args, k)}
+        if differ:
+            raise ValueError("labelled with other settings (saved, given): "
+                             + ", ".join(f"--{k.replace('_', '-')} {v[0]!r}, {v[1]!r}" for k, v in differ.items()))
+        pairs = tuple(f[k] for k in PAIRS)
+        if len({len(a) for a in pairs}) != 1:
+            raise ValueError(f"its arrays {PAIRS} differ in length")
+        return pairs, int(f["next_seed"])
 
 
 def main() -> None:
@@ -209,9 +265,17 @@ def main() -> None:
     ap.add_argument("--near-s", type=float, default=2.0)
     ap.add_argument("--near-only", action="store_true",
                     help="the student acts (and is trained) only near obstacles, the paper's controller elsewhere")
+    ap.add_argument("--obstacle-track", type=int, default=2,
+                    help="the controller's and the observation's obstacles from the least-squares line through this "
+                    "many sensed positions ([controller] obstacle_track; 2, the finite difference)")  # fmt: skip
     ap.add_argument("--seeds", default=f"{VALIDATION_SEED_START}:128", metavar="START:COUNT", help="validation seeds")
     ap.add_argument("--eval-episodes", type=int, default=None, help="COUNT of --seeds, shorter")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--planner-rows", action=argparse.BooleanOptionalAction, default=True,
+                    help="the planner's row and the selected student's put right by the planner (validations with "
+                    "the planner: 1.4 min each at 128 episodes)")  # fmt: skip
+    ap.add_argument("--resume", metavar="PAIRS.npz", default=None,
+                    help="OUT/pairs.npz of an earlier run: its pairs instead of the teacher round, then more rounds")
     ap.add_argument("--out", default="runs/choice_student")
     args = ap.parse_args()
     try:
@@ -231,11 +295,25 @@ def main() -> None:
     for name in ("learning_rate", "near_m"):
         if not getattr(args, name) > 0:
             ap.error(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    try:
+        check_controller_fields(args)
+    except ValueError as exc:
+        ap.error(str(exc))
     if min(args.net_arch) < 1:
         ap.error(f"--net-arch: layer sizes must be >= 1, got {args.net_arch}")
-    if args.seed + args.episodes + args.dagger_rounds * args.dagger_episodes > VALIDATION_SEED_START:
-        ap.error(f"the training seeds [seed, seed + episodes + dagger_rounds * dagger_episodes) must stay below the "
-                 f"validation seeds ({VALIDATION_SEED_START})")  # fmt: skip
+    resumed = None
+    if args.resume:
+        try:
+            resumed = load_pairs(Path(args.resume), args)
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, EOFError, zipfile.BadZipFile) as exc:
+            ap.error(f"--resume {args.resume}: not pairs.npz of this script ({type(exc).__name__}: {exc})")
+        if Path(args.resume).resolve().parent == Path(args.out).resolve():
+            ap.error(f"--out {args.out}: the folder of --resume; give a new one (its student and pairs would be "
+                     "overwritten)")  # fmt: skip
+    labelled_from = args.seed + args.episodes if resumed is None else resumed[1]  # where the DAgger rounds start
+    if labelled_from + args.dagger_rounds * args.dagger_episodes > VALIDATION_SEED_START:
+        ap.error(f"the training seeds (from --seed, or --resume's next seed, to the last DAgger round's) must stay "
+                 f"below the validation seeds ({VALIDATION_SEED_START})")  # fmt: skip
     try:
         start, count = parse_seeds(args.seeds, 128)
     except ValueError as exc:
@@ -251,29 +329,47 @@ def main() -> None:
     source = load_any(args.scenario)
     planner = Planner(settings)
     task_kwargs = {**planner.env_kwargs(), "terminate_on_collision": False}
+    if args.obstacle_track != 2:  # the student acts on that controller, and the planner plans on it
+        task_kwargs["controller"] = {"obstacle_track": args.obstacle_track}
     entry, val = SuiteEntry(args.scenario), list(range(start, start + count))
     baseline_rows = run_episodes(entry, val, make_policy("baseline"))
     horizon = int(round(source.horizon_s / source.dt))
     rows: list[dict] = []
 
-    def score(name: str, act, counts: list[int] | None = None, **extra) -> None:
-        s = summarize(run_episodes(entry, val, PolicySpec(name, act, task_kwargs)), baseline_rows)
+    def score(name: str, act, counts: list[int] | None = None, kwargs: dict | None = None, **extra) -> None:
+        s = summarize(run_episodes(entry, val, PolicySpec(name, act, task_kwargs if kwargs is None else kwargs)),
+                      baseline_rows)  # fmt: skip
         rows.append({"policy": name, "success": s["success"]["policy"], "collisions": s["collided"]["policy"],
                      "rms_centroid_m": s["rms_centroid_m"]["policy"],
                      "planned": None if counts is None else counts[0] / max(counts[1], 1), **extra})  # fmt: skip
         console.print(f"{name}: success {rows[-1]['success']:.2f}, collisions {rows[-1]['collisions']:.2f}")
 
-    rounds = [("teacher", args.episodes)] + [(f"DAgger {r + 1}", args.dagger_episodes) for r in range(args.dagger_rounds)]
-    # measured on 2 cores: labelling 0.5 s per episode; a fit and its validation 0.3 min; a validation with
-    # the planner 1.4 min at 128 episodes
-    labelled = args.episodes + args.dagger_rounds * args.dagger_episodes
-    minutes = labelled * 0.5 / 60 + len(rounds) * 0.3 + 1.4 * 4 * count / 128
+    rounds = [(f"DAgger {r + 1}", args.dagger_episodes) for r in range(args.dagger_rounds)]
+    if resumed is None:
+        rounds.insert(0, ("teacher", args.episodes))
+    # measured on 2 cores: labelling 0.5 s per episode; a fit and its validation 0.5 min at 400 k pairs; a
+    # validation with the planner 1.4 min at 128 episodes
+    labelled = sum(e for _, e in rounds)
+    planner_rows = (1 + (2 if args.near_only else 3)) if args.planner_rows else 0  # its row and the put-right ones
+    minutes = labelled * 0.5 / 60 + len(rounds) * 0.5 + 1.4 * planner_rows * count / 128
     console.print(f"choice student: {len(rounds)} rounds labelled by {args.teacher}, a fit and a validation after "
-                  f"each, four validations with the planner: about {minutes:.0f} min on 2 cores")  # fmt: skip
-    score("paper's controller", make_policy("baseline").act)
-    score("the planner (teacher)", Planner(settings), [1, 1])
+                  f"each, validations with the planner: about {minutes:.0f} min on 2 cores")  # fmt: skip
+    baseline = make_policy("baseline")
+    score("paper's controller", baseline.act, kwargs={**baseline.env_kwargs, "terminate_on_collision": False})
+    if args.obstacle_track != 2:  # the controller the student acts on, with the zero residual
+        score(f"the controller on obstacle_track={args.obstacle_track}", baseline.act)
+    if args.planner_rows:
+        score("the planner (teacher)", Planner(settings), [1, 1])
+    candidates = planner.fixed_candidates(FormationTask(1, source, **task_kwargs).action_size)[:, 0]
     data: list[tuple[np.ndarray, ...]] = []
     student, next_seed, t0 = None, args.seed, time.time()
+    if resumed is not None:
+        data.append(resumed[0])
+        next_seed = resumed[1]
+        save_pairs(out / "pairs.npz", resumed[0], next_seed, args)  # OUT has every pair its student saw
+        student, held = fit(*resumed[0], candidates, args)
+        score("student, resumed pairs", student, pairs=len(resumed[0][0]), wall_s=time.time() - t0, **held)
+        keep_if_best(student, rows[-1], rows, out, task_kwargs)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console) as prog:  # fmt: skip
         for name, episodes in rounds:
@@ -282,13 +378,17 @@ def main() -> None:
             next_seed += episodes
             data.append(label(source, seeds, planner, task_kwargs, student, args, lambda k, bar=bar: prog.advance(bar, k)))
             obs, costs, weights, episode = (np.concatenate(d) for d in zip(*data, strict=True))
-            student, held = fit(obs, costs, weights, episode, args)
-            score(f"student, {name}", lambda o, t, s=student: planner.fixed_candidates(t.action_size)[choose(s, o, t, args), 0],
-                  pairs=len(obs), wall_s=time.time() - t0, **held)  # fmt: skip
+            save_pairs(out / "pairs.npz", (obs, costs, weights, episode), next_seed, args)
+            student, held = fit(obs, costs, weights, episode, candidates, args)
+            score(f"student, {name}", student, pairs=len(obs), wall_s=time.time() - t0, **held)
+            keep_if_best(student, rows[-1], rows, out, task_kwargs)
+    student = read_choice_policy(out / STUDENT)[0]  # the best on the validation seeds
     put_rights = [(f"student; best candidate where it errs (> {args.regret})", student, WHERE_IT_ERRS),
                   (f"student; best candidate near ({args.near_m} m, {args.near_s} s)", student, NEAR_OBSTACLES),
                   (f"controller; best candidate near ({args.near_m} m, {args.near_s} s)", None, NEAR_OBSTACLES)]  # fmt: skip
-    if args.near_only:  # the student acts only near obstacles: put right there, it is the controller's row
+    if not args.planner_rows:
+        put_rights = []
+    if args.near_only and put_rights:  # the student acts only near obstacles: put right there, the controller's row
         del put_rights[1]
     for name, who, where in put_rights:
         console.print(f"{name} ...")
@@ -301,8 +401,13 @@ def main() -> None:
         planned = "-" if r["planned"] is None else f"{r['planned']:.3f}"
         table.add_row(r["policy"], f"{r['success']:.2f}", f"{r['collisions']:.2f}", f"{r['rms_centroid_m']:.3f}", planned)
     console.print(table)
-    (out / "summary.json").write_text(json.dumps({"args": vars(args), "seeds": [start, count], "rows": rows}, indent=1))
-    console.print(f"written: {out / 'summary.json'}")
+    selected = next(r["policy"] for r in rows if r.get("selected"))
+    (out / "summary.json").write_text(json.dumps({"args": vars(args), "seeds": [start, count], "rows": rows,
+                                                  "selected": selected}, indent=1))  # fmt: skip
+    console.print(f"the student of round {selected.removeprefix('student, ')} (the best on the validation seeds, "
+                  "success - collisions): "
+                  f"{out / STUDENT}; score it with nsf score --policy {out / STUDENT} --suite {args.scenario}")
+    console.print(f"written: {out / 'summary.json'}, {out / 'pairs.npz'} (the pairs, for --resume)")
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ def main() -> None:
                     help="also the privileged planner (expensive: minutes per suite), with its default settings or "
                     "SPEC = planner:NAME=VALUE,... (its card is then planner.json, or TAG.json with --tag)")  # fmt: skip
     ap.add_argument("--suites", nargs="+", default=list(SUITES))
-    ap.add_argument("--tag", default=None, help="file name for a PATH.zip policy (default: its stem) or for the "
+    ap.add_argument("--tag", default=None, help="file name for a PATH.zip or PATH.npz policy (default: its stem) or for the "
                     "planner given with --planner (default: planner)")  # fmt: skip
     ap.add_argument("--seeds", default=None, metavar="START:COUNT", help="as nsf score (default: the suite's)")
     args = ap.parse_args()
@@ -40,7 +40,7 @@ def main() -> None:
     policies = list(args.policies) + ([args.planner] if args.planner else [])
     for suite in args.suites:
         for pol in policies:
-            name = args.tag if (args.tag and pol.endswith(".zip")) else Path(pol).stem
+            name = args.tag if (args.tag and pol.endswith((".zip", ".npz"))) else Path(pol).stem
             if pol.startswith("planner"):
                 name = args.tag or "planner"
             if args.seeds and not args.tag:  # a --tag is the card's whole name

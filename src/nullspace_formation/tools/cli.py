@@ -232,7 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     sp.add_argument("--policy", required=True, help="baseline, baseline_plus (controller fields as "
                     "baseline:obstacle_track=10), zero, random, planner (privileged MPPI; options as "
-                    "planner:samples=16,horizon=15,..., see docs/scoring.md) or PATH.zip (saved by train.py)")
+                    "planner:samples=16,horizon=15,..., see docs/scoring.md), PATH.zip (saved by train.py) or "
+                    "PATH.npz (a choice policy saved by baselines/choice_student.py)")
     sp.add_argument("--suite", required=True, help="paper, standard, realistic, large, or a suite TOML path")
     sp.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")
     sp.add_argument("--seeds", default=None, metavar="START:COUNT",

@@ -7,6 +7,7 @@ import json
 import os
 import re
 import tempfile
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ import numpy as np
 
 from ..rl.task import FormationTask
 from ..scenarios.scenario import Controller, controller_with
+from .choice_policy import ChoicePolicy, NearGate
 
 #: ``act(obs, task)``: the actions (B, 2N) of the task's B environments.
 Policy = Callable[[np.ndarray, FormationTask], np.ndarray]
@@ -33,6 +35,8 @@ class PolicySpec:
 #: The sidecar key and value that mark a shared per-robot policy (one model acting for every robot on its own
 #: view; ``train.py --shared-policy true`` and ``nsf distill --shared-policy true`` write them).
 POLICY_KIND_KEY, SHARED_AGENTS = "policy_kind", "shared_agents"
+#: The sidecar's :data:`POLICY_KIND_KEY` of a choice policy (:mod:`.choice_policy`), and its key for the gate.
+CANDIDATE_CHOICE, NEAR_GATE_KEY = "candidate_choice", "near_gate"
 
 #: The env kwargs a saved policy's actions and observations depend on; the suite gives the scenario, the scorer
 #: the rewards. ``controller`` carries ``inter_robot_avoidance`` for a residual trained over ``baseline_plus``;
@@ -71,7 +75,8 @@ def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
 
 def make_policy(spec: str, seed: int = 0) -> PolicySpec:
     """``baseline``, ``baseline_plus``, ``zero``, ``random``, ``planner`` (or ``planner:NAME=VALUE,...``, see
-    :mod:`.planner`) or the path of an SB3 ``.zip`` saved by ``train.py``.
+    :mod:`.planner`), the path of an SB3 ``.zip`` saved by ``train.py`` or of a choice policy ``.npz`` saved by
+    ``baselines/choice_student.py`` (:mod:`.choice_policy`).
 
     ``baseline_plus`` is the analytical controller with inter-robot avoidance (zero residuals on the task with
     ``controller={"inter_robot_avoidance": True}``; docs/design.md). ``baseline:NAME=VALUE,...`` (and
@@ -101,10 +106,13 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
         planner = Planner(parse_planner_spec(spec))
         return PolicySpec("planner", planner, planner.env_kwargs())  # act is the Planner: its settings, stats
     path = Path(spec)
-    if path.suffix != ".zip":
-        raise ValueError(f"--policy must be baseline, baseline_plus, zero, random, planner or a PATH.zip, got {spec!r}")
+    if path.suffix not in (".zip", ".npz"):
+        raise ValueError(f"--policy must be baseline, baseline_plus, zero, random, planner, a PATH.zip or a PATH.npz, "
+                         f"got {spec!r}")  # fmt: skip
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such policy file")
+    if path.suffix == ".npz":
+        return load_choice_policy(path)
     return load_sb3_policy(path)
 
 #: The sidecar key of a shared per-robot policy trained on padded agent observations: the N they are padded to
@@ -158,20 +166,31 @@ def save_policy(model, vecnorm, path: str | Path, env_kwargs: dict[str, Any], ex
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     meta_path, norm_path = sidecars(p)
-    obs_size = int(np.prod(model.observation_space.shape))
-    meta = {"env_kwargs": env_kwargs, "observation_size": obs_size,
-            "action_size": int(np.prod(model.action_space.shape)), "vecnormalize": vecnorm is not None,
-            **(extra or {})}  # fmt: skip
-    write_atomic(meta_path, lambda t: t.write_text(json.dumps(meta, indent=1, default=str)))
+    sizes = (int(np.prod(model.observation_space.shape)), int(np.prod(model.action_space.shape)))
+    write_sidecar(meta_path, env_kwargs, sizes, {"vecnormalize": vecnorm is not None, **(extra or {})})
     if vecnorm is not None:
         write_atomic(norm_path, lambda t: vecnorm.save(str(t)))
     write_atomic(p, lambda t: model.save(t))
 
 
-def read_meta(meta_path: Path, model_path: Path) -> dict[str, Any]:
+def write_sidecar(meta_path: Path, env_kwargs: dict[str, Any], sizes: tuple[int, int], extra: dict[str, Any]) -> None:
+    """The sidecar json: env kwargs, observation and action sizes, and ``extra``; atomically."""
+    meta = {"env_kwargs": env_kwargs, "observation_size": sizes[0], "action_size": sizes[1], **extra}
+    write_atomic(meta_path, lambda t: t.write_text(json.dumps(meta, indent=1, default=str)))
+
+
+def check_sizes(meta: dict[str, Any], meta_path: Path, model_path: Path, got: tuple[int, int]) -> None:
+    """The observation and action sizes ``meta`` claims (where it has them) are those of the model, ``got``."""
+    claimed = (meta.get("observation_size", got[0]), meta.get("action_size", got[1]))
+    if claimed != got:
+        raise ValueError(f"{meta_path}: claims {claimed[0]} observations and {claimed[1]} actions, but "
+                         f"{model_path.name} observes {got[0]} and acts on {got[1]} (a sidecar of another N?)")  # fmt: skip
+
+
+def read_meta(meta_path: Path, model_path: Path, writer: str = "train.py") -> dict[str, Any]:
     """The sidecar json of ``model_path``: its env kwargs and sizes; errors name the file and the problem."""
     if not meta_path.is_file():
-        raise FileNotFoundError(f"{meta_path}: missing (train.py writes it beside {model_path.name}: the env kwargs)")
+        raise FileNotFoundError(f"{meta_path}: missing ({writer} writes it beside {model_path.name}: the env kwargs)")
     try:
         meta = json.loads(meta_path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -195,11 +214,7 @@ def load_model(path: Path, meta_path: Path | None = None, meta: dict[str, Any] |
     except Exception as exc:  # a truncated or foreign zip fails deep inside SB3 / zipfile / torch
         raise ValueError(f"{path}: cannot load the SB3 model ({type(exc).__name__}: {exc})") from exc
     if meta is not None:
-        got = (int(np.prod(model.observation_space.shape)), int(np.prod(model.action_space.shape)))
-        claimed = (meta.get("observation_size", got[0]), meta.get("action_size", got[1]))
-        if claimed != got:
-            raise ValueError(f"{meta_path}: claims {claimed[0]} observations and {claimed[1]} actions, but "
-                             f"{path.name} observes {got[0]} and acts on {got[1]} (a sidecar of another N?)")  # fmt: skip
+        check_sizes(meta, meta_path, path, (int(np.prod(model.observation_space.shape)), int(np.prod(model.action_space.shape))))
     return model
 
 
@@ -317,3 +332,71 @@ def _shared_agent_spec(p: Path, actor, normalise, env_kwargs: dict[str, Any], wa
         return actor(normalise(x)).reshape(task.num_envs, 2 * task.n)
 
     return PolicySpec(p.stem, act, acting_kwargs(env_kwargs))
+
+
+def save_choice_policy(policy: ChoicePolicy, path: str | Path, env_kwargs: dict[str, Any],
+                       extra: dict[str, Any] | None = None) -> None:  # fmt: skip
+    """``path`` (``NAME.npz``: :meth:`.choice_policy.ChoicePolicy.arrays`) and its sidecar ``NAME.json`` (env
+    kwargs, sizes, :data:`CANDIDATE_CHOICE`, the gate), each atomically, the sidecar first (as
+    :func:`save_policy`)."""
+    p = Path(path)
+    if p.suffix != ".npz":
+        raise ValueError(f"{p}: a choice policy is saved as NAME.npz")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    gate = None if policy.gate is None else {"distance_m": policy.gate.distance_m, "ahead_s": policy.gate.ahead_s}
+    write_sidecar(p.with_suffix(".json"), env_kwargs, (policy.observation_size, policy.action_size),
+                  {POLICY_KIND_KEY: CANDIDATE_CHOICE, NEAR_GATE_KEY: gate, **(extra or {})})  # fmt: skip
+
+    def write(t: Path) -> None:
+        with open(t, "wb") as f:
+            np.savez(f, **policy.arrays())
+
+    write_atomic(p, write)
+
+
+def read_choice_policy(path: str | Path) -> tuple[ChoicePolicy, dict[str, Any]]:
+    """The choice policy at ``path`` and its sidecar; a missing, foreign or inconsistent file is an error
+    naming it."""
+    p = Path(path)
+    meta_path = p.with_suffix(".json")
+    meta = read_meta(meta_path, p, writer="baselines/choice_student.py")
+    if meta.get(POLICY_KIND_KEY) != CANDIDATE_CHOICE:
+        raise ValueError(f"{meta_path}: {POLICY_KIND_KEY} is {meta.get(POLICY_KIND_KEY)!r}, expected "
+                         f"{CANDIDATE_CHOICE!r} (a .npz policy is a choice policy)")  # fmt: skip
+    if NEAR_GATE_KEY not in meta:
+        raise ValueError(f"{meta_path}: no {NEAR_GATE_KEY!r} (null, or {{distance_m, ahead_s}})")
+    gate = meta[NEAR_GATE_KEY]
+    try:
+        with np.load(p, allow_pickle=False) as f:  # a .npy renamed .npz loads as an array: no context manager
+            arrays = {k: f[k] for k in f.files}
+    except (OSError, ValueError, EOFError, TypeError, AttributeError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{p}: not a readable .npz of a choice policy ({type(exc).__name__}: {exc})") from exc
+    try:
+        ok = isinstance(gate, dict) and all(isinstance(gate.get(k), (int, float)) and not isinstance(gate.get(k), bool)
+                                            for k in ("distance_m", "ahead_s"))  # fmt: skip
+        if gate is not None and not ok:
+            raise ValueError(f"expected null or {{distance_m, ahead_s}} numbers, got {gate!r}")
+        near = None if gate is None else NearGate(float(gate["distance_m"]), float(gate["ahead_s"]))
+    except ValueError as exc:
+        raise ValueError(f"{meta_path}: {NEAR_GATE_KEY}: {exc}") from exc
+    try:
+        policy = ChoicePolicy.from_arrays(arrays, near)
+    except ValueError as exc:
+        raise ValueError(f"{p}: {exc}") from exc
+    check_sizes(meta, meta_path, p, (policy.observation_size, policy.action_size))
+    return policy, meta
+
+
+def load_choice_policy(path: str | Path) -> PolicySpec:
+    """A :class:`PolicySpec` acting with the choice policy at ``path`` (:func:`read_choice_policy`); a task of
+    other sizes is an error naming the file."""
+    p = Path(path)
+    policy, meta = read_choice_policy(p)
+
+    def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
+        try:
+            return policy(obs, task)
+        except ValueError as exc:
+            raise ValueError(f"{p}: {exc}") from exc
+
+    return PolicySpec(p.stem, act, acting_kwargs(meta["env_kwargs"]))
