@@ -188,7 +188,6 @@ def put_right(planner: Planner, student: ChoicePolicy | None, where: str, args, 
     planner's best candidate where ``where`` is :data:`WHERE_IT_ERRS` (the pick's regret above ``--regret``)
     or :data:`NEAR_OBSTACLES` (a source within ``--near-m`` in ``--near-s`` s). ``counts`` gets [steps
     replaced, steps]."""
-
     gate = NearGate(args.near_m, args.near_s)
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
