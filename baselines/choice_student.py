@@ -15,9 +15,10 @@ and the rollout cost of each candidate (``Planner.candidate_costs``).
    It is fitted to the cross-entropy to the planner's MPPI weights, plus ``--regret-weight`` times the
    expected regret of its softmax, ``sum_k p_k min(S_k - min S, 10)``. That second term prices a pick that
    collides above a near tie. The student acts with the candidate of its largest logit, so it commits to one
-   side of an obstacle where a mean-squared-error student (``nsf distill``) averages the two. It is trained
-   by behaviour cloning on ``--episodes`` teacher episodes, then ``--dagger-rounds`` rounds of DAgger on
-   ``--dagger-episodes`` each, as in ``nsf distill``. Every fit is scored on the validation seeds. With
+   side of an obstacle where a mean-squared-error student (``nsf distill``) averages the two. With
+   ``--ensemble M`` it is M such MLPs, acting on the mean of their logits (saved as one MLP M times as wide:
+   ``mean_of``). It is trained by behaviour cloning on ``--episodes`` teacher episodes, then
+   ``--dagger-rounds`` rounds of DAgger on ``--dagger-episodes`` each, as in ``nsf distill``. Every fit is scored on the validation seeds. With
    ``--near-only`` the student acts only where an obstacle or free robot is near (below), the paper's
    controller elsewhere (the planner too, in the teacher round), and it is trained on those states only.
    The held-out pairs of each fit are whole episodes (one in twenty), so that its held-out figures are not
@@ -97,10 +98,11 @@ STUDENT, PAIRS = "choice_student.npz", ("obs", "costs", "weights", "episode")
 RESUME_SAME = ("scenario", "teacher", "near_only", "near_m", "near_s", "obstacle_track", "seed")
 
 
-def fit(obs: np.ndarray, costs: np.ndarray, weights: np.ndarray, episode: np.ndarray, candidates: np.ndarray, args):
+def fit(obs: np.ndarray, costs: np.ndarray, weights: np.ndarray, episode: np.ndarray, candidates: np.ndarray, args,
+        advance):  # fmt: skip
     """A new student (:class:`ChoicePolicy`) fitted to the pairs: observations (P, D), candidate costs (P, K),
     MPPI weights (P, K) and each pair's episode seed (P,), the training seeds counted from ``--seed``; it acts
-    with ``candidates`` (K, 2N). Returns it and, on the held-out episodes, how often its pick is the planner's
+    with ``candidates`` (K, 2N); ``advance(1)`` after each epoch of each member. Returns it and, on the held-out episodes, how often its pick is the planner's
     best, its mean regret (clipped at :data:`REGRET_CLIP`) and how often that exceeds ``--regret``."""
     mean, scale = obs.mean(0, dtype=np.float64), obs.std(0, dtype=np.float64) + 1e-6
     x = th.as_tensor((obs - mean) / scale, dtype=th.float32)
@@ -112,10 +114,13 @@ def fit(obs: np.ndarray, costs: np.ndarray, weights: np.ndarray, episode: np.nda
         held, train = np.flatnonzero(out), np.flatnonzero(~out)
     if train.size == 0:
         raise SystemExit("choice_student.py: too few labelled episodes to fit and hold one out (more --episodes)")
-    net = fit_one(x, th.as_tensor(regret, dtype=th.float32), th.as_tensor(weights, dtype=th.float32), train,
-                  costs.shape[1], args, np.random.default_rng(args.seed))  # fmt: skip
-    layers = [(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy())
-              for m in net if isinstance(m, th.nn.Linear)]  # fmt: skip
+    members = []
+    for j in range(args.ensemble):
+        net = fit_one(x, th.as_tensor(regret, dtype=th.float32), th.as_tensor(weights, dtype=th.float32), train,
+                      costs.shape[1], args, np.random.default_rng(args.seed + j), advance)  # fmt: skip
+        members.append([(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy())
+                        for m in net if isinstance(m, th.nn.Linear)])  # fmt: skip
+    layers = members[0] if len(members) == 1 else mean_of(members)
     student = ChoicePolicy(mean, scale, layers, candidates, NearGate(args.near_m, args.near_s) if args.near_only else None)
     pick = student.logits(obs[held]).argmax(1)
     r = regret[held, pick]
@@ -124,7 +129,32 @@ def fit(obs: np.ndarray, costs: np.ndarray, weights: np.ndarray, episode: np.nda
                      "held_out_regret_above": float((r > args.regret).mean())}  # fmt: skip
 
 
-def fit_one(x: th.Tensor, regret: th.Tensor, target: th.Tensor, train: np.ndarray, k: int, args, rng) -> th.nn.Module:
+def mean_of(members: list[list[tuple[np.ndarray, np.ndarray]]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """One MLP whose logits are the mean of the M ``members``' (their layers, of one architecture): the hidden
+    layers side by side (the first's weights stacked by columns, the later ones block-diagonal), the last
+    layer's weights stacked by rows over M. Exact, as tanh acts on each unit alone."""
+    m, depth = len(members), len(members[0])
+    out = []
+    for i in range(depth):
+        ws, bs = [layer[i][0] for layer in members], [layer[i][1] for layer in members]
+        if i == 0 and depth > 1:
+            w, b = np.concatenate(ws, axis=1), np.concatenate(bs)
+        elif i < depth - 1:
+            w = np.zeros((sum(x.shape[0] for x in ws), sum(x.shape[1] for x in ws)))
+            r = c = 0
+            for x in ws:
+                w[r : r + x.shape[0], c : c + x.shape[1]] = x
+                r, c = r + x.shape[0], c + x.shape[1]
+            b = np.concatenate(bs)
+        else:
+            w = np.concatenate(ws, axis=0) / m if depth > 1 else sum(ws) / m
+            b = sum(bs) / m
+        out.append((w, b))
+    return out
+
+
+def fit_one(x: th.Tensor, regret: th.Tensor, target: th.Tensor, train: np.ndarray, k: int, args, rng,
+            advance) -> th.nn.Module:  # fmt: skip
     """One MLP (``--net-arch``, tanh) of K logits fitted on the rows ``train`` of the normalised observations
     ``x`` (P, D): cross-entropy to the MPPI weights ``target`` (P, K) plus ``--regret-weight`` times the
     expected clipped ``regret`` (P, K) of its softmax."""
@@ -145,6 +175,7 @@ def fit_one(x: th.Tensor, regret: th.Tensor, target: th.Tensor, train: np.ndarra
             opt.zero_grad()
             loss.backward()
             opt.step()
+        advance(1)
     return net
 
 
@@ -254,6 +285,9 @@ def main() -> None:
     ap.add_argument("--dagger-rounds", type=int, default=3)
     ap.add_argument("--dagger-episodes", type=int, default=128)
     ap.add_argument("--net-arch", type=int, nargs="+", default=[256, 256])
+    ap.add_argument("--ensemble", type=int, default=1,
+                    help="fit this many MLPs (other initial weights and batches) and act on the mean of their "
+                    "logits, saved as one MLP of M times the width")  # fmt: skip
     ap.add_argument("--epochs", type=int, default=20)
     ap.add_argument("--batch-size", type=int, default=1024)
     ap.add_argument("--learning-rate", type=float, default=1e-3)
@@ -283,7 +317,7 @@ def main() -> None:
         ap.error(f"--teacher: {exc}")
     if not settings.fixed:
         ap.error(f"--teacher {args.teacher}: the student picks among fixed candidates; add fixed=1")
-    for name in ("episodes", "dagger_episodes", "epochs", "batch_size", "eval_episodes"):
+    for name in ("episodes", "dagger_episodes", "epochs", "batch_size", "eval_episodes", "ensemble"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     for name in ("dagger_rounds", "seed", "regret_weight", "regret", "near_s"):
@@ -346,13 +380,17 @@ def main() -> None:
     rounds = [(f"DAgger {r + 1}", args.dagger_episodes) for r in range(args.dagger_rounds)]
     if resumed is None:
         rounds.insert(0, ("teacher", args.episodes))
-    # measured on 2 cores: labelling 0.5 s per episode; a fit and its validation 0.5 min at 400 k pairs; a
-    # validation with the planner 1.4 min at 128 episodes
+    # measured on 2 cores (realistic): labelling 0.5 s per episode, which gives 150 near-obstacle pairs (500 in
+    # all); a fit 0.25 min per 100 k pairs and member; a validation with the planner 1.4 min at 128 episodes
     labelled = sum(e for _, e in rounds)
     planner_rows = (1 + (2 if args.near_only else 3)) if args.planner_rows else 0  # its row and the put-right ones
-    minutes = labelled * 0.5 / 60 + len(rounds) * 0.5 + 1.4 * planner_rows * count / 128
-    console.print(f"choice student: {len(rounds)} rounds labelled by {args.teacher}, a fit and a validation after "
-                  f"each, validations with the planner: about {minutes:.0f} min on 2 cores")  # fmt: skip
+    pairs, fitted = 0 if resumed is None else len(resumed[0][0]), []
+    for _, episodes in [("resumed", 0)] * (resumed is not None) + rounds:
+        pairs += episodes * (150 if args.near_only else 500)
+        fitted.append(pairs)
+    minutes = labelled * 0.5 / 60 + sum(fitted) / 1e5 * 0.25 * args.ensemble + 1.4 * planner_rows * count / 128
+    console.print(f"choice student: {len(rounds)} rounds labelled by {args.teacher}, {len(fitted)} fits and a "
+                  f"validation after each, validations with the planner: about {minutes:.0f} min on 2 cores")  # fmt: skip
     baseline = make_policy("baseline")
     score("paper's controller", baseline.act, kwargs={**baseline.env_kwargs, "terminate_on_collision": False})
     if args.obstacle_track != 2:  # the controller the student acts on, with the zero residual
@@ -362,15 +400,20 @@ def main() -> None:
     candidates = planner.fixed_candidates(FormationTask(1, source, **task_kwargs).action_size)[:, 0]
     data: list[tuple[np.ndarray, ...]] = []
     student, next_seed, t0 = None, args.seed, time.time()
-    if resumed is not None:
-        data.append(resumed[0])
-        next_seed = resumed[1]
-        save_pairs(out / "pairs.npz", resumed[0], next_seed, args)  # OUT has every pair its student saw
-        student, held = fit(*resumed[0], candidates, args)
-        score("student, resumed pairs", student, pairs=len(resumed[0][0]), wall_s=time.time() - t0, **held)
-        keep_if_best(student, rows[-1], rows, out, task_kwargs)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console) as prog:  # fmt: skip
+
+        def fitting(name: str, pairs: int):
+            bar = prog.add_task(f"{name}: fitting on {pairs} pairs", total=args.epochs * args.ensemble)
+            return lambda k: prog.advance(bar, k)
+
+        if resumed is not None:
+            data.append(resumed[0])
+            next_seed = resumed[1]
+            save_pairs(out / "pairs.npz", resumed[0], next_seed, args)  # OUT has every pair its student saw
+            student, held = fit(*resumed[0], candidates, args, fitting("resumed pairs", len(resumed[0][0])))
+            score("student, resumed pairs", student, pairs=len(resumed[0][0]), wall_s=time.time() - t0, **held)
+            keep_if_best(student, rows[-1], rows, out, task_kwargs)
         for name, episodes in rounds:
             bar = prog.add_task(f"{name}: {episodes} episodes, the planner costs every candidate", total=horizon)
             seeds = list(range(next_seed, next_seed + episodes))
@@ -378,7 +421,7 @@ def main() -> None:
             data.append(label(source, seeds, planner, task_kwargs, student, args, lambda k, bar=bar: prog.advance(bar, k)))
             obs, costs, weights, episode = (np.concatenate(d) for d in zip(*data, strict=True))
             save_pairs(out / "pairs.npz", (obs, costs, weights, episode), next_seed, args)
-            student, held = fit(obs, costs, weights, episode, candidates, args)
+            student, held = fit(obs, costs, weights, episode, candidates, args, fitting(name, len(obs)))
             score(f"student, {name}", student, pairs=len(obs), wall_s=time.time() - t0, **held)
             keep_if_best(student, rows[-1], rows, out, task_kwargs)
     student = read_choice_policy(out / STUDENT)[0]  # the best on the validation seeds

@@ -353,6 +353,20 @@ def test_committed_ppo_policy_loads_and_scores():
     assert any("rms_shape_m" in d for d in scorecard_differences(moved, card))
 
 
+@pytest.mark.parametrize("name", ["choice_realistic", "choice_finetuned_realistic"])
+def test_committed_choice_policies_score_as_their_cards(name):
+    """The committed choice policies (``PATH.npz``) score as their scorecards say, on the card's whole batch
+    of 256 episodes (as above: bit for bit on the card's machine and versions, else within the cross-CPU
+    tolerance; numpy's float64 products can round differently for another batch size)."""
+    from nullspace_formation.tools.scoring import CROSS_CPU_ATOL, CROSS_CPU_RTOL, score, scorecard_differences
+
+    card = json.loads((ROOT / "baselines" / "realistic" / f"{name}.json").read_text())
+    res = score(str(ROOT / "baselines" / name / f"{name}.npz"), "realistic", seeds="1000000:256", show=False)
+    assert len(res["policy_episodes"]) == len(card["policy_episodes"]) == 256
+    tol = (0.0, 0.0) if same_machine(res, card) else (CROSS_CPU_RTOL, CROSS_CPU_ATOL)
+    assert scorecard_differences(res, card, *tol) == []
+
+
 _OTHER_PATH = """
 import json, sys
 import numpy as np
