@@ -18,10 +18,13 @@ acting at the same steps (where the student's near gate is open; the paper's con
   shape distance error^2) / SUCCESS_TOL_M^2``, each capped at ``TRACK_CAP``: a graded form of the success test;
   at every step ``-(--proximity-weight) * clip(1 - clearance / --proximity-m, 0, 1)``, a warning before a
   collision that makes the signal denser (collisions are one event per episode at most); and at every step
-  ``-(--track-step-weight)`` times the same capped tracking terms at that step (0 by default: at 0.01 it gave
-  back the collisions the fine-tuning had removed for +0.02 of success, docs/training.md).
+  ``-(--track-step-weight)`` times the same capped tracking terms at that step (0 by default).
+  The success and window terms are paid at the last step, so with ``--gamma 0.98`` (a horizon of about 5 s)
+  they reach the picks of the last 10 s or so only: what the picks mostly learn is the collision and
+  clearance terms, and the tracking they give up for it is not priced unless ``--track-step-weight`` is.
 - **Credit**: GAE (``--gamma`` per step, ``--gae-lambda``) over every step of the episode, with a learned value
-  of the observation and the elapsed time (a new MLP, fitted at every step); the picks get theirs.
+  of the observation and the elapsed time (a new MLP, fitted on every step, picks or not); the policy's loss
+  takes the advantages at the picks only.
 - **Update**: the clipped PPO objective over the picks (``--clip``, ``--ppo-epochs``, an entropy bonus
   ``--entropy``), the actor's learning rate small (``--learning-rate``) because it starts from a good policy;
   the first ``--critic-warmup`` iterations fit the value only.
@@ -58,20 +61,19 @@ from nullspace_formation.tools.policy import (
     save_choice_policy,
 )
 from nullspace_formation.tools.scoring import (
-    SCORING_SEED_START,
     SUCCESS_TOL_M,
     SUCCESS_WINDOW_S,
     VALIDATION_SEED_START,
     SuiteEntry,
-    parse_seeds,
+    parse_validation_seeds,
     run_episodes,
     summarize,
 )
 
 #: the policy saved in OUT: the best greedy validation
 FINETUNED = "choice_finetuned.npz"
-#: each tracking term of the reward is capped here (twice the success tolerance), so that a formation far off
-#: its reference (after a collision) does not swamp the returns
+#: each tracking term of the reward, (error / SUCCESS_TOL_M)^2, is capped here (an RMS of twice the tolerance),
+#: so that a formation far off its reference (after a collision) does not swamp the returns
 TRACK_CAP = 4.0
 
 
@@ -261,24 +263,29 @@ def main() -> None:
         ap.error(f"the training seeds (--seed to the last iteration's) must stay below the validation seeds "
                  f"({VALIDATION_SEED_START})")  # fmt: skip
     try:
-        start, count = parse_seeds(args.seeds, 256)
+        start, count = parse_validation_seeds(args.seeds, 256, args.eval_episodes)
     except ValueError as exc:
         ap.error(str(exc))
-    count = min(count, args.eval_episodes or count)
-    if start < VALIDATION_SEED_START or start + count > SCORING_SEED_START:
-        ap.error(f"--seeds {args.seeds}: validation seeds lie in [{VALIDATION_SEED_START}, {SCORING_SEED_START})")
     try:
         student, meta = read_choice_policy(args.student)
     except (OSError, ValueError) as exc:
         ap.error(f"--student: {exc}")
+    try:
+        source = load_any(args.scenario)
+    except (OSError, ValueError, KeyError) as exc:
+        ap.error(f"--scenario {args.scenario}: {exc}")
+    env_kwargs = acting_kwargs(meta["env_kwargs"])
+    task_kwargs = {**env_kwargs, "terminate_on_collision": False}
+    probe = FormationTask(1, source, **task_kwargs)
+    if (probe.observation_size, probe.action_size) != (student.observation_size, student.action_size):
+        ap.error(f"--student {args.student} observes {student.observation_size} values and acts on "
+                 f"{student.action_size}; --scenario {args.scenario} gives {probe.observation_size} and takes "
+                 f"{probe.action_size} (another N?)")  # fmt: skip
     th.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     console = Console()
-    source = load_any(args.scenario)
-    env_kwargs = acting_kwargs(meta["env_kwargs"])
-    task_kwargs = {**env_kwargs, "terminate_on_collision": False}
     entry, val = SuiteEntry(args.scenario), list(range(start, start + count))
     console.print(f"{args.scenario}: the paper's controller on {count} validation episodes ...")
     baseline_rows = run_episodes(entry, val, make_policy("baseline"))
@@ -310,14 +317,16 @@ def main() -> None:
     next_seed, t0 = args.seed, time.time()
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console) as prog:  # fmt: skip
+        overall = prog.add_task("fine-tuning", total=args.iterations)
+        episode = prog.add_task(f"iteration 1: {args.envs} episodes", total=steps)
         for it in range(1, args.iterations + 1):
-            bar = prog.add_task(f"iteration {it}: {args.envs} episodes", total=steps)
+            prog.reset(episode, description=f"iteration {it}: {args.envs} episodes")
             seeds = list(range(next_seed, next_seed + args.envs))
             next_seed += args.envs
-            data = rollout(source, seeds, task_kwargs, student, actor, args, lambda k, bar=bar: prog.advance(bar, k))
+            data = rollout(source, seeds, task_kwargs, student, actor, args, lambda k: prog.advance(episode, k))
             stats = update(actor, critic, opts, data, args, it > args.critic_warmup, rng)
-            prog.update(bar, description=f"iteration {it}: sampled success {data['success'].mean():.2f}, collisions "
-                        f"{data['collided'].mean():.2f}, {int((data['a'] >= 0).sum())} picks, value loss {stats['value_loss']:.3f}")  # fmt: skip
+            prog.update(overall, advance=1, description=f"fine-tuning, last sampled: success {data['success'].mean():.2f}, "
+                        f"collisions {data['collided'].mean():.2f}, {int((data['a'] >= 0).sum())} picks")  # fmt: skip
             if it % args.eval_every == 0 or it == args.iterations:
                 policy = policy_of(actor, student)
                 row = validate(f"iteration {it}", policy, iteration=it, wall_s=time.time() - t0,

@@ -18,9 +18,10 @@ and the rollout cost of each candidate (``Planner.candidate_costs``).
    side of an obstacle where a mean-squared-error student (``nsf distill``) averages the two. With
    ``--ensemble M`` it is M such MLPs, acting on the mean of their logits (saved as one MLP M times as wide:
    ``mean_of``). It is trained by behaviour cloning on ``--episodes`` teacher episodes, then
-   ``--dagger-rounds`` rounds of DAgger on ``--dagger-episodes`` each, as in ``nsf distill``. Every fit is scored on the validation seeds. With
-   ``--near-only`` the student acts only where an obstacle or free robot is near (below), the paper's
-   controller elsewhere (the planner too, in the teacher round), and it is trained on those states only.
+   ``--dagger-rounds`` rounds of DAgger on ``--dagger-episodes`` each, as in ``nsf distill``. Every fit is
+   scored on the validation seeds. With ``--near-only`` the student acts only where an obstacle or free
+   robot is near (below), the paper's controller elsewhere (the planner too, in the teacher round), and it
+   is trained on those states only.
    The held-out pairs of each fit are whole episodes (one in twenty), so that its held-out figures are not
    those of the neighbouring steps it was trained on.
 2. **The selected student, put right** (the round's student with the largest success minus collisions on the
@@ -77,10 +78,9 @@ from nullspace_formation.tools.policy import (
     write_atomic,
 )
 from nullspace_formation.tools.scoring import (
-    SCORING_SEED_START,
     VALIDATION_SEED_START,
     SuiteEntry,
-    parse_seeds,
+    parse_validation_seeds,
     run_episodes,
     summarize,
 )
@@ -102,8 +102,9 @@ def fit(obs: np.ndarray, costs: np.ndarray, weights: np.ndarray, episode: np.nda
         advance):  # fmt: skip
     """A new student (:class:`ChoicePolicy`) fitted to the pairs: observations (P, D), candidate costs (P, K),
     MPPI weights (P, K) and each pair's episode seed (P,), the training seeds counted from ``--seed``; it acts
-    with ``candidates`` (K, 2N); ``advance(1)`` after each epoch of each member. Returns it and, on the held-out episodes, how often its pick is the planner's
-    best, its mean regret (clipped at :data:`REGRET_CLIP`) and how often that exceeds ``--regret``."""
+    with ``candidates`` (K, 2N); ``advance(1)`` after each epoch of each member. Returns it and, on the
+    held-out episodes, how often its pick is the planner's best, its mean regret (clipped at
+    :data:`REGRET_CLIP`) and how often that exceeds ``--regret``."""
     mean, scale = obs.mean(0, dtype=np.float64), obs.std(0, dtype=np.float64) + 1e-6
     x = th.as_tensor((obs - mean) / scale, dtype=th.float32)
     regret = np.minimum(costs - costs.min(1, keepdims=True), REGRET_CLIP)
@@ -130,9 +131,10 @@ def fit(obs: np.ndarray, costs: np.ndarray, weights: np.ndarray, episode: np.nda
 
 
 def mean_of(members: list[list[tuple[np.ndarray, np.ndarray]]]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """One MLP whose logits are the mean of the M ``members``' (their layers, of one architecture): the hidden
-    layers side by side (the first's weights stacked by columns, the later ones block-diagonal), the last
-    layer's weights stacked by rows over M. Exact, as tanh acts on each unit alone."""
+    """One MLP whose logits are the mean of the logits of M MLPs of one architecture (``members``, each a list
+    of layers): their hidden layers side by side (the first layer's weights joined by columns, the later ones
+    block-diagonal), the last layer's weights stacked by rows and divided by M. Exact, as tanh acts on each
+    unit alone."""
     m, depth = len(members), len(members[0])
     out = []
     for i in range(depth):
@@ -348,12 +350,9 @@ def main() -> None:
         ap.error(f"the training seeds (from --seed, or --resume's next seed, to the last DAgger round's) must stay "
                  f"below the validation seeds ({VALIDATION_SEED_START})")  # fmt: skip
     try:
-        start, count = parse_seeds(args.seeds, 128)
+        start, count = parse_validation_seeds(args.seeds, 128, args.eval_episodes)
     except ValueError as exc:
         ap.error(str(exc))
-    count = min(count, args.eval_episodes or count)
-    if start < VALIDATION_SEED_START or start + count > SCORING_SEED_START:
-        ap.error(f"--seeds {args.seeds}: validation seeds lie in [{VALIDATION_SEED_START}, {SCORING_SEED_START})")
     th.manual_seed(args.seed)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

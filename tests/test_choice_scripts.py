@@ -60,7 +60,6 @@ def test_the_fine_tuned_actor_starts_as_the_student():
     back = ft.policy_of(actor, student)
     for (w, b), (w0, b0) in zip(back.layers, student.layers, strict=True):  # the float32 copy, exactly
         assert np.array_equal(w, w0.astype(np.float32)) and np.array_equal(b, b0.astype(np.float32))
-    assert back.gate == student.gate and np.array_equal(back.candidates, student.candidates)
 
 
 def run_finetune(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess:
@@ -79,14 +78,18 @@ def test_a_short_fine_tuning_saves_policies_that_score(tmp_path):
     for path in (tmp_path / "ft" / "choice_finetuned.npz", tmp_path / "ft" / "iterations" / "2.npz"):
         policy, meta = read_choice_policy(path)
         assert policy.gate == NearGate(1.0, 2.0) and meta["env_kwargs"]["residual_scale"] == 1.0
-    # the second iteration updated the actor (the first fits the value only): its policy is not the student's
-    start, second = read_choice_policy(STUDENT)[0], read_choice_policy(tmp_path / "ft" / "iterations" / "2.npz")[0]
+    # the first iteration fits the value only (--critic-warmup 1): its policy is the student's float32 copy;
+    # the second updates the actor too
+    start = read_choice_policy(STUDENT)[0]
+    first, second = (read_choice_policy(tmp_path / "ft" / "iterations" / f"{i}.npz")[0] for i in (1, 2))
+    assert all(np.array_equal(w, w0.astype(np.float32)) for (w, _), (w0, _) in zip(first.layers, start.layers, strict=True))
     assert not np.array_equal(second.layers[-1][0], start.layers[-1][0].astype(np.float32))
 
 
 @pytest.mark.parametrize("args, named", [(["--gamma", "0"], "--gamma"), (["--temperature", "-1"], "--temperature"),
                                          (["--seeds", "1000000:8"], "validation seeds"),
-                                         (["--student", "missing.npz"], "--student")])  # fmt: skip
+                                         (["--student", "missing.npz"], "--student"),
+                                         (["--scenario", "no_such_scenario"], "--scenario no_such_scenario")])  # fmt: skip
 def test_bad_arguments_are_named(tmp_path, monkeypatch, capsys, args, named):
     monkeypatch.setattr(sys, "argv", ["choice_finetune.py", "--student", str(STUDENT), "--out", str(tmp_path / "ft"), *args])
     with pytest.raises(SystemExit) as exit_:

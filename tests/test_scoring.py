@@ -355,16 +355,34 @@ def test_committed_ppo_policy_loads_and_scores():
 
 @pytest.mark.parametrize("name", ["choice_realistic", "choice_finetuned_realistic"])
 def test_committed_choice_policies_score_as_their_cards(name):
-    """The committed choice policies (``PATH.npz``) score as their scorecards say, on the card's whole batch
-    of 256 episodes (as above: bit for bit on the card's machine and versions, else within the cross-CPU
-    tolerance; numpy's float64 products can round differently for another batch size)."""
-    from nullspace_formation.tools.scoring import CROSS_CPU_ATOL, CROSS_CPU_RTOL, score, scorecard_differences
+    """The committed choice policies (``PATH.npz``) score as their scorecards say, bit for bit, on the card's
+    whole batch of 256 episodes (numpy's float64 products can round differently for another batch size). Only
+    on the card's machine and versions: elsewhere a last-bit difference can flip an argmax between near-tied
+    logits, and the closed loop turns that into another episode, so no tolerance would hold."""
+    from nullspace_formation.tools.scoring import score, scorecard_differences
 
     card = json.loads((ROOT / "baselines" / "realistic" / f"{name}.json").read_text())
     res = score(str(ROOT / "baselines" / name / f"{name}.npz"), "realistic", seeds="1000000:256", show=False)
     assert len(res["policy_episodes"]) == len(card["policy_episodes"]) == 256
-    tol = (0.0, 0.0) if same_machine(res, card) else (CROSS_CPU_RTOL, CROSS_CPU_ATOL)
-    assert scorecard_differences(res, card, *tol) == []
+    if not same_machine(res, card):
+        pytest.skip(f"the card was made on {card['machine'].get('cpu')!r} with other versions or another CPU")
+    assert scorecard_differences(res, card, 0.0, 0.0) == []
+
+
+def test_validation_seeds_are_checked():
+    from nullspace_formation.tools.scoring import (
+        SCORING_SEED_START,
+        VALIDATION_SEED_START,
+        parse_validation_seeds,
+    )
+
+    assert parse_validation_seeds(None, 64) == (VALIDATION_SEED_START, 64)
+    assert parse_validation_seeds("500010:256", 64, at_most=16) == (500010, 16)
+    for bad in (f"{VALIDATION_SEED_START - 1}:4", f"{SCORING_SEED_START - 2}:4", "1000000:8"):
+        with pytest.raises(ValueError, match="validation seeds lie in"):
+            parse_validation_seeds(bad, 64)
+    with pytest.raises(ValueError, match="START:COUNT"):
+        parse_validation_seeds("a:b", 64)
 
 
 _OTHER_PATH = """

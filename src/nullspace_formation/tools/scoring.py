@@ -150,6 +150,16 @@ def parse_seeds(text: str | None, default_count: int) -> tuple[int, int]:
     return start, count
 
 
+def parse_validation_seeds(text: str | None, default_count: int, at_most: int | None = None) -> tuple[int, int]:
+    """``START:COUNT`` of validation seeds (default ``VALIDATION_SEED_START:default_count``), the count cut to
+    ``at_most``; seeds outside ``[VALIDATION_SEED_START, SCORING_SEED_START)`` are a ``ValueError``."""
+    start, count = parse_seeds(f"{VALIDATION_SEED_START}:{default_count}" if text is None else text, default_count)
+    count = min(count, at_most or count)
+    if start < VALIDATION_SEED_START or start + count > SCORING_SEED_START:
+        raise ValueError(f"--seeds {text}: validation seeds lie in [{VALIDATION_SEED_START}, {SCORING_SEED_START})")
+    return start, count
+
+
 # --------------------------------------------------------------------------------------------------------
 # running episodes
 # --------------------------------------------------------------------------------------------------------
