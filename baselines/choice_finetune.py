@@ -11,7 +11,9 @@ scored instead of what the planner would do. Its picks are a categorical policy 
 acting at the same steps (where the student's near gate is open; the paper's controller elsewhere):
 
 - **Rollouts**: ``--envs`` training episodes per iteration (new seeds from ``--seed``, below the validation
-  seeds), each pick sampled from the softmax of the student's logits over ``--temperature``.
+  seeds), each pick sampled from the softmax of the student's logits over ``--temperature``. With
+  ``--replay-share S`` a share S of them re-runs training seeds that collided in their last rollout (the
+  newest first), so that more of each batch is spent where the picks decide.
 - **Reward** (per environment step, the scorer's success and collision): ``-1`` at the step an episode first
   collides; ``+1`` at its last step if it succeeded (no collision, the last ``SUCCESS_WINDOW_S`` within
   ``SUCCESS_TOL_M``); and ``-(--track-weight)`` times the mean over that window of ``(centroid error^2 +
@@ -75,6 +77,8 @@ FINETUNED = "choice_finetuned.npz"
 #: each tracking term of the reward, (error / SUCCESS_TOL_M)^2, is capped here (an RMS of twice the tolerance),
 #: so that a formation far off its reference (after a collision) does not swamp the returns
 TRACK_CAP = 4.0
+#: --replay-share draws from the seeds that collided in the last REPLAY_POOL iterations' worth of episodes
+REPLAY_POOL = 4
 
 
 def actor_of(student: ChoicePolicy) -> th.nn.Sequential:
@@ -147,6 +151,16 @@ def rollout(source, seeds: list[int], task_kwargs: dict, student: ChoicePolicy, 
     out["reward"][:, -1] += success - args.track_weight * np.minimum((rms / SUCCESS_TOL_M) ** 2, TRACK_CAP).sum(axis=1)
     out["collided"], out["success"] = collided, success
     return out
+
+
+def draw_seeds(pool: list[int], next_seed: int, envs: int, replay_share: float) -> tuple[list[int], int]:
+    """An iteration's ``envs`` training seeds: the newest ``round(replay_share * envs)`` of ``pool`` (seeds whose
+    last rollout collided, the newest last; taken out of it), then fresh ones from ``next_seed``. Returns the
+    seeds and the next fresh seed."""
+    take = min(len(pool), int(round(replay_share * envs)))
+    replay = pool[len(pool) - take :]
+    del pool[len(pool) - take :]
+    return replay + list(range(next_seed, next_seed + envs - take)), next_seed + envs - take
 
 
 def advantages(critic: th.nn.Module, data: dict[str, np.ndarray], args) -> tuple[np.ndarray, np.ndarray]:
@@ -240,6 +254,8 @@ def main() -> None:
     ap.add_argument("--critic-batch-size", type=int, default=8192, help="the value is fitted at every step")
     ap.add_argument("--clip", type=float, default=0.2)
     ap.add_argument("--entropy", type=float, default=1e-3)
+    ap.add_argument("--replay-share", type=float, default=0.0,
+                    help="share of each iteration's episodes re-run from training seeds that collided before")
     ap.add_argument("--eval-every", type=int, default=10)
     ap.add_argument("--seeds", default=f"{VALIDATION_SEED_START}:256", metavar="START:COUNT", help="validation seeds")
     ap.add_argument("--eval-episodes", type=int, default=None, help="COUNT of --seeds, shorter")
@@ -254,6 +270,8 @@ def main() -> None:
     for name in ("critic_warmup", "seed", "track_weight", "entropy", "proximity_weight", "track_step_weight"):
         if not getattr(args, name) >= 0:
             ap.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    if not 0 <= args.replay_share < 1:
+        ap.error(f"--replay-share must be in [0, 1), got {args.replay_share}")
     for name in ("gamma", "gae_lambda"):
         if not 0 < getattr(args, name) <= 1:
             ap.error(f"--{name.replace('_', '-')} must be in (0, 1], got {getattr(args, name)}")
@@ -315,16 +333,18 @@ def main() -> None:
     console.print(f"fine-tuning: {args.iterations} iterations of {args.envs} episodes ({steps} steps each), a "
                   f"validation every {args.eval_every}: about {minutes:.0f} min on 2 cores")  # fmt: skip
     next_seed, t0 = args.seed, time.time()
+    collided_seeds: list[int] = []  # training seeds whose last rollout collided, the newest last
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console) as prog:  # fmt: skip
         overall = prog.add_task("fine-tuning", total=args.iterations)
         episode = prog.add_task(f"iteration 1: {args.envs} episodes", total=steps)
         for it in range(1, args.iterations + 1):
             prog.reset(episode, description=f"iteration {it}: {args.envs} episodes")
-            seeds = list(range(next_seed, next_seed + args.envs))
-            next_seed += args.envs
+            seeds, next_seed = draw_seeds(collided_seeds, next_seed, args.envs, args.replay_share)
             data = rollout(source, seeds, task_kwargs, student, actor, args, lambda k: prog.advance(episode, k))
             stats = update(actor, critic, opts, data, args, it > args.critic_warmup, rng)
+            collided_seeds += [s for s, c in zip(seeds, data["collided"], strict=True) if c]
+            del collided_seeds[: -REPLAY_POOL * args.envs]
             prog.update(overall, advance=1, description=f"fine-tuning, last sampled: success {data['success'].mean():.2f}, "
                         f"collisions {data['collided'].mean():.2f}, {int((data['a'] >= 0).sum())} picks")  # fmt: skip
             if it % args.eval_every == 0 or it == args.iterations:

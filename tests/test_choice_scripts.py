@@ -69,7 +69,7 @@ def run_finetune(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess:
 
 def test_a_short_fine_tuning_saves_policies_that_score(tmp_path):
     r = run_finetune(tmp_path, "--iterations", "2", "--envs", "4", "--eval-every", "1", "--critic-warmup", "1",
-                     "--eval-episodes", "2", "--batch-size", "64", "--critic-batch-size", "512")  # fmt: skip
+                     "--eval-episodes", "2", "--batch-size", "64", "--critic-batch-size", "512", "--replay-share", "0.5")  # fmt: skip
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "ft" / "summary.json").read_text())
     assert [row["policy"] for row in summary["rows"]] == ["paper's controller", "student (start)", "iteration 1",
@@ -87,7 +87,7 @@ def test_a_short_fine_tuning_saves_policies_that_score(tmp_path):
 
 
 @pytest.mark.parametrize("args, named", [(["--gamma", "0"], "--gamma"), (["--temperature", "-1"], "--temperature"),
-                                         (["--seeds", "1000000:8"], "validation seeds"),
+                                         (["--seeds", "1000000:8"], "validation seeds"), (["--replay-share", "1"], "--replay-share"),
                                          (["--student", "missing.npz"], "--student"),
                                          (["--scenario", "no_such_scenario"], "--scenario no_such_scenario")])  # fmt: skip
 def test_bad_arguments_are_named(tmp_path, monkeypatch, capsys, args, named):
@@ -96,3 +96,13 @@ def test_bad_arguments_are_named(tmp_path, monkeypatch, capsys, args, named):
         script("choice_finetune").main()
     assert exit_.value.code == 2 and named in capsys.readouterr().err
     assert not (tmp_path / "ft").exists()
+
+
+def test_replayed_seeds_are_the_newest_collided_and_leave_the_pool():
+    ft = script("choice_finetune")
+    pool = [7, 3, 9, 5]
+    seeds, next_seed = ft.draw_seeds(pool, 100, 6, 0.5)
+    assert seeds == [3, 9, 5, 100, 101, 102] and next_seed == 103 and pool == [7]
+    seeds, next_seed = ft.draw_seeds(pool, next_seed, 6, 0.5)  # fewer collided seeds than the share: fresh ones
+    assert seeds == [7, 103, 104, 105, 106, 107] and next_seed == 108 and pool == []
+    assert ft.draw_seeds([1, 2], 10, 4, 0.0) == ([10, 11, 12, 13], 14)
