@@ -12,8 +12,9 @@ acting at the same steps (where the student's near gate is open; the paper's con
 
 - **Rollouts**: ``--envs`` training episodes per iteration (new seeds from ``--seed``, below the validation
   seeds), each pick sampled from the softmax of the student's logits over ``--temperature``. With
-  ``--replay-share S`` a share S of them re-runs training seeds that collided in their last rollout (the
-  newest first), so that more of each batch is spent where the picks decide.
+  ``--replay-share S`` up to ``floor(S * --envs)`` of them re-run training seeds that collided in their last
+  rollout (the newest ``REPLAY_POOL * --envs`` such seeds are kept; fresh seeds fill the rest), so that more
+  of each batch is spent where the picks decide; the sampled rates shown and saved count the fresh seeds only.
 - **Reward** (per environment step, the scorer's success and collision): ``-1`` at the step an episode first
   collides; ``+1`` at its last step if it succeeded (no collision, the last ``SUCCESS_WINDOW_S`` within
   ``SUCCESS_TOL_M``); and ``-(--track-weight)`` times the mean over that window of ``(centroid error^2 +
@@ -77,7 +78,7 @@ FINETUNED = "choice_finetuned.npz"
 #: each tracking term of the reward, (error / SUCCESS_TOL_M)^2, is capped here (an RMS of twice the tolerance),
 #: so that a formation far off its reference (after a collision) does not swamp the returns
 TRACK_CAP = 4.0
-#: --replay-share draws from the seeds that collided in the last REPLAY_POOL iterations' worth of episodes
+#: --replay-share draws from the newest REPLAY_POOL * --envs training seeds whose last rollout collided
 REPLAY_POOL = 4
 
 
@@ -154,13 +155,19 @@ def rollout(source, seeds: list[int], task_kwargs: dict, student: ChoicePolicy, 
 
 
 def draw_seeds(pool: list[int], next_seed: int, envs: int, replay_share: float) -> tuple[list[int], int]:
-    """An iteration's ``envs`` training seeds: the newest ``round(replay_share * envs)`` of ``pool`` (seeds whose
+    """An iteration's ``envs`` training seeds: the newest ``floor(replay_share * envs)`` of ``pool`` (seeds whose
     last rollout collided, the newest last; taken out of it), then fresh ones from ``next_seed``. Returns the
     seeds and the next fresh seed."""
-    take = min(len(pool), int(round(replay_share * envs)))
+    take = min(len(pool), int(replay_share * envs))
     replay = pool[len(pool) - take :]
     del pool[len(pool) - take :]
     return replay + list(range(next_seed, next_seed + envs - take)), next_seed + envs - take
+
+
+def remember_collided(pool: list[int], seeds: list[int], collided: np.ndarray, size: int) -> None:
+    """Add the ``seeds`` whose rollout ``collided`` (B,) to ``pool``, the newest last; keep its newest ``size``."""
+    pool += [s for s, c in zip(seeds, collided, strict=True) if c]
+    del pool[: max(len(pool) - size, 0)]
 
 
 def advantages(critic: th.nn.Module, data: dict[str, np.ndarray], args) -> tuple[np.ndarray, np.ndarray]:
@@ -255,7 +262,7 @@ def main() -> None:
     ap.add_argument("--clip", type=float, default=0.2)
     ap.add_argument("--entropy", type=float, default=1e-3)
     ap.add_argument("--replay-share", type=float, default=0.0,
-                    help="share of each iteration's episodes re-run from training seeds that collided before")
+                    help="share of each iteration's episodes re-run from training seeds that collided before")  # fmt: skip
     ap.add_argument("--eval-every", type=int, default=10)
     ap.add_argument("--seeds", default=f"{VALIDATION_SEED_START}:256", metavar="START:COUNT", help="validation seeds")
     ap.add_argument("--eval-episodes", type=int, default=None, help="COUNT of --seeds, shorter")
@@ -340,18 +347,20 @@ def main() -> None:
         episode = prog.add_task(f"iteration 1: {args.envs} episodes", total=steps)
         for it in range(1, args.iterations + 1):
             prog.reset(episode, description=f"iteration {it}: {args.envs} episodes")
-            seeds, next_seed = draw_seeds(collided_seeds, next_seed, args.envs, args.replay_share)
+            seeds, fresh_from = draw_seeds(collided_seeds, next_seed, args.envs, args.replay_share)
+            fresh = slice(args.envs - (fresh_from - next_seed), None)  # the replayed seeds come first
+            next_seed = fresh_from
             data = rollout(source, seeds, task_kwargs, student, actor, args, lambda k: prog.advance(episode, k))
             stats = update(actor, critic, opts, data, args, it > args.critic_warmup, rng)
-            collided_seeds += [s for s, c in zip(seeds, data["collided"], strict=True) if c]
-            del collided_seeds[: -REPLAY_POOL * args.envs]
-            prog.update(overall, advance=1, description=f"fine-tuning, last sampled: success {data['success'].mean():.2f}, "
-                        f"collisions {data['collided'].mean():.2f}, {int((data['a'] >= 0).sum())} picks")  # fmt: skip
+            remember_collided(collided_seeds, seeds, data["collided"], REPLAY_POOL * args.envs)
+            sampled_success, sampled_collisions = data["success"][fresh].mean(), data["collided"][fresh].mean()
+            prog.update(overall, advance=1, description=f"fine-tuning, last sampled: success {sampled_success:.2f}, "
+                        f"collisions {sampled_collisions:.2f}, {int((data['a'] >= 0).sum())} picks")  # fmt: skip
             if it % args.eval_every == 0 or it == args.iterations:
                 policy = policy_of(actor, student)
                 row = validate(f"iteration {it}", policy, iteration=it, wall_s=time.time() - t0,
-                               sampled_success=float(data["success"].mean()),
-                               sampled_collisions=float(data["collided"].mean()), **stats)  # fmt: skip
+                               sampled_success=float(sampled_success), sampled_collisions=float(sampled_collisions),
+                               **stats)  # fmt: skip
                 extra = {"trained": f"{args.student}, fine-tuned {it} iterations"}
                 save_choice_policy(policy, out / "iterations" / f"{it}.npz", env_kwargs, extra)
                 if row["selection_score"] > best["selection_score"]:

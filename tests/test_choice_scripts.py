@@ -106,3 +106,13 @@ def test_replayed_seeds_are_the_newest_collided_and_leave_the_pool():
     seeds, next_seed = ft.draw_seeds(pool, next_seed, 6, 0.5)  # fewer collided seeds than the share: fresh ones
     assert seeds == [7, 103, 104, 105, 106, 107] and next_seed == 108 and pool == []
     assert ft.draw_seeds([1, 2], 10, 4, 0.0) == ([10, 11, 12, 13], 14)
+    assert ft.draw_seeds([1, 2, 3], 10, 3, 0.9) == ([2, 3, 10], 11)  # floor(2.7): a fresh seed is always left
+
+
+def test_the_pool_keeps_the_newest_collided_seeds():
+    ft = script("choice_finetune")
+    pool = [1, 2]
+    ft.remember_collided(pool, [5, 6, 7, 8], np.array([True, False, True, True]), 4)
+    assert pool == [2, 5, 7, 8]
+    ft.remember_collided(pool, [9], np.array([False]), 4)
+    assert pool == [2, 5, 7, 8]
