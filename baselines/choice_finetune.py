@@ -348,8 +348,7 @@ def main() -> None:
         for it in range(1, args.iterations + 1):
             prog.reset(episode, description=f"iteration {it}: {args.envs} episodes")
             seeds, fresh_from = draw_seeds(collided_seeds, next_seed, args.envs, args.replay_share)
-            fresh = slice(args.envs - (fresh_from - next_seed), None)  # the replayed seeds come first
-            next_seed = fresh_from
+            fresh, next_seed = np.asarray(seeds) >= next_seed, fresh_from  # replayed seeds are older
             data = rollout(source, seeds, task_kwargs, student, actor, args, lambda k: prog.advance(episode, k))
             stats = update(actor, critic, opts, data, args, it > args.critic_warmup, rng)
             remember_collided(collided_seeds, seeds, data["collided"], REPLAY_POOL * args.envs)
