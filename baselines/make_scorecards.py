@@ -3,6 +3,7 @@
 
     python baselines/make_scorecards.py                          # baseline, baseline_plus, zero, random on every suite
     python baselines/make_scorecards.py --policies runs/ppo/best_model.zip --suites realistic --tag ppo
+    python baselines/make_scorecards.py --policies runs/choice/student.npz:search=4 --suites realistic --tag choice_search
     python baselines/make_scorecards.py --planner --policies                 # only the (expensive) planner
     python baselines/make_scorecards.py --planner planner:samples=32,horizon=20,fixed=1 --tag planner_fixed --policies
 
@@ -40,7 +41,10 @@ def main() -> None:
     policies = list(args.policies) + ([args.planner] if args.planner else [])
     for suite in args.suites:
         for pol in policies:
-            name = args.tag if (args.tag and pol.endswith((".zip", ".npz"))) else Path(pol).stem
+            path, searching, opts = pol.rpartition(".npz:")  # a choice policy that searches: PATH.npz:search=M
+            name = Path(path).stem + "_" + opts.replace("=", "").replace(",", "_") if searching else Path(pol).stem
+            if args.tag and (searching or pol.endswith((".zip", ".npz"))):
+                name = args.tag
             if pol.startswith("planner"):
                 name = args.tag or "planner"
             if args.seeds and not args.tag:  # a --tag is the card's whole name

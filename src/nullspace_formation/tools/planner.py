@@ -282,9 +282,20 @@ class Planner:
         tracks by this step, so it is called at every step of the episodes, in order, as the planner is."""
         if not self.settings.fixed:
             raise ValueError("candidate_costs needs the fixed planner (fixed=1): MPPI's candidates change every call")
-        self._prepare(task)
         cand = self.fixed_candidates(task.action_size)
-        return cand, self.rollout_costs(task, np.ascontiguousarray(np.broadcast_to(cand, (task.num_envs, *cand.shape))))
+        return cand, self.held_costs(task, np.ascontiguousarray(np.broadcast_to(cand[:, 0], (task.num_envs, *cand[:, 0].shape))))
+
+    def held_costs(self, task: FormationTask, residuals: np.ndarray) -> np.ndarray:
+        """(B, K) the rollout costs of each environment's own K residuals (B, K, 2N), each held over the horizon
+        (K = ``samples``), from the task's current state. It keeps state as :meth:`candidate_costs` does (the
+        obstacle tracks of ``observed=1``), so it is called at every step of the episodes, in order."""
+        s = self.settings
+        want = (task.num_envs, s.samples, task.action_size)
+        if residuals.shape != want:
+            raise ValueError(f"held_costs: residuals {residuals.shape}, expected (envs, samples, action size) = {want}")
+        self._prepare(task)
+        held = np.repeat(residuals[:, :, None], s.horizon, axis=2)
+        return self.rollout_costs(task, held)
 
     def mppi_weights(self, cost: np.ndarray) -> np.ndarray:
         """(B, K) ``w_k = exp(-(S_k - min S) / temperature)`` of the costs (B, K), normalised per row."""

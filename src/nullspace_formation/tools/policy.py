@@ -18,6 +18,7 @@ import numpy as np
 from ..rl.task import FormationTask
 from ..scenarios.scenario import Controller, controller_with
 from .choice_policy import ChoicePolicy, NearGate
+from .choice_search import ChoiceSearch, SearchSettings, parse_search_options
 
 #: ``act(obs, task)``: the actions (B, 2N) of the task's B environments.
 Policy = Callable[[np.ndarray, FormationTask], np.ndarray]
@@ -76,7 +77,8 @@ def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
 def make_policy(spec: str, seed: int = 0) -> PolicySpec:
     """``baseline``, ``baseline_plus``, ``zero``, ``random``, ``planner`` (or ``planner:NAME=VALUE,...``, see
     :mod:`.planner`), the path of an SB3 ``.zip`` saved by ``train.py`` or of a choice policy ``.npz`` saved by
-    ``baselines/choice_student.py`` (:mod:`.choice_policy`).
+    ``baselines/choice_student.py`` (:mod:`.choice_policy`); ``PATH.npz:search=M`` (or ``search=M,horizon=H,track=T``)
+    is that choice policy searching its M best-ranked candidates with a model (:mod:`.choice_search`).
 
     ``baseline_plus`` is the analytical controller with inter-robot avoidance (zero residuals on the task with
     ``controller={"inter_robot_avoidance": True}``; docs/design.md). ``baseline:NAME=VALUE,...`` (and
@@ -105,14 +107,18 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
 
         planner = Planner(parse_planner_spec(spec))
         return PolicySpec("planner", planner, planner.env_kwargs())  # act is the Planner: its settings, stats
-    path = Path(spec)
+    head, npz_with_options, opts = spec.rpartition(".npz:")
+    path = Path(head + ".npz" if npz_with_options else spec)
     if path.suffix not in (".zip", ".npz"):
-        raise ValueError(f"--policy must be baseline, baseline_plus, zero, random, planner, a PATH.zip or a PATH.npz, "
-                         f"got {spec!r}")  # fmt: skip
+        raise ValueError(f"--policy must be baseline, baseline_plus, zero, random, planner, a PATH.zip, a PATH.npz or "
+                         f"PATH.npz:search=M, got {spec!r}")  # fmt: skip
+    search = None
+    if npz_with_options:
+        search = parse_search_options(opts)  # before the file: a bad option is named even for a missing file
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such policy file")
     if path.suffix == ".npz":
-        return load_choice_policy(path)
+        return load_choice_policy(path, search)
     return load_sb3_policy(path)
 
 #: The sidecar key of a shared per-robot policy trained on padded agent observations: the N they are padded to
@@ -387,11 +393,19 @@ def read_choice_policy(path: str | Path) -> tuple[ChoicePolicy, dict[str, Any]]:
     return policy, meta
 
 
-def load_choice_policy(path: str | Path) -> PolicySpec:
-    """A :class:`PolicySpec` acting with the choice policy at ``path`` (:func:`read_choice_policy`); a task of
-    other sizes is an error naming the file."""
+def load_choice_policy(path: str | Path, search: SearchSettings | None = None) -> PolicySpec:
+    """A :class:`PolicySpec` acting with the choice policy at ``path`` (:func:`read_choice_policy`), searching
+    its ``search.candidates`` best-ranked candidates if given (:mod:`.choice_search`; the name is then
+    ``STEM:search=M``, with the options that are not the defaults); a task of other sizes is an error naming the file."""
     p = Path(path)
     policy, meta = read_choice_policy(p)
+    name = p.stem
+    if search is not None:
+        try:
+            policy = ChoiceSearch(policy, search)
+        except ValueError as exc:
+            raise ValueError(f"{p}: {exc}") from exc
+        name = f"{p.stem}:{search.spec()}"
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
         try:
@@ -399,4 +413,4 @@ def load_choice_policy(path: str | Path) -> PolicySpec:
         except ValueError as exc:
             raise ValueError(f"{p}: {exc}") from exc
 
-    return PolicySpec(p.stem, act, acting_kwargs(meta["env_kwargs"]))
+    return PolicySpec(name, act, acting_kwargs(meta["env_kwargs"]))
