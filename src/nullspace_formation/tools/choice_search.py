@@ -23,13 +23,12 @@ out, the gated ones acted on; a robot would need the rollouts only where the gat
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from ..rl.task import FormationTask
 from .choice_policy import ChoicePolicy
-from .planner import Planner, PlannerSettings
+from .planner import Planner, PlannerSettings, option_values
 
 
 @dataclass(frozen=True)
@@ -57,22 +56,10 @@ class SearchSettings:
 
 def parse_search_options(opts: str) -> SearchSettings:
     """``search=4`` or ``search=4,horizon=15,track=10`` (the part of ``PATH.npz:...`` after the colon)."""
-    names = {"search": "candidates", "horizon": "horizon", "track": "track"}
-    kw: dict[str, Any] = {}
-    for item in opts.split(","):
-        name, eq, value = item.partition("=")
-        name = name.strip()
-        if not eq or name not in names:
-            raise ValueError(f"choice policy option {item!r}: expected NAME=VALUE with NAME one of {sorted(names)}")
-        if names[name] in kw:
-            raise ValueError(f"choice policy option {name} is given twice")
-        try:
-            kw[names[name]] = int(value)
-        except ValueError as exc:
-            raise ValueError(f"choice policy option {name}={value!r}: not an integer") from exc
-    if "candidates" not in kw:
+    kw = option_values(opts, {"search": int, "horizon": int, "track": int}, "choice policy")
+    if "search" not in kw:
         raise ValueError(f"choice policy options {opts!r}: search=M (how many candidates to roll out) is needed")
-    return SearchSettings(**kw)
+    return SearchSettings(candidates=kw.pop("search"), **kw)
 
 
 class ChoiceSearch:

@@ -117,17 +117,27 @@ def parse_planner_spec(spec: str) -> PlannerSettings:
     if head != "planner" or not opts:
         raise ValueError(f"expected planner or planner:NAME=VALUE,..., got {spec!r}")
     types = {f.name: f.type for f in fields(PlannerSettings)}
-    kw: dict[str, Any] = {}
+    return replace(PlannerSettings(), **option_values(opts, types, "planner"))
+
+
+def option_values(opts: str, types: dict[str, Any], what: str) -> dict[str, int | float]:
+    """``NAME=VALUE,...`` -> ``{NAME: VALUE}``, each VALUE an int or a float as ``types[NAME]`` says (``int``
+    or ``"int"``, else float); an unknown or repeated NAME, or a VALUE that is not one, is a ``ValueError``
+    that names it (``what option ...``)."""
+    kw: dict[str, int | float] = {}
     for item in opts.split(","):
         name, eq, value = item.partition("=")
         name = name.strip()
         if not eq or name not in types:
-            raise ValueError(f"planner option {item!r}: expected NAME=VALUE with NAME one of {sorted(types)}")
+            raise ValueError(f"{what} option {item!r}: expected NAME=VALUE with NAME one of {sorted(types)}")
+        if name in kw:
+            raise ValueError(f"{what} option {name} is given twice")
+        integer = types[name] in ("int", int)
         try:
-            kw[name] = int(value) if types[name] in ("int", int) else float(value)
+            kw[name] = int(value) if integer else float(value)
         except ValueError as exc:
-            raise ValueError(f"planner option {name}={value!r}: not a {types[name]}") from exc
-    return replace(PlannerSettings(), **kw)
+            raise ValueError(f"{what} option {name}={value!r}: not {'an integer' if integer else 'a number'}") from exc
+    return kw
 
 
 #: observed=1: added to the rollouts' sensor-noise seeds, so that they do not draw the scored episode's noise
