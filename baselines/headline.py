@@ -31,7 +31,7 @@ POLICIES = (("baseline", "paper baseline"), ("baseline_plus", "`baseline_plus`")
             ("distilled_realistic", "distilled (`distilled_realistic`)"),
             ("choice_realistic", "choice student near obstacles (`choice_realistic`)"),
             ("choice_finetuned_realistic", "that student fine-tuned on the outcome (`choice_finetuned_realistic`)"),
-            ("choice_search_realistic", "that student searching its 4 best-ranked picks (`...npz:search=4`)"),
+            ("choice_search_realistic", "that student searching its 4 best-ranked picks (`choice_search_realistic`)"),
             ("choice_quick_search_realistic", "a 12-min choice student searching its 4 best-ranked picks (`choice_quick_realistic`)"),
             ("shared_mixed_n", "shared per-robot (`shared_mixed_n`)"), ("ppo_realistic", "PPO (`ppo_realistic`)"))  # fmt: skip
 COLUMNS = (("collided", "collision rate", 2), ("success", "success", 2), ("rms_shape_m", "RMS shape (m)", 3),

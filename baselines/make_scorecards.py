@@ -20,6 +20,7 @@ import subprocess
 import time
 from pathlib import Path
 
+from nullspace_formation.tools.choice_search import split_search_spec
 from nullspace_formation.tools.scoring import markdown_table, score
 
 HERE = Path(__file__).resolve().parent
@@ -41,9 +42,9 @@ def main() -> None:
     policies = list(args.policies) + ([args.planner] if args.planner else [])
     for suite in args.suites:
         for pol in policies:
-            path, searching, opts = pol.rpartition(".npz:")  # a choice policy that searches: PATH.npz:search=M
-            name = Path(path).stem + "_" + opts.replace("=", "").replace(",", "_") if searching else Path(pol).stem
-            if args.tag and (searching or pol.endswith((".zip", ".npz"))):
+            file, opts = split_search_spec(pol)  # a choice policy that searches: PATH.npz:search=M
+            name = Path(file).stem if opts is None else Path(file).stem + "_" + opts.replace("=", "").replace(",", "_")
+            if args.tag and file.endswith((".zip", ".npz")):
                 name = args.tag
             if pol.startswith("planner"):
                 name = args.tag or "planner"

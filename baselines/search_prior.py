@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """What the learned ranking adds to a choice policy's search: its M best-ranked candidates against M random ones.
 
-    python baselines/search_prior.py                                  # M = 1 2 4 8, realistic, 500000:256 (~6 min)
+    python baselines/search_prior.py                                  # M = 1 2 4 8, realistic, 500000:256 (~4 min)
     python baselines/search_prior.py --search 4 --seeds 500000:128 --out runs/search_prior.json
 
 For each M, the choice policy (``--policy``, default ``choice_finetuned_realistic``) is scored on the validation
@@ -54,10 +54,9 @@ class RandomRanking(ChoicePolicy):
 
 
 def rates(rows: list[dict]) -> dict[str, float]:
-    """Collision and success rates, the RMS centroid error over every step of the episodes."""
-    return {"collisions": float(np.mean([r["collided"] for r in rows])),
-            "success": float(np.mean([r["success"] for r in rows])),
-            "rms_centroid_m": float(np.sqrt(np.mean([r["rms_centroid_m"] ** 2 for r in rows])))}  # fmt: skip
+    """Collision and success rates and the mean of the episodes' RMS centroid errors, as ``nsf score`` has them."""
+    return {key: float(np.mean([r[col] for r in rows]))
+            for key, col in (("collisions", "collided"), ("success", "success"), ("rms_centroid_m", "rms_centroid_m"))}  # fmt: skip
 
 
 def main() -> None:

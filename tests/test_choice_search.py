@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 from test_choice_policy import K, policy_for, started_task
+from test_planner import step_cost
 
 from nullspace_formation.tools.choice_policy import NearGate
 from nullspace_formation.tools.choice_search import ChoiceSearch, SearchSettings, parse_search_options
@@ -19,13 +20,19 @@ HORIZON = 6  # short rollouts keep the tests fast; the search is the same at any
 
 
 def test_one_candidate_is_the_choice_policy_itself():
-    pol = policy_for(started_task(), out_scale=3.0, gate=NearGate(2.7, 2.0))  # picks vary with the observation
+    gate = NearGate(2.7, 2.0)
+    pol = policy_for(started_task(), bias=(0.0, 0.0, 0.0), out_scale=3.0, gate=gate, seed=1)  # picks vary
     search = ChoiceSearch(pol, SearchSettings(candidates=1, horizon=HORIZON))
     task = started_task()
+    picks, gated = set(), 0
     for _ in range(8):
         want = pol(task.obs, task)
         np.testing.assert_array_equal(search(task.obs, task), want)
+        picks |= set(pol.pick(task.obs, task).tolist())
+        gated += int(gate.open(task.obs, task).sum())
         task.step(want)
+    assert -1 in picks and len(picks) >= 3  # the gate shut somewhere, and it acted with more than one candidate
+    assert search.stats["gated"] == gated
     assert search.stats["control_steps"] == 8 and search.stats["env_steps"] == 8 * task.num_envs * HORIZON
 
 
@@ -38,7 +45,7 @@ def test_every_candidate_is_the_observed_planner_at_the_gated_steps():
     task = started_task()
     acted = 0
     for _ in range(8):
-        cost = model.held_costs(task, np.ascontiguousarray(np.broadcast_to(pol.candidates, (task.num_envs, K, task.action_size))))
+        cost = model.held_costs(task, np.repeat(pol.candidates[None], task.num_envs, axis=0))
         want = np.where(gate.open(task.obs, task)[:, None], pol.candidates[cost.argmin(1)], 0.0)
         got = search(task.obs, task)
         np.testing.assert_array_equal(got, want)
@@ -57,7 +64,7 @@ def test_the_search_departs_from_the_ranking_where_the_model_says_so():
     task = started_task()
     chose_first = []
     for _ in range(6):
-        two = np.ascontiguousarray(np.broadcast_to(pol.candidates[[1, 0]], (task.num_envs, 2, task.action_size)))
+        two = np.repeat(pol.candidates[None, [1, 0]], task.num_envs, axis=0)
         cost = model.held_costs(task, two)
         got = search(task.obs, task)
         first = cost[:, 0] <= cost[:, 1]
@@ -67,17 +74,23 @@ def test_the_search_departs_from_the_ranking_where_the_model_says_so():
     assert 0 < sum(chose_first) < len(chose_first)  # both happened: the test can tell a search from a ranking
 
 
-def test_held_costs_are_the_fixed_planners_candidate_costs():
-    settings = PlannerSettings(samples=4, horizon=HORIZON, fixed=1, observed=1)
-    a, b = Planner(settings), Planner(settings)
+def test_held_costs_are_each_environments_own_future():
+    """Environment b's residual k is costed by its own future: the task stepped for real under it, held."""
+    model = Planner(PlannerSettings(samples=2, horizon=HORIZON))
     task = started_task()
-    for _ in range(3):
-        cand, want = a.candidate_costs(task)
-        got = b.held_costs(task, np.ascontiguousarray(np.broadcast_to(cand[:, 0], (task.num_envs, *cand[:, 0].shape))))
-        np.testing.assert_array_equal(got, want)  # the same rollouts, in the same order
-        task.step(np.zeros((task.num_envs, task.action_size)))
-    with pytest.raises(ValueError, match=r"held_costs: residuals \(6, 3, 6\), expected .* \(6, 4, 6\)"):
-        b.held_costs(task, np.zeros((6, 3, 6)))
+    residuals = np.random.default_rng(3).uniform(-0.6, 0.6, size=(task.num_envs, 2, task.action_size))
+    cost = model.held_costs(task, residuals)
+    for k in range(2):
+        twin = started_task()  # the same state
+        want = np.zeros(task.num_envs)
+        for _ in range(HORIZON):
+            twin.step(residuals[:, k])
+            want += step_cost(twin, model.settings)
+        # the rollouts are the task bit for bit (tests/test_planner.py); only the order of the sums differs
+        np.testing.assert_allclose(cost[:, k], want / HORIZON, rtol=1e-12, atol=1e-15)
+    assert len(set(cost[:, 0].tolist())) == task.num_envs  # each environment its own residual and cost
+    with pytest.raises(ValueError, match=r"held_costs: residuals \(6, 3, 6\), expected .* \(6, 2, 6\)"):
+        model.held_costs(task, np.zeros((6, 3, 6)))
 
 
 def test_the_spec_loads_scores_and_names_it(tmp_path):
@@ -98,13 +111,13 @@ def test_the_spec_loads_scores_and_names_it(tmp_path):
 
 @pytest.mark.parametrize(
     "suffix, error, needle",
-    [("search=0", ValueError, "search candidates must be an integer >= 1, got 0"),
+    [("search=0", ValueError, "option search=0: must be an integer >= 1"),
      ("search=4", ValueError, "search=4: the policy has only 3 candidates"),
      ("search=two", ValueError, "search='two': not an integer"),
      ("horizon=5", ValueError, "search=M"),
      ("search=2,search=3", ValueError, "search is given twice"),
      ("search=2,depth=3", ValueError, "'depth=3'"),
-     ("search=2,horizon=0", ValueError, "search horizon must be an integer >= 1")],
+     ("search=2,horizon=0", ValueError, "option horizon=0: must be an integer >= 1")],
 )
 def test_bad_options_are_named(tmp_path, suffix, error, needle):
     path = tmp_path / "p.npz"

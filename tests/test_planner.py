@@ -101,6 +101,13 @@ def test_the_fixed_planner_acts_as_a_function_of_the_state():
         parse_planner_spec("planner:fixed=1,iterations=2")
 
 
+def step_cost(task: FormationTask, s: PlannerSettings) -> np.ndarray:
+    """(B,) the planner's cost of the step the task just took (the module docstring's, from the task's outputs)."""
+    n, qf, qp, ev = task.n, task.ev.qf_err, task.ev.qp_err, task.ev
+    return (s.collision_weight * ev.collision + (qf[:, : n - 1] ** 2).mean(1) + (qf[:, n - 1 :] ** 2).mean(1)
+            + (qp**2).sum(1) + s.clearance_weight * np.maximum(0.0, 1.0 - ev.clearance / s.clearance_margin) ** 2)  # fmt: skip
+
+
 def test_candidate_costs_are_each_candidates_future_cost():
     """``candidate_costs``: candidate k's cost is the mean over the horizon of what the task itself then
     measures under that candidate (the module docstring's cost, recomputed here from the task's outputs), and
@@ -112,12 +119,10 @@ def test_candidate_costs_are_each_candidates_future_cost():
     assert cand.shape[:2] == (3, h) and cost.shape == (3, 3)
     for k in range(3):
         task = started_task()  # the same state, stepped for real under candidate k
-        n, want = task.n, np.zeros(task.num_envs)
+        want = np.zeros(task.num_envs)
         for j in range(h):
             task.step(np.broadcast_to(cand[k, j], (task.num_envs, task.action_size)))
-            qf, qp, ev = task.ev.qf_err, task.ev.qp_err, task.ev
-            want += (s.collision_weight * ev.collision + (qf[:, : n - 1] ** 2).mean(1) + (qf[:, n - 1 :] ** 2).mean(1)
-                     + (qp**2).sum(1) + s.clearance_weight * np.maximum(0.0, 1.0 - ev.clearance / s.clearance_margin) ** 2)  # fmt: skip
+            want += step_cost(task, s)
         # the rollouts are the task bit for bit (the first test); only the order of the sums differs
         np.testing.assert_allclose(cost[:, k], want / h, rtol=1e-12, atol=1e-15)
     assert len(set(cost[0].tolist())) > 1  # the candidates differ, so a mix-up of k would fail above

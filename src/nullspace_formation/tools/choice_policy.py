@@ -90,14 +90,21 @@ class ChoicePolicy:
                 x = np.tanh(x)
         return x
 
-    def pick(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
-        """(B,) the index of the candidate acted with; -1 where the gate is shut (the zero residual)."""
+    def check_sizes(self, obs: np.ndarray, task: FormationTask) -> None:
+        """A ``ValueError`` naming both sizes if the observations (B, D) or the task's actions are not this policy's."""
         if obs.shape[1] != self.observation_size or task.action_size != self.action_size:
             raise ValueError(f"the policy observes {self.observation_size} values and acts on {self.action_size}, "
                              f"the task gives {obs.shape[1]} and takes {task.action_size} (another N or "
                              "n_nearest_obstacles?)")  # fmt: skip
-        pick = self.logits(obs).argmax(1)
-        return pick if self.gate is None else np.where(self.gate.open(obs, task), pick, -1)
+
+    def acting(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
+        """(B,) where the policy acts: where the gate is open, everywhere without one."""
+        return np.ones(len(obs), dtype=bool) if self.gate is None else self.gate.open(obs, task)
+
+    def pick(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
+        """(B,) the index of the candidate acted with; -1 where the gate is shut (the zero residual)."""
+        self.check_sizes(obs, task)
+        return np.where(self.acting(obs, task), self.logits(obs).argmax(1), -1)
 
     def __call__(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
         pick = self.pick(obs, task)

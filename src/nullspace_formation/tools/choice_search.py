@@ -9,11 +9,13 @@ costs its candidates (collision, tracking, clearance; :meth:`.planner.Planner.he
 with the cheapest; a tie goes to the better-ranked. Elsewhere it acts as the choice policy does (the zero
 residual: the paper's controller).
 
-The learned ranking is what makes a small search enough: the planner it was trained on rolls out all 32
-candidates at every step. With ``M = 1`` the policy is the choice policy itself; with ``M = K`` it is that
-planner at the gated steps and the paper's controller elsewhere, whatever was learned. What it needs beyond a
-policy is the model: the formation's dynamics and its controller, which the robots run anyway, and straight-line
-obstacle tracks. It sees no more than a policy observes.
+The planner the choice policies were trained on rolls out all 32 candidates at every step; the ranking
+decides which few are rolled out here. With ``M = 1`` the policy is the choice policy itself; with ``M = K``
+it acts with the planner's cheapest candidate at the gated steps and the paper's controller elsewhere,
+whatever was learned. How much a learned ranking is worth against M random candidates:
+``baselines/search_prior.py`` (docs/training.md). Beyond the observation the search needs the model: the
+formation's dynamics and its controller, and the straight-line obstacle tracks. Like the observed planner,
+it plans from what is sensed, but its rollouts carry the true actuator state and the obstacles' presence.
 
 Compute: ``B * M * horizon`` simulated environment steps per control step (all ``B`` environments are rolled
 out, the gated ones acted on; a robot would need the rollouts only where the gate is open), counted in
@@ -42,16 +44,22 @@ class SearchSettings:
     track: int = 10
 
     def __post_init__(self) -> None:
-        for name in ("candidates", "horizon", "track"):
+        for name, option in (("candidates", "search"), ("horizon", "horizon"), ("track", "track")):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"search {name} must be an integer >= 1, got {v!r}")
+                raise ValueError(f"choice policy option {option}={v!r}: must be an integer >= 1")
 
     def spec(self) -> str:
         """The options as ``PATH.npz:...`` takes them, the defaults left out: ``search=4`` or ``search=4,horizon=15``."""
         default = SearchSettings(self.candidates)
         extra = [f"{name}={getattr(self, name)}" for name in ("horizon", "track") if getattr(self, name) != getattr(default, name)]
         return ",".join([f"search={self.candidates}", *extra])
+
+
+def split_search_spec(spec: str) -> tuple[str, str | None]:
+    """``PATH.npz:OPTIONS`` -> (``PATH.npz``, ``OPTIONS``); any other spec -> (the spec, None)."""
+    head, sep, opts = spec.rpartition(".npz:")
+    return (head + ".npz", opts) if sep else (spec, None)
 
 
 def parse_search_options(opts: str) -> SearchSettings:
@@ -80,11 +88,12 @@ class ChoiceSearch:
         self.stats = {"control_steps": 0, "gated": 0, "env_steps": 0}
 
     def __call__(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
-        pick = self.policy.pick(obs, task)  # checks the sizes; -1 where the gate is shut
+        self.policy.check_sizes(obs, task)
+        # stable: among equal logits the lower index ranks first, as the choice policy's argmax picks it
         ranked = np.argsort(-self.policy.logits(obs), axis=1, kind="stable")[:, : self.settings.candidates]  # (B, M)
-        cost = self.model.held_costs(task, self.policy.candidates[ranked])  # (B, M); also extends the tracks
-        best = ranked[np.arange(len(ranked)), cost.argmin(axis=1)]
-        gated = pick >= 0
+        cost = self.model.held_costs(task, self.policy.candidates[ranked])  # (B, M); extends the tracks every step
+        best = ranked[np.arange(len(ranked)), cost.argmin(axis=1)]  # argmin: a tie goes to the better-ranked
+        gated = self.policy.acting(obs, task)
         self.stats["control_steps"] += 1
         self.stats["gated"] += int(gated.sum())
         self.stats["env_steps"] = self.model.stats["env_steps"]

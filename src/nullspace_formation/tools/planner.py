@@ -60,6 +60,7 @@ from ..physics.elementary import cos_sin
 from ..physics.trajectory import OBS_LINEAR, OBS_OFF, OBS_X0, OBS_X1, OBS_Y0, OBS_Y1
 from ..rl.reward import REWARD_TERMS
 from ..rl.task import FormationTask
+from .options import option_values
 
 
 @dataclass(frozen=True)
@@ -119,25 +120,6 @@ def parse_planner_spec(spec: str) -> PlannerSettings:
     types = {f.name: f.type for f in fields(PlannerSettings)}
     return replace(PlannerSettings(), **option_values(opts, types, "planner"))
 
-
-def option_values(opts: str, types: dict[str, Any], what: str) -> dict[str, int | float]:
-    """``NAME=VALUE,...`` -> ``{NAME: VALUE}``, each VALUE an int or a float as ``types[NAME]`` says (``int``
-    or ``"int"``, else float); an unknown or repeated NAME, or a VALUE that is not one, is a ``ValueError``
-    that names it (``what option ...``)."""
-    kw: dict[str, int | float] = {}
-    for item in opts.split(","):
-        name, eq, value = item.partition("=")
-        name = name.strip()
-        if not eq or name not in types:
-            raise ValueError(f"{what} option {item!r}: expected NAME=VALUE with NAME one of {sorted(types)}")
-        if name in kw:
-            raise ValueError(f"{what} option {name} is given twice")
-        integer = types[name] in ("int", int)
-        try:
-            kw[name] = int(value) if integer else float(value)
-        except ValueError as exc:
-            raise ValueError(f"{what} option {name}={value!r}: not {'an integer' if integer else 'a number'}") from exc
-    return kw
 
 
 #: observed=1: added to the rollouts' sensor-noise seeds, so that they do not draw the scored episode's noise
@@ -293,12 +275,12 @@ class Planner:
         if not self.settings.fixed:
             raise ValueError("candidate_costs needs the fixed planner (fixed=1): MPPI's candidates change every call")
         cand = self.fixed_candidates(task.action_size)
-        return cand, self.held_costs(task, np.ascontiguousarray(np.broadcast_to(cand[:, 0], (task.num_envs, *cand[:, 0].shape))))
+        return cand, self.held_costs(task, np.repeat(cand[None, :, 0], task.num_envs, axis=0))
 
     def held_costs(self, task: FormationTask, residuals: np.ndarray) -> np.ndarray:
         """(B, K) the rollout costs of each environment's own K residuals (B, K, 2N), each held over the horizon
-        (K = ``samples``), from the task's current state. It keeps state as :meth:`candidate_costs` does (the
-        obstacle tracks of ``observed=1``), so it is called at every step of the episodes, in order."""
+        (K = ``samples``), from the task's current state. Like a call of the planner it first adds this step
+        to the obstacle tracks of ``observed=1``, so it is called at every step of the episodes, in order."""
         s = self.settings
         want = (task.num_envs, s.samples, task.action_size)
         if residuals.shape != want:

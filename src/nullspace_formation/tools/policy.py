@@ -18,7 +18,8 @@ import numpy as np
 from ..rl.task import FormationTask
 from ..scenarios.scenario import Controller, controller_with
 from .choice_policy import ChoicePolicy, NearGate
-from .choice_search import ChoiceSearch, SearchSettings, parse_search_options
+from .choice_search import ChoiceSearch, SearchSettings, parse_search_options, split_search_spec
+from .planner import Planner, parse_planner_spec
 
 #: ``act(obs, task)``: the actions (B, 2N) of the task's B environments.
 Policy = Callable[[np.ndarray, FormationTask], np.ndarray]
@@ -103,18 +104,14 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
 
         return PolicySpec("random", act, {})
     if spec == "planner" or spec.startswith("planner:"):
-        from .planner import Planner, parse_planner_spec
-
         planner = Planner(parse_planner_spec(spec))
         return PolicySpec("planner", planner, planner.env_kwargs())  # act is the Planner: its settings, stats
-    head, npz_with_options, opts = spec.rpartition(".npz:")
-    path = Path(head + ".npz" if npz_with_options else spec)
+    file, opts = split_search_spec(spec)
+    path = Path(file)
     if path.suffix not in (".zip", ".npz"):
         raise ValueError(f"--policy must be baseline, baseline_plus, zero, random, planner, a PATH.zip, a PATH.npz or "
                          f"PATH.npz:search=M, got {spec!r}")  # fmt: skip
-    search = None
-    if npz_with_options:
-        search = parse_search_options(opts)  # before the file: a bad option is named even for a missing file
+    search = None if opts is None else parse_search_options(opts)  # a bad option is named even for a missing file
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such policy file")
     if path.suffix == ".npz":
