@@ -36,8 +36,9 @@ def test_one_candidate_is_the_choice_policy_itself():
     assert search.stats["control_steps"] == 8 and search.stats["env_steps"] == 8 * task.num_envs * HORIZON
 
 
-def test_every_candidate_is_the_observed_planner_at_the_gated_steps():
-    """With M = K the ranking cannot matter: the action is the candidate the observed model costs least."""
+def test_every_candidate_is_the_observed_planners_cheapest_at_the_gated_steps():
+    """With M = K the ranking cannot matter: at the gated steps the action is the candidate the observed model
+    costs least (the fixed planner would act on their MPPI-weighted mean instead)."""
     gate = NearGate(2.7, 2.0)
     pol = policy_for(started_task(), out_scale=3.0, gate=gate)
     search = ChoiceSearch(pol, SearchSettings(candidates=K, horizon=HORIZON))
