@@ -30,7 +30,8 @@ import numpy as np
 
 from ..rl.task import FormationTask
 from .choice_policy import ChoicePolicy
-from .planner import Planner, PlannerSettings, option_values
+from .options import option_values
+from .planner import Planner, PlannerSettings
 
 
 @dataclass(frozen=True)
