@@ -6,7 +6,8 @@ environment variable or numba setting is changed).
 
 **Kernel cache.** numba's ``cache=True`` keys a cached function by the source of its own file only, so an
 edit to a helper in another file that a kernel inlines would go unnoticed (numba issue #1833). The package's
-kernels are therefore cached in a directory named by a hash of all its sources, under
+kernels are therefore cached in a directory named by a hash of the sources of every layer that compiles
+(:data:`KERNEL_LAYERS`: physics, sim, scenarios, rl; the front ends and tools compile nothing), under
 
 1. ``$NSF_CACHE_DIR`` when set, else
 2. ``$NUMBA_CACHE_DIR/nullspace_formation`` when the user set ``NUMBA_CACHE_DIR``, else
@@ -50,11 +51,17 @@ KERNELS_PREFIX = "kernels-"
 # --------------------------------------------------------------------------------------------------------
 # where
 # --------------------------------------------------------------------------------------------------------
+#: The package's folders that hold compiled functions, and every module those functions can read (the layers
+#: import only downward: tests/test_architecture.py). The front ends and tools above them compile nothing, so
+#: editing them leaves the cache as it is (tests/test_runtime.py checks that they define no compiled function).
+KERNEL_LAYERS = ("physics", "sim", "scenarios", "rl")
+
+
 @functools.lru_cache(maxsize=1)
 def source_hash() -> str:
-    """SHA-1 (12 hex digits) of every ``.py`` file of the package, with their paths, recursively."""
+    """SHA-1 (12 hex digits) of every ``.py`` file of the :data:`KERNEL_LAYERS`, with their paths, recursively."""
     h = hashlib.sha1()
-    for f in sorted(PACKAGE_DIR.rglob("*.py")):
+    for f in sorted(f for layer in KERNEL_LAYERS for f in (PACKAGE_DIR / layer).rglob("*.py")):
         h.update(f.relative_to(PACKAGE_DIR).as_posix().encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:12]
@@ -147,7 +154,7 @@ def _locator_class():
 
     class KernelCacheLocator(base):
         """Caches a function of this package in :func:`kernel_dir`, in the sub-folder of its module's
-        folder, with the hash of all the package's sources as its freshness stamp."""
+        folder, with the hash of the kernel layers' sources as its freshness stamp."""
 
         def __init__(self, py_func, py_file):
             self._py_file = py_file
