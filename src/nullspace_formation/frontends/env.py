@@ -176,6 +176,11 @@ class NullSpaceFormationEnv(gym.Env):
     def _info(self) -> dict[str, Any]:
         return self.task.infos(0)
 
+    def action_masks(self) -> np.ndarray:
+        """(C,) bool, ``action_mode="choice"``: the picks valid at the current observation (all of them where it
+        asks for a pick, pick 0 alone elsewhere; ``decision_gate``). sb3-contrib's ``MaskablePPO`` calls it."""
+        return self.task.action_masks()[0]
+
     def render(self):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'.")

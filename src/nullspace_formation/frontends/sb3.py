@@ -52,6 +52,10 @@ class _SubEnv:
     def render(self) -> np.ndarray:
         return self._vec.frame(self._i)
 
+    def action_masks(self) -> np.ndarray:
+        """(C,) the valid picks of ``action_mode="choice"`` (sb3-contrib's ``MaskablePPO`` asks each one)."""
+        return self._vec.masks()[self._i]
+
     def __getattr__(self, name: str) -> Any:
         if name in SHARED_ATTRS:
             return getattr(self._vec.task, name)
@@ -80,6 +84,7 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         self._views = [_SubEnv(self, i) for i in range(self.task.num_envs)]
         self._streams = Streams(seeded_generators(None, self.task.num_envs))  # one generator per environment
         self._actions: np.ndarray | None = None
+        self._masks: np.ndarray | None = None
         self._renderer = None
         self._closed = False
         super().__init__(self.task.num_envs, self.task.single_observation_space(), self.task.single_action_space())
@@ -96,7 +101,15 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self.task.reset_envs(np.arange(self.num_envs), self._streams)
+        self._masks = None
         return self.task.obs.copy()
+
+    def masks(self) -> np.ndarray:
+        """(B, C) the valid picks at the current observations, computed once per step for the B sub-environments
+        that ``MaskablePPO`` asks one by one (``env_method("action_masks")``)."""
+        if self._masks is None:
+            self._masks = self.task.action_masks()
+        return self._masks
 
     def step_async(self, actions: np.ndarray) -> None:
         if self._closed:
@@ -106,6 +119,7 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         t = self.task
         t.step(self._actions)
+        self._masks = None
         obs = t.obs.copy()
         rew = t.reward.astype(np.float32)
         dones = t.terminated | t.truncated

@@ -155,6 +155,11 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         info["final_info"], info["_final_info"] = with_masks(final_info, self.num_envs, done), mask
         return t.obs, reward, terminated, truncated, info
 
+    def action_masks(self) -> np.ndarray:
+        """(B, C) bool, ``action_mode="choice"``: the picks valid at the current observations (as
+        ``info["action_mask"]``)."""
+        return self.task.action_masks()
+
     def render(self):
         if self.render_mode is None:
             return None

@@ -23,6 +23,7 @@ from ..scenarios.batching import batch_from_scenarios
 from ..scenarios.family import N_UNIFORMS, Family, load_any
 from ..scenarios.scenario import Scenario, controller_with
 from ..sim.core import Evaluation, check_indices
+from . import choice
 from .observation import OBS_CLIP, nearest_source_distance, obs_size
 from .reward import REWARD_TERMS, reward_weights
 from .snapshot import SNAPSHOT_VERSION, TaskSnapshot, check_snapshot, scenario_key
@@ -44,14 +45,20 @@ class FormationTask:
         scenario: a name under ``envs/`` (scenario or family), a path, a :class:`Scenario` or a
             :class:`Family`; default ``"random"`` (``envs/random.toml``).
         action_mode: ``"residual"``: ``U = U_c + a * residual_scale * U_max`` (``a = 0`` is the analytical
-            controller, bit for bit); ``"direct"``: ``U = a * U_max``. ``U_max = (u_max, omega_max)`` of the
-            scenario's robot table. Actions are clipped to ``[-1, 1]``; the actuator limits, when on, clip
-            ``U`` in the core.
+            controller, bit for bit); ``"direct"``: ``U = a * U_max``; ``"choice"``: ``a`` in ``[0, C)`` picks
+            the residual ``candidates[a]`` (:mod:`.choice`; pick 0 is the zero residual). ``U_max = (u_max,
+            omega_max)`` of the scenario's robot table. Actions are clipped to ``[-1, 1]``; the actuator
+            limits, when on, clip ``U`` in the core.
         residual_scale: fraction of ``U_max`` that a residual of 1 adds.
         residual_gate: ``None`` (default), or a distance ``g`` (m, > 0, residual mode only): robot ``i``'s
             residual is scaled by ``clip(2 - d_i / g, 0, 1)``, ``d_i`` its distance to the nearest obstacle or
             free robot in the observation the action answered (its K slots, as sensed). Full within ``g``, none
             beyond ``2 g``: away from obstacles the robot runs the paper's controller, whatever the action.
+        n_candidates: C of ``action_mode="choice"`` (default 32, the observed planner's candidates).
+        decision_gate: ``None`` (default: every step is a decision), or a distance (m, > 0, choice mode only):
+            a pick is asked for only where an obstacle or free robot comes within it of a robot in the next
+            ``decision_lookahead`` seconds (default 2); elsewhere the controller acts whatever the action, and
+            :meth:`action_masks` allows pick 0 alone (:mod:`.choice`).
         n_robots: N for a family (3-6); for a fixed scenario it must match.
         w_shape, w_posture, w_effort, w_collision, w_proximity, w_residual: reward weights, finite and >= 0 (see
             :mod:`.reward`).
@@ -74,6 +81,9 @@ class FormationTask:
         action_mode: str = "residual",
         residual_scale: float = 0.3,
         residual_gate: float | None = None,
+        n_candidates: int | None = None,
+        decision_gate: float | None = None,
+        decision_lookahead: float = choice.DEFAULT_LOOKAHEAD_S,
         n_robots: int | None = None,
         w_shape: float = 1.0,
         w_posture: float = 1.0,
@@ -88,7 +98,8 @@ class FormationTask:
     ) -> None:
         # every argument checked before any work (rl/validation.py): no coercion, documented ranges
         kw = check_task_kwargs({"num_envs": num_envs, "action_mode": action_mode, "residual_scale": residual_scale,
-                                "residual_gate": residual_gate,
+                                "residual_gate": residual_gate, "n_candidates": n_candidates,
+                                "decision_gate": decision_gate, "decision_lookahead": decision_lookahead,
                                 "n_robots": n_robots, "w_shape": w_shape, "w_posture": w_posture,
                                 "w_effort": w_effort, "w_collision": w_collision, "w_proximity": w_proximity,
                                 "w_residual": w_residual,
@@ -124,6 +135,11 @@ class FormationTask:
         self.u_max = self.batch.cfg[:, [C.U_MAX, C.W_MAX]].copy()  # (B, 2)
         self.residual_scale = float(residual_scale)
         self.residual_gate = kw["residual_gate"]
+        # choice mode: the candidate residuals (C, 2N) and where a pick is asked for (rl/choice.py)
+        self.candidates = (choice.candidate_table(kw["n_candidates"] or choice.DEFAULT_CANDIDATES, 2 * self.n)
+                           if action_mode == "choice" else None)  # fmt: skip
+        self.decision_gate = kw["decision_gate"]
+        self.decision_lookahead = kw["decision_lookahead"]
         self.weights = weights
         self.terminate_on_collision = bool(terminate_on_collision)
         self.k_obs = int(n_nearest_obstacles)
@@ -153,7 +169,7 @@ class FormationTask:
         if not np.isfinite(value) or value < 0:
             raise ValueError(f"residual_scale must be finite and >= 0, got {value}")
         self._residual_scale = value
-        self._scale = self.u_max * (value if self.action_mode == "residual" else 1.0)
+        self._scale = self.u_max * (value if self.action_mode != "direct" else 1.0)
 
     def action_gate(self) -> np.ndarray:
         """(B, N) the factor of each robot's residual under ``residual_gate`` (ones without one), from the
@@ -163,19 +179,42 @@ class FormationTask:
         d = nearest_source_distance(self.obs, self.n, self.k_obs)
         return np.clip(2.0 - d / self.residual_gate, 0.0, 1.0)
 
+    def decisions(self) -> np.ndarray:
+        """(B,) whether the current observation asks for a pick (choice mode; everywhere without a
+        ``decision_gate``, and in the other modes)."""
+        if self.action_mode != "choice":
+            return np.ones(self.num_envs, dtype=bool)
+        return choice.decisions(self.obs, self.n, self.k_obs, self.decision_gate, self.decision_lookahead)
+
+    def action_masks(self) -> np.ndarray:
+        """(B, C) the valid picks at the current observation (choice mode): all C where it asks for a pick,
+        pick 0 (the paper's controller) alone elsewhere. The method sb3-contrib's ``MaskablePPO`` calls."""
+        if self.candidates is None:
+            raise ValueError(f"action masks are of action_mode='choice'; this task's is {self.action_mode!r}")
+        return choice.action_masks(self.decisions(), len(self.candidates))
+
     @property
     def observation_size(self) -> int:
         return self.obs.shape[1]
 
     @property
     def action_size(self) -> int:
+        """2N: the residual (or command) the core applies, in every mode (a pick selects one of 2N values)."""
         return 2 * self.n
 
     def single_observation_space(self) -> spaces.Box:
         return spaces.Box(-OBS_CLIP, OBS_CLIP, shape=(self.observation_size,), dtype=np.float32)
 
-    def single_action_space(self) -> spaces.Box:
+    def single_action_space(self) -> spaces.Box | spaces.Discrete:
+        if self.candidates is not None:
+            return spaces.Discrete(len(self.candidates))
         return spaces.Box(-1.0, 1.0, shape=(self.action_size,), dtype=np.float32)
+
+    def residuals_of(self, picks: Any) -> np.ndarray:
+        """(B, 2N) the residuals that choice actions ``picks`` (B,) apply: their candidates where the
+        observation asks for a pick, the zero residual elsewhere (checked as :meth:`step` checks them)."""
+        idx = choice.check_choice_actions(picks, self.num_envs, len(self.candidates))
+        return np.where(self.decisions()[:, None], self.candidates[idx], 0.0)
 
     # ---------------------------------------------------------------------------------------------------
     def reset_envs(self, idx: np.ndarray, rngs: list[np.random.Generator] | Streams) -> None:
@@ -245,7 +284,7 @@ class FormationTask:
         ``restart`` (B,) bool: these environments start a new episode instead, drawn from their streams in
         ``rngs``, in the same pass (their actions are checked, then ignored): the same numbers as stepping
         them and then calling :meth:`reset_envs` on them."""
-        a = self.check_actions(actions)
+        a = self.check_actions(self.residuals_of(actions) if self.candidates is not None else actions)
         if self.residual_gate is not None:
             a *= np.repeat(self.action_gate(), 2, axis=1)
         restarts = None
@@ -269,7 +308,7 @@ class FormationTask:
             nxt, ev = self._next, self.ev
             obs, inputs, rew, terms, term, trunc = (self.obs, self.inputs, self.reward, self.terms,
                                                     self.terminated, self.truncated)  # fmt: skip
-        transition(self.state, self.ev, a, self._scale, self.action_mode == "residual", self.batch, self.k_obs,
+        transition(self.state, self.ev, a, self._scale, self.action_mode != "direct", self.batch, self.k_obs,
                    self.weights, self.horizon, self.terminate_on_collision, self.elapsed, nxt, ev, inputs, obs,
                    terms, rew, term, trunc, restarts)  # fmt: skip
         if not self.fresh_outputs:
@@ -305,6 +344,8 @@ class FormationTask:
         }
         for j, key in enumerate(REWARD_INFO_KEYS):
             out[key] = own(self.terms[s, j])
+        if self.candidates is not None:  # the convention of masked learners: the picks valid at this observation
+            out["action_mask"] = self.action_masks()[s]
         if self.batch.n_free:
             out["free_robot_positions"] = own(st.pos[s, n:])
         return out
@@ -316,6 +357,14 @@ class FormationTask:
     def _settings(self) -> tuple:
         return (self.action_mode, self.residual_scale, self.residual_gate, tuple(self.weights.tolist()),
                 self.terminate_on_collision)  # fmt: skip
+
+    def get_residual_state(self, indices: Any = None) -> TaskSnapshot:
+        """:meth:`get_state` as the residual task of the same settings would give it: a choice task's state is
+        that task's (a pick is one of its residuals), so a model that plans residuals restores it."""
+        snap = self.get_state(indices)
+        if self.action_mode != "choice":
+            return snap
+        return replace(snap, settings=("residual", *snap.settings[1:]))
 
     def get_state(self, indices: Any = None) -> TaskSnapshot:
         """A :class:`~.snapshot.TaskSnapshot` (copies) of environments ``indices`` (default all, in order):

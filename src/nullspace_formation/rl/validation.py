@@ -17,7 +17,9 @@ import numpy as np
 from .reward import REWARD_TERMS
 
 #: The action modes (docs/env.md, "Action").
-ACTION_MODES = ("residual", "direct")
+ACTION_MODES = ("residual", "direct", "choice")
+#: The largest C of ``action_mode="choice"`` (a pick is one of C candidate residuals).
+MAX_CANDIDATES = 1024
 #: The reward weights (docs/env.md, "Rewards"): ``w_<term>`` of every term of :mod:`.reward`.
 WEIGHTS = tuple(f"w_{term}" for term in REWARD_TERMS)
 
@@ -88,6 +90,19 @@ def check_task_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
         if kwargs.get("action_mode", "residual") != "residual":
             raise ValueError("residual_gate scales residuals: it needs action_mode='residual'")
         out["residual_gate"] = g
+    choice = kwargs.get("action_mode", "residual") == "choice"
+    if kwargs.get("n_candidates") is not None:
+        if not choice:
+            raise ValueError("n_candidates is the number of picks of action_mode='choice'")
+        out["n_candidates"] = check_int("n_candidates", kwargs["n_candidates"], lo=2, hi=MAX_CANDIDATES)
+    if kwargs.get("decision_gate") is not None:
+        if not choice:
+            raise ValueError("decision_gate says where a pick of action_mode='choice' is asked for")
+        out["decision_gate"] = check_real("decision_gate", kwargs["decision_gate"], lo=0.0)
+        if out["decision_gate"] == 0.0:
+            raise ValueError("decision_gate must be None (every step a decision) or a distance > 0 m, got 0")
+    if "decision_lookahead" in kwargs:
+        out["decision_lookahead"] = check_real("decision_lookahead", kwargs["decision_lookahead"], lo=0.0)
     if kwargs.get("n_robots") is not None:
         out["n_robots"] = check_int("n_robots", kwargs["n_robots"], lo=3, hi=MAX_ROBOTS)
     for w in WEIGHTS:

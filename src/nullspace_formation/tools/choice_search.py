@@ -58,9 +58,54 @@ class SearchSettings:
 
 
 def split_search_spec(spec: str) -> tuple[str, str | None]:
-    """``PATH.npz:OPTIONS`` -> (``PATH.npz``, ``OPTIONS``); any other spec -> (the spec, None)."""
-    head, sep, opts = spec.rpartition(".npz:")
-    return (head + ".npz", opts) if sep else (spec, None)
+    """``PATH.npz:OPTIONS`` or ``PATH.zip:OPTIONS`` -> (``PATH.npz``, ``OPTIONS``); any other spec -> (the spec,
+    None)."""
+    for suffix in (".npz", ".zip"):
+        head, sep, opts = spec.rpartition(suffix + ":")
+        if sep:
+            return head + suffix, opts
+    return spec, None
+
+
+class TaskChoiceRanker:
+    """A choice policy of ``action_mode="choice"`` (an SB3 model's logits, ``logits(obs)`` (B, C) float64): it
+    acts with a pick, the valid one of the largest logit under the task's action masks (the lowest index
+    among equal ones), and it is asked for one where the task's decision gate is open. ``name`` names it in
+    errors."""
+
+    def __init__(self, logits, observation_size: int, name: str) -> None:
+        self.logits = logits
+        self.observation_size = observation_size
+        self.name = name
+
+    def check_sizes(self, obs: np.ndarray, task: FormationTask) -> None:
+        if task.candidates is None:
+            raise ValueError(f"{self.name}: a choice policy acts on action_mode='choice', the task's is "
+                             f"{task.action_mode!r}")  # fmt: skip
+        if obs.shape[1] != self.observation_size:
+            raise ValueError(f"{self.name}: the policy observes {self.observation_size} values, the task gives "
+                             f"{obs.shape[1]} (another N or n_nearest_obstacles?)")  # fmt: skip
+
+    def candidates_of(self, task: FormationTask) -> np.ndarray:
+        return task.candidates
+
+    def acting(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
+        return task.decisions()
+
+    def output(self, picks: np.ndarray, gated: np.ndarray, task: FormationTask) -> np.ndarray:
+        return np.where(gated, picks, 0)
+
+    def masked_logits(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
+        """(B, C) the logits, -inf where the task's masks rule a pick out."""
+        logits = self.logits(obs)
+        if logits.shape[1] != len(task.candidates):
+            raise ValueError(f"{self.name}: the policy picks among {logits.shape[1]} candidates, the task has "
+                             f"{len(task.candidates)} (n_candidates)")  # fmt: skip
+        return np.where(task.action_masks(), logits, -np.inf)
+
+    def __call__(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
+        self.check_sizes(obs, task)
+        return self.masked_logits(obs, task).argmax(axis=1)
 
 
 def parse_search_options(opts: str) -> SearchSettings:
@@ -78,9 +123,9 @@ class ChoiceSearch:
     Stateful, as the planner is: it keeps the obstacle tracks of the episodes it acts in, so it is called at
     every step of them, in order. ``stats``: control steps, gated environment-steps, simulated env-steps."""
 
-    def __init__(self, policy: ChoicePolicy, settings: SearchSettings) -> None:
-        k = policy.candidates.shape[0]
-        if settings.candidates > k:
+    def __init__(self, policy: ChoicePolicy | TaskChoiceRanker, settings: SearchSettings) -> None:
+        k = policy.candidates.shape[0] if isinstance(policy, ChoicePolicy) else None
+        if k is not None and settings.candidates > k:
             raise ValueError(f"search={settings.candidates}: the policy has only {k} candidates")
         self.policy = policy
         self.settings = settings
@@ -89,13 +134,22 @@ class ChoiceSearch:
         self.stats = {"control_steps": 0, "gated": 0, "env_steps": 0}
 
     def __call__(self, obs: np.ndarray, task: FormationTask) -> np.ndarray:
-        self.policy.check_sizes(obs, task)
+        pol = self.policy
+        pol.check_sizes(obs, task)
+        if isinstance(pol, ChoicePolicy):
+            logits, candidates = pol.logits(obs), pol.candidates
+        else:
+            logits, candidates = pol.masked_logits(obs, task), pol.candidates_of(task)
+            if self.settings.candidates > len(candidates):
+                raise ValueError(f"search={self.settings.candidates}: the task has only {len(candidates)} candidates")
         # stable: among equal logits the lower index ranks first, as the choice policy's argmax picks it
-        ranked = np.argsort(-self.policy.logits(obs), axis=1, kind="stable")[:, : self.settings.candidates]  # (B, M)
-        cost = self.model.held_costs(task, self.policy.candidates[ranked])  # (B, M); extends the tracks every step
+        ranked = np.argsort(-logits, axis=1, kind="stable")[:, : self.settings.candidates]  # (B, M)
+        cost = self.model.held_costs(task, candidates[ranked])  # (B, M); extends the tracks every step
         best = ranked[np.arange(len(ranked)), cost.argmin(axis=1)]  # argmin: a tie goes to the better-ranked
-        gated = self.policy.acting(obs, task)
+        gated = pol.acting(obs, task)
         self.stats["control_steps"] += 1
         self.stats["gated"] += int(gated.sum())
         self.stats["env_steps"] = self.model.stats["env_steps"]
-        return np.where(gated[:, None], self.policy.candidates[best], 0.0)
+        if isinstance(pol, ChoicePolicy):
+            return np.where(gated[:, None], candidates[best], 0.0)
+        return pol.output(best, gated, task)

@@ -58,6 +58,7 @@ import numpy as np
 from ..physics import config as C
 from ..physics.elementary import cos_sin
 from ..physics.trajectory import OBS_LINEAR, OBS_OFF, OBS_X0, OBS_X1, OBS_Y0, OBS_Y1
+from ..rl.choice import candidate_table
 from ..rl.reward import REWARD_TERMS
 from ..rl.task import FormationTask
 from .options import option_values
@@ -161,8 +162,8 @@ class Planner:
 
     # ---------------------------------------------------------------------------------------------------
     def _prepare(self, task: FormationTask) -> None:
-        if task.action_mode != "residual":
-            raise ValueError(f"the planner plans residuals; the task's action_mode is {task.action_mode!r}")
+        if task.action_mode == "direct":
+            raise ValueError("the planner plans residuals; the task's action_mode is 'direct'")
         s = self.settings
         key = (task._scenario_key, task.n, task.num_envs, task.residual_scale, task.residual_gate,
                task.terminate_on_collision, task.k_obs, tuple(task.weights.tolist()))  # fmt: skip
@@ -240,7 +241,7 @@ class Planner:
         ro = self._rollout
         n = task.n
         rows = np.repeat(np.arange(b), k)
-        ro.set_state(task.get_state(rows))
+        ro.set_state(task.get_residual_state(rows))  # a choice task's picks are residuals of the same task
         if s.observed:
             self._believe_observed(task, ro, rows)
         cost = np.zeros(b * k)
@@ -262,9 +263,10 @@ class Planner:
         if action_size in self._fixed:
             return self._fixed[action_size]
         s = self.settings
-        draws = np.random.default_rng(s.seed).normal(0.0, s.noise, size=(s.samples, s.horizon, action_size))
-        cand = np.repeat(np.clip(draws[:, :1], -1.0, 1.0), s.horizon, axis=1)
-        cand[0] = 0.0  # the paper's controller
+        # the env's choice candidates are drawn the same way (rl/choice.py): with C = samples and the horizon's
+        # draw, a pick of action_mode="choice" is one of these
+        table = candidate_table(s.samples, action_size, noise=s.noise, seed=s.seed, draw_steps=s.horizon)
+        cand = np.repeat(table[:, None], s.horizon, axis=1)
         self._fixed[action_size] = cand
         return cand
 

@@ -18,7 +18,13 @@ import numpy as np
 from ..rl.task import FormationTask
 from ..scenarios.scenario import Controller, controller_with
 from .choice_policy import ChoicePolicy, NearGate
-from .choice_search import ChoiceSearch, SearchSettings, parse_search_options, split_search_spec
+from .choice_search import (
+    ChoiceSearch,
+    SearchSettings,
+    TaskChoiceRanker,
+    parse_search_options,
+    split_search_spec,
+)
 from .planner import Planner, parse_planner_spec
 
 #: ``act(obs, task)``: the actions (B, 2N) of the task's B environments.
@@ -43,7 +49,11 @@ CANDIDATE_CHOICE, NEAR_GATE_KEY = "candidate_choice", "near_gate"
 #: The env kwargs a saved policy's actions and observations depend on; the suite gives the scenario, the scorer
 #: the rewards. ``controller`` carries ``inter_robot_avoidance`` for a residual trained over ``baseline_plus``;
 #: ``residual_gate`` fades the residual out away from obstacles.
-ACTING_KWARGS = ("action_mode", "residual_scale", "residual_gate", "n_nearest_obstacles", "controller")
+ACTING_KWARGS = ("action_mode", "residual_scale", "residual_gate", "n_candidates", "decision_gate",
+                 "decision_lookahead", "n_nearest_obstacles", "controller")
+#: The sidecar key naming the SB3 algorithm that saved a model: ``PPO`` (also when absent) or ``MaskablePPO``
+#: (sb3-contrib: a choice policy trained with action masks).
+ALGORITHM_KEY = "algorithm"
 
 
 def acting_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -116,7 +126,7 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
         raise FileNotFoundError(f"{path}: no such policy file")
     if path.suffix == ".npz":
         return load_choice_policy(path, search)
-    return load_sb3_policy(path)
+    return load_sb3_policy(path, search)
 
 #: The sidecar key of a shared per-robot policy trained on padded agent observations: the N they are padded to
 #: (``frontends/sb3_agents.py``); the policy then acts in formations of any N up to it.
@@ -169,8 +179,8 @@ def save_policy(model, vecnorm, path: str | Path, env_kwargs: dict[str, Any], ex
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     meta_path, norm_path = sidecars(p)
-    sizes = (int(np.prod(model.observation_space.shape)), int(np.prod(model.action_space.shape)))
-    write_sidecar(meta_path, env_kwargs, sizes, {"vecnormalize": vecnorm is not None, **(extra or {})})
+    algo = {ALGORITHM_KEY: type(model).__name__} if type(model).__name__ != "PPO" else {}
+    write_sidecar(meta_path, env_kwargs, model_sizes(model), {"vecnormalize": vecnorm is not None, **algo, **(extra or {})})
     if vecnorm is not None:
         write_atomic(norm_path, lambda t: vecnorm.save(str(t)))
     write_atomic(p, lambda t: model.save(t))
@@ -207,18 +217,43 @@ def read_meta(meta_path: Path, model_path: Path, writer: str = "train.py") -> di
     return meta
 
 
-def load_model(path: Path, meta_path: Path | None = None, meta: dict[str, Any] | None = None, **kwargs):
-    """``PPO.load(path)``; a file that is not an SB3 zip, or whose spaces contradict its sidecar, is an error
-    naming it."""
-    from stable_baselines3 import PPO
+def algorithm_class(meta: dict[str, Any] | None, path: Path):
+    """The SB3 algorithm class the sidecar ``meta`` names (:data:`ALGORITHM_KEY`; PPO when absent)."""
+    name = "PPO" if meta is None else meta.get(ALGORITHM_KEY, "PPO")
+    if name == "PPO":
+        from stable_baselines3 import PPO
 
+        return PPO
+    if name == "MaskablePPO":
+        try:
+            from sb3_contrib import MaskablePPO
+        except ImportError as exc:
+            raise ValueError(f"{path}: a MaskablePPO model needs sb3-contrib (pip install "
+                             "'nullspace-formation[train]')") from exc  # fmt: skip
+        return MaskablePPO
+    raise ValueError(f"{path}: {ALGORITHM_KEY} {name!r} in its sidecar: expected PPO or MaskablePPO")
+
+
+def load_model(path: Path, meta_path: Path | None = None, meta: dict[str, Any] | None = None, **kwargs):
+    """``PPO.load(path)`` (or the algorithm its sidecar names); a file that is not an SB3 zip, or whose spaces
+    contradict its sidecar, is an error naming it."""
+    algo = algorithm_class(meta, path)
     try:
-        model = PPO.load(path, device="cpu", **kwargs)
+        model = algo.load(path, device="cpu", **kwargs)
     except Exception as exc:  # a truncated or foreign zip fails deep inside SB3 / zipfile / torch
         raise ValueError(f"{path}: cannot load the SB3 model ({type(exc).__name__}: {exc})") from exc
     if meta is not None:
-        check_sizes(meta, meta_path, path, (int(np.prod(model.observation_space.shape)), int(np.prod(model.action_space.shape))))
+        check_sizes(meta, meta_path, path, model_sizes(model))
     return model
+
+
+def model_sizes(model) -> tuple[int, int]:
+    """(observation size, action size) of an SB3 model: a Discrete action (a pick) counts its C choices."""
+    from gymnasium import spaces
+
+    act = model.action_space
+    n_act = int(act.n) if isinstance(act, spaces.Discrete) else int(np.prod(act.shape))
+    return int(np.prod(model.observation_space.shape)), n_act
 
 
 def load_vecnormalize(norm_path: Path, venv):
@@ -286,8 +321,10 @@ def float64_normaliser(norm) -> Callable[[np.ndarray], np.ndarray]:
     return lambda x: np.clip((np.asarray(x, dtype=np.float64) - mean) / scale, -clip, clip)
 
 
-def load_sb3_policy(path: str | Path):
-    """A :class:`PolicySpec` acting with the SB3 model at ``path`` (float64 inference: :func:`float64_actor`)."""
+def load_sb3_policy(path: str | Path, search: SearchSettings | None = None):
+    """A :class:`PolicySpec` acting with the SB3 model at ``path`` (float64 inference: :func:`float64_actor`,
+    or :func:`float64_logits` for a choice policy, which may search its ``search.candidates`` best-ranked
+    picks: :mod:`.choice_search`)."""
     from ..frontends.sb3 import make_vec_env
 
     p = Path(path)
@@ -307,8 +344,13 @@ def load_sb3_policy(path: str | Path):
         norm.training = False
         norm.norm_reward = False
     want = int(np.prod(model.observation_space.shape))
-    actor = float64_actor(model, p)
     normalise = float64_normaliser(norm)
+    if env_kwargs.get("action_mode") == "choice":
+        return _choice_spec(p, float64_logits(model, p), normalise, env_kwargs, want, search)
+    if search is not None:
+        raise ValueError(f"{p}: search=M searches the picks of a choice policy; this model acts in "
+                         f"{env_kwargs.get('action_mode', 'residual')!r} mode")  # fmt: skip
+    actor = float64_actor(model, p)
     if meta.get(POLICY_KIND_KEY) == SHARED_AGENTS:
         return _shared_agent_spec(p, actor, normalise, env_kwargs, want, meta.get(AGENT_PAD_KEY))
 
@@ -319,6 +361,47 @@ def load_sb3_policy(path: str | Path):
         return actor(normalise(obs))
 
     return PolicySpec(p.stem, act, acting_kwargs(env_kwargs))
+
+
+def float64_logits(model, path: Path) -> Callable[[np.ndarray], np.ndarray]:
+    """(B, C) the logits of a choice policy (an SB3 actor-critic with a categorical head over ``Discrete(C)``,
+    e.g. ``MaskablePPO``'s), in float64 on a float64 copy of its network, for the reason of
+    :func:`float64_actor`: an argmax of float32 logits can flip between CPUs on a near tie."""
+    import copy
+
+    import torch as th
+    from gymnasium import spaces
+
+    pol = model.policy
+    # sb3-contrib's MaskableActorCriticPolicy is no subclass of SB3's ActorCriticPolicy: what is read is the parts
+    # both have (the features extractor, the actor's MLP, the head over Discrete picks)
+    ok = (all(hasattr(pol, a) for a in ("pi_features_extractor", "mlp_extractor", "action_net"))
+          and isinstance(pol.observation_space, spaces.Box) and isinstance(pol.action_space, spaces.Discrete))  # fmt: skip
+    if not ok:
+        raise ValueError(f"{path}: a choice policy is an SB3 actor-critic with a head over Discrete picks "
+                         f"(MaskablePPO or PPO MlpPolicy), got {type(pol).__name__}")  # fmt: skip
+    net = copy.deepcopy(pol).double().eval()
+    shape = pol.observation_space.shape
+
+    def logits(x: np.ndarray) -> np.ndarray:
+        with th.no_grad():
+            t = th.as_tensor(np.asarray(x, dtype=np.float64).reshape(-1, *shape))
+            return net.action_net(net.mlp_extractor.forward_actor(net.pi_features_extractor(t))).numpy()
+
+    return logits
+
+
+def _choice_spec(p: Path, logits, normalise, env_kwargs: dict[str, Any], want: int, search: SearchSettings | None):
+    """A choice policy of SB3 (``action_mode="choice"``): at each step the valid pick of the largest logit (the
+    task's action masks; the lowest index among equal ones), or with ``search`` the cheapest of its M
+    best-ranked under the observed planner's model (:class:`.choice_search.ChoiceSearch`)."""
+    ranker = TaskChoiceRanker(lambda obs: logits(normalise(obs)), want, str(p))
+    act: Policy = ranker
+    name = p.stem
+    if search is not None:
+        act = ChoiceSearch(ranker, search)
+        name = f"{p.stem}:{search.spec()}"
+    return PolicySpec(name, act, acting_kwargs(env_kwargs))
 
 
 def _shared_agent_spec(p: Path, actor, normalise, env_kwargs: dict[str, Any], want: int, pad_to: int | None):

@@ -32,6 +32,7 @@ import math
 import os
 import platform
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -340,8 +341,8 @@ def score(policy: str, suite: str, episodes: int | None = None, seeds: str | Non
     start, count = parse_seeds(seeds, episodes if episodes is not None else st.episodes)
     if episodes is not None and seeds is not None and ":" in seeds and int(seeds.split(":")[1] or count) != episodes:
         raise ValueError("--episodes and the COUNT of --seeds disagree; give one of them")
-    pol = make_policy(policy, seed=start)
-    base = make_policy("baseline")
+    pol = timed(make_policy(policy, seed=start))
+    base = timed(make_policy("baseline"))
     seed_list = list(range(start, start + count))
     console = Console(stderr=False)
     rows_p: list[dict] = []
@@ -359,13 +360,47 @@ def score(policy: str, suite: str, episodes: int | None = None, seeds: str | Non
         "policy": pol.name, "suite": st.name, "suite_file": st.source, "seeds": [start, count],
         "entries": [e.label for e in st.entries], "episodes_per_entry": count, "primary_cost":
         primary_cost.__doc__, "summary": summary, "policy_episodes": rows_p, "baseline_episodes": rows_b,
+        "compute": {"policy_us_per_env_step": pol.act.us_per_env_step(), "baseline_us_per_env_step":
+                    base.act.us_per_env_step(), "what": COMPUTE_DOC},
         "machine": machine_record(),
     }  # fmt: skip
     if show:
         console.print(summary_table(result))
+        console.print(f"compute per decision: {result['compute']['policy_us_per_env_step']:.3g} us per env-step for "
+                      f"{pol.name}, {result['compute']['baseline_us_per_env_step']:.3g} for the baseline ({COMPUTE_DOC})")  # fmt: skip
     if out:
         write_atomic(out, lambda t: t.write_text(json.dumps(result, indent=1)))
     return result
+
+
+#: What a scorecard's ``compute`` measures.
+COMPUTE_DOC = ("wall time of the policy's act() over all scored steps, divided by the env-steps, the episodes of "
+               "an entry acting in one batch; the simulator's own step is not counted")  # fmt: skip
+
+
+class _TimedAct:
+    """A policy's ``act`` that adds up its wall time and the env-steps it answered."""
+
+    def __init__(self, act) -> None:
+        self.act, self.seconds, self.env_steps = act, 0.0, 0
+
+    def __call__(self, obs, task):
+        t0 = time.perf_counter()
+        out = self.act(obs, task)
+        self.seconds += time.perf_counter() - t0
+        self.env_steps += task.num_envs
+        return out
+
+    def us_per_env_step(self) -> float:
+        return 1e6 * self.seconds / max(1, self.env_steps)
+
+    def __getattr__(self, name: str):  # the planner's stats, the search's settings: the policy's own
+        return getattr(self.act, name)
+
+
+def timed(spec: PolicySpec) -> PolicySpec:
+    """``spec`` whose act is timed (:class:`_TimedAct`), for the scorecard's compute per decision."""
+    return PolicySpec(spec.name, _TimedAct(spec.act), spec.env_kwargs)
 
 
 def check_out_file(out: str | Path) -> None:

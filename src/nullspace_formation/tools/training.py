@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shlex
 import signal
 import sys
 import tempfile
@@ -29,12 +30,14 @@ from typing import Any
 
 from .policy import (
     AGENT_PAD_KEY,
+    ALGORITHM_KEY,
     POLICY_KIND_KEY,
     SHARED_AGENTS,
     SHARED_ROBOTS_KEY,
     PolicySpec,
     acting_kwargs,
     make_policy,
+    model_sizes,
     read_meta,
     write_atomic,
 )
@@ -49,8 +52,10 @@ from .scoring import (
 TRAINING_SEED_LIMIT = VALIDATION_SEED_START
 #: The TrainConfig fields that are env settings: on resume they come from the checkpoint's sidecar.
 ENV_FIELDS = ("scenario", "n_robots", "action_mode", "residual_scale", "w_shape", "w_posture", "w_collision",
-              "w_proximity", "w_residual", "residual_gate", "inter_robot_avoidance", "obstacle_track",
-              "terminate_on_collision")  # fmt: skip
+              "w_proximity", "w_residual", "residual_gate", "n_candidates", "decision_gate", "decision_lookahead",
+              "inter_robot_avoidance", "obstacle_track", "terminate_on_collision")  # fmt: skip
+#: The TrainConfig fields that exist only in ``action_mode="choice"`` (its env kwargs and its teacher start).
+CHOICE_FIELDS = ("n_candidates", "decision_gate", "decision_lookahead", "init_from", "semi_mdp")
 #: The TrainConfig fields that ride in the env kwarg ``controller`` (``[controller]`` fields), with the values
 #: that leave them out of it: the scenario keeps its own (off, and the finite difference, in every shipped file).
 CONTROLLER_FIELDS = {"inter_robot_avoidance": False, "obstacle_track": 2}
@@ -73,6 +78,29 @@ class TrainConfig:
     residual_scale: float = 0.3
     #: the task's ``residual_gate`` (m); 0 is off (no gate)
     residual_gate: float = 0.0
+    #: ``action_mode="choice"``: C candidate residuals to pick from (rl/choice.py)
+    n_candidates: int = 32
+    #: choice: a pick is asked for only where a source comes within this distance (m) of a robot in the next
+    #: ``decision_lookahead`` s; 0 is off (every step a decision)
+    decision_gate: float = 0.0
+    decision_lookahead: float = 2.0
+    #: choice: PPO on the semi-MDP of the decisions (tools/semi_mdp.py); false: plain GAE over every step
+    semi_mdp: bool = True
+    #: choice: "planner" starts PPO from a student of the observed planner (behaviour cloning, then DAgger;
+    #: tools/teacher.py); "" starts from scratch
+    init_from: str = ""
+    teacher_episodes: int = 512
+    dagger_rounds: int = 2
+    dagger_episodes: int = 256
+    #: 0: the teacher costs every candidate; M: in the DAgger rounds it costs the student's M best-ranked picks
+    #: (expert iteration: the policy's own search relabels what it visits)
+    teacher_search: int = 0
+    bc_epochs: int = 20
+    bc_learning_rate: float = 1e-3
+    regret_weight: float = 1.0
+    teacher_temperature: float = 0.05
+    #: choice: the validations also score the policy searching its M best-ranked picks (0: not)
+    eval_search: int = 4
     w_shape: float = 1.0
     w_posture: float = 1.0
     w_collision: float = 10.0
@@ -125,6 +153,11 @@ class TrainConfig:
                               "terminate_on_collision": self.terminate_on_collision}  # fmt: skip
         if self.residual_gate:
             kw["residual_gate"] = self.residual_gate
+        if self.action_mode == "choice":
+            kw["n_candidates"] = self.n_candidates
+            kw["decision_lookahead"] = self.decision_lookahead
+            if self.decision_gate:
+                kw["decision_gate"] = self.decision_gate
         kw.update(controller_kwarg(self))
         if self.n_robots is not None:
             kw["n_robots"] = self.n_robots
@@ -204,7 +237,32 @@ class TrainConfig:
         if (not isinstance(arch, tuple) or not arch
                 or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in arch)):  # fmt: skip
             raise ValueError(f"--net-arch: expected one or more layer sizes >= 1, got {arch!r}")
+        if self.action_mode != "choice":
+            changed = [f.name for f in fields(self) if f.name in CHOICE_FIELDS and getattr(self, f.name) != f.default]
+            if changed:
+                raise ValueError(f"{', '.join(flag(n) for n in changed)}: settings of --action-mode choice")
+        if self.init_from not in ("", "planner"):
+            raise ValueError(f"--init-from must be planner (the observed planner) or empty, got {self.init_from!r}")
+        if self.init_from and not self.decision_gate:
+            raise ValueError("--init-from planner labels the decisions: give --decision-gate D (m)")
+        for name in ("teacher_episodes", "dagger_episodes", "bc_epochs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{flag(name)} must be >= 1, got {getattr(self, name)}")
+        for name in ("dagger_rounds", "teacher_search", "eval_search"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{flag(name)} must be >= 0, got {getattr(self, name)}")
+        for name in ("teacher_search", "eval_search"):
+            if getattr(self, name) > self.n_candidates:
+                raise ValueError(f"{flag(name)} must be at most --n-candidates ({self.n_candidates})")
+        if self.init_from:
+            from .teacher import last_teacher_seed
+
+            if last_teacher_seed(self) > TRAINING_SEED_LIMIT:
+                raise ValueError("the teacher's episodes (seed + 200000 + their number) must stay below the "
+                                 "validation seeds: a smaller --seed or fewer episodes")  # fmt: skip
         ranges = {"learning_rate": (0.0, False, math.inf), "gamma": (0.0, False, 1.0), "residual_gate": (0.0, True, math.inf),
+                  "decision_gate": (0.0, True, math.inf), "bc_learning_rate": (0.0, False, math.inf),
+                  "regret_weight": (0.0, True, math.inf), "teacher_temperature": (0.0, False, math.inf),
                   "gae_lambda": (0.0, True, 1.0), "clip_range": (0.0, False, math.inf),
                   "ent_coef": (0.0, True, math.inf), "head_scale": (0.0, True, math.inf)}  # fmt: skip
         for name, (lo, closed, hi) in ranges.items():
@@ -324,13 +382,13 @@ def _saved_setting(saved: dict[str, Any], name: str, defaults: dict[str, Any]) -
     ``controller``); a field absent from an older sidecar has its default."""
     if name in CONTROLLER_FIELDS:
         return type(defaults[name])(saved.get("controller", {}).get(name, CONTROLLER_FIELDS[name]))
-    if name == "residual_gate":
-        return saved.get("residual_gate") or 0.0
+    if name in ("residual_gate", "decision_gate"):
+        return saved.get(name) or 0.0
     return saved.get(name, None if name == "n_robots" else defaults[name])
 
 
 def _save_setting(saved: dict[str, Any], name: str, value: Any) -> None:
-    if name == "residual_gate":
+    if name in ("residual_gate", "decision_gate"):
         saved.pop(name, None)
         if value:
             saved[name] = value
@@ -362,7 +420,7 @@ def init_residual_head(model, head_scale: float) -> float:
 class BaselineEvalCallback:
     """Factory of an SB3 callback that scores the policy against the baseline every ``every`` steps."""
 
-    def __new__(cls, cfg: TrainConfig, out: Path, env_kwargs: dict[str, Any], console=None):
+    def __new__(cls, cfg: TrainConfig, out: Path, env_kwargs: dict[str, Any], console=None, command: str | None = None):
         from stable_baselines3.common.callbacks import BaseCallback
 
         from ..frontends.sb3_agents import slot_observations
@@ -394,6 +452,10 @@ class BaselineEvalCallback:
                 venv = self.training_env
 
                 def act(obs, task):
+                    if cfg.action_mode == "choice":
+                        a, _ = self.model.predict(venv.normalize_obs(obs), deterministic=True,
+                                                  action_masks=task.action_masks())  # fmt: skip
+                        return a
                     if not cfg.shared_policy:
                         a, _ = self.model.predict(venv.normalize_obs(obs), deterministic=True)
                         return a
@@ -409,10 +471,17 @@ class BaselineEvalCallback:
                        "diff": pc["diff"], "ci95": pc["ci95"], "verdict": pc["verdict"],
                        "collision_rate": s["collided"]["policy"], "baseline_collision_rate": s["collided"]["baseline"],
                        "success_rate": s["success"]["policy"], "baseline_success_rate": s["success"]["baseline"]}  # fmt: skip
+                if cfg.action_mode == "choice" and cfg.eval_search:
+                    rec.update(search_validation(self.model, venv, entries, seeds, policy_kwargs, cfg.eval_search))
                 self.history.append(rec)
-                for k in ("primary_cost", "diff", "collision_rate", "success_rate"):
-                    self.logger.record(f"eval/{k}", rec[k])
-                self.logger.record("eval/baseline_primary_cost", rec["baseline_primary_cost"])
+                try:  # the teacher start validates before learn() has configured SB3's logger
+                    logger = self.logger
+                except AttributeError:
+                    logger = None
+                if logger is not None:
+                    for k in ("primary_cost", "diff", "collision_rate", "success_rate"):
+                        logger.record(f"eval/{k}", rec[k])
+                    logger.record("eval/baseline_primary_cost", rec["baseline_primary_cost"])
                 if pc["verdict"] == "better" and self.first_beat_s is None:
                     self.first_beat_s = rec["wall_s"]
                     rec["first_beat"] = True
@@ -420,18 +489,45 @@ class BaselineEvalCallback:
                     self.best = pc["policy"]
                     save_policy(self.model, venv, out / "best_model.zip", env_kwargs,
                                 {"timesteps": rec["timesteps"], "validation": rec, "config": asdict(cfg),
-                                 **policy_kind(cfg)})  # fmt: skip
+                                 "command": command, **policy_kind(cfg)})  # fmt: skip
                 _write_json(out / "eval_log.json", {"history": self.history, "first_beat_wall_s": self.first_beat_s})
                 if console is not None:
                     console.print(f"[eval] {rec['timesteps']:>8d} steps  success {rec['success_rate']:.2f} vs "
                                   f"{rec['baseline_success_rate']:.2f}  collisions {rec['collision_rate']:.2f} vs "
-                                  f"{rec['baseline_collision_rate']:.2f}  primary cost {pc['policy']:.4f} vs "
+                                  f"{rec['baseline_collision_rate']:.2f}{search_note(rec)}  primary cost {pc['policy']:.4f} vs "
                                   f"baseline {pc['baseline']:.4f}  diff {pc['diff']:+.4f} "
                                   f"CI [{pc['ci95'][0]:+.4f}, {pc['ci95'][1]:+.4f}]  {pc['verdict']}")  # fmt: skip
                 self.eval_s += time.perf_counter() - t_eval
                 return rec
 
         return _Callback()
+
+
+def search_validation(model, venv, entries, seeds, policy_kwargs, m: int) -> dict[str, Any]:
+    """The choice policy searching its ``m`` best-ranked picks with the observed planner's model
+    (:mod:`.choice_search`) on the validation episodes: its success and collision rates, for the curve of the
+    policy alone beside the policy that searches."""
+    import torch as th
+
+    from .choice_search import ChoiceSearch, SearchSettings, TaskChoiceRanker
+
+    def logits(obs):
+        with th.no_grad():
+            t = th.as_tensor(venv.normalize_obs(obs), dtype=th.float32)
+            p = model.policy
+            return p.action_net(p.mlp_extractor.forward_actor(p.extract_features(t))).double().numpy()
+
+    search = ChoiceSearch(TaskChoiceRanker(logits, int(venv.observation_space.shape[0]), "the policy"), SearchSettings(m))
+    rows = [r for e in entries for r in run_episodes(e, seeds, PolicySpec("search", search, policy_kwargs))]
+    s = summarize(rows, rows)
+    return {"search_m": m, "search_success_rate": s["success"]["policy"], "search_collision_rate": s["collided"]["policy"]}
+
+
+def search_note(rec: dict[str, Any]) -> str:
+    if "search_m" not in rec:
+        return ""
+    return (f"  (searching {rec['search_m']}: success {rec['search_success_rate']:.2f}, collisions "
+            f"{rec['search_collision_rate']:.2f})")  # fmt: skip
 
 
 class RolloutTimer:
@@ -519,7 +615,8 @@ def run_command(cfg: TrainConfig, args, prog: str) -> int:
     """:func:`train` as the command ``prog`` (``train.py``, ``nsf train``) runs it: an error is one line on
     stderr and exit code 2; Ctrl-C (after the checkpoint and summary are saved) exit code 130."""
     try:
-        summary = train(cfg, progress=not args.no_progress, given=given_fields(args))
+        command = " ".join([prog, *(shlex.quote(a) for a in sys.argv[1:])])
+        summary = train(cfg, progress=not args.no_progress, given=given_fields(args), command=command)
     except (ValueError, TypeError, FileNotFoundError) as exc:  # a ScenarioError is a ValueError
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
@@ -533,15 +630,38 @@ def run_command(cfg: TrainConfig, args, prog: str) -> int:
     return 0
 
 
-def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None = None) -> dict[str, Any]:
-    """Train a residual PPO policy; returns a summary (also written to ``OUT/summary.json``).
+def new_model(cfg: TrainConfig, venv, out: Path):
+    """PPO on the residual (its head starting at the paper's controller: :func:`init_residual_head`), or
+    sb3-contrib's ``MaskablePPO`` on the picks of ``action_mode="choice"``, on the semi-MDP of the decisions with
+    ``cfg.semi_mdp`` (:mod:`.semi_mdp`)."""
+    common = dict(learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+                  n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
+                  ent_coef=cfg.ent_coef, seed=cfg.seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"))  # fmt: skip
+    if cfg.action_mode == "choice":
+        from sb3_contrib import MaskablePPO
+
+        from .semi_mdp import DecisionRolloutBuffer
+
+        semi = {"rollout_buffer_class": DecisionRolloutBuffer, "normalize_advantage": False} if cfg.semi_mdp else {}
+        return MaskablePPO("MlpPolicy", venv, policy_kwargs={"net_arch": list(cfg.net_arch)}, **semi, **common)
+    from stable_baselines3 import PPO
+
+    model = PPO("MlpPolicy", venv, policy_kwargs={"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init},
+                **common)  # fmt: skip
+    init_residual_head(model, cfg.head_scale)
+    return model
+
+
+def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None = None,
+          command: str | None = None) -> dict[str, Any]:  # fmt: skip
+    """Train a PPO policy (residual, or a choice policy with its teacher start); returns a summary (also
+    written to ``OUT/summary.json``). ``command``: the command line that runs it, kept in every sidecar.
 
     ``given``: the fields set explicitly (see :func:`resume_config`; by default those that differ from
     their defaults). Ctrl-C ends the run early: the model so far is saved as a checkpoint and as
     ``final_model.zip``, and the summary has ``"interrupted": true``."""
     from rich.console import Console
     from rich.table import Table
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
@@ -571,9 +691,8 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
         meta_path, norm_path = sidecars(model_path)  # also finds CheckpointCallback's file names
         meta = read_meta(meta_path, model_path)
         model = load_model(model_path, meta_path, meta)
-        want_obs = int(base.observation_space.shape[0])
-        want_act = int(base.action_space.shape[0])
-        got_obs, got_act = int(model.observation_space.shape[0]), int(model.action_space.shape[0])
+        want_obs, want_act = model_sizes(base)
+        got_obs, got_act = model_sizes(model)
         if (got_obs, got_act) != (want_obs, want_act):
             raise ValueError(
                 f"{model_path}: checkpoint observes {got_obs} values and acts on {got_act}, this run's env has "
@@ -590,21 +709,36 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
         reset = False
     else:
         venv = VecNormalize(base, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=cfg.gamma)
-        model = PPO(
-            "MlpPolicy", venv, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
-            n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
-            ent_coef=cfg.ent_coef, seed=cfg.seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"),
-            policy_kwargs={"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init},
-        )  # fmt: skip
-        init_residual_head(model, cfg.head_scale)
+        model = new_model(cfg, venv, out)
         reset = True
 
     ckpt_dir = out / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
+    obs_size, act_size = model_sizes(model)
+    algo = {ALGORITHM_KEY: type(model).__name__} if type(model).__name__ != "PPO" else {}
     _write_json(ckpt_dir / RUN_META, {
-        "env_kwargs": env_kwargs, "observation_size": int(base.observation_space.shape[0]),
-        "action_size": int(base.action_space.shape[0]), "vecnormalize": True, **policy_kind(cfg)})  # fmt: skip
-    evalcb = BaselineEvalCallback(cfg, out, env_kwargs, console=console if progress else None)
+        "env_kwargs": env_kwargs, "observation_size": obs_size, "action_size": act_size, "vecnormalize": True,
+        **algo, **policy_kind(cfg), "command": command})  # fmt: skip
+    evalcb = BaselineEvalCallback(cfg, out, env_kwargs, console=console if progress else None, command=command)
+    teacher_log: list[dict[str, Any]] = []
+    teacher_s = 0.0
+    if cfg.init_from and not cfg.resume:
+        from .teacher import run_teacher_start
+
+        t_teacher = time.time()
+        evalcb.init_callback(model)  # the validations of the teacher rounds use the callback's episodes
+
+        def validate(label: str) -> dict[str, Any]:
+            rec = evalcb.evaluate()
+            return {k: rec[k] for k in rec if k != "timesteps"}
+
+        def save(m, name: str) -> None:
+            save_policy(m, venv, out / "teacher" / f"{name}.zip", env_kwargs, {"config": asdict(cfg), "command": command})
+
+        teacher_log = run_teacher_start(cfg, model, venv, env_kwargs, out / "teacher", validate,
+                                        console if progress else None, progress, save)  # fmt: skip
+        teacher_s = time.time() - t_teacher
+        evalcb.eval_s = 0.0  # the teacher rounds' validations are the teacher phase's time
     ckpt = AtomicCheckpoints(ckpt_dir, cfg.checkpoint_every)
     timer = RolloutTimer()
     # agent slots per environment: N for a shared policy (their mean over --shared-robots), else 1
@@ -629,10 +763,11 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
             final = evalcb.evaluate()
             last_ckpt = None
         save_policy(model, venv, out / "final_model.zip", env_kwargs, {"timesteps": int(model.num_timesteps),
-                                                                      "config": asdict(cfg), **policy_kind(cfg)})  # fmt: skip
+                                                                      "config": asdict(cfg), "command": command,
+                                                                      **policy_kind(cfg)})  # fmt: skip
         summary = {"config": asdict(cfg), "timesteps": int(model.num_timesteps), "wall_s": wall,
                    "env_steps_per_s": cfg.timesteps / n_slots / wall if wall > 0 and not interrupted else None,
-                   "timing": timing,
+                   "timing": {**timing, "teacher_s": teacher_s}, "teacher_rounds": teacher_log, "command": command,
                    "interrupted": interrupted, "final_validation": final,
                    "best_validation_primary_cost": evalcb.best, "first_beat_wall_s": evalcb.first_beat_s,
                    "best_model": str(out / "best_model.zip") if (out / "best_model.zip").exists() else None,
