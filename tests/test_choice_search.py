@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from test_choice_policy import K, policy_for, started_task
@@ -130,8 +132,13 @@ def test_bad_options_are_named(tmp_path, suffix, error, needle):
 def test_a_search_of_another_kind_of_file_is_refused(tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing.npz: no such policy file"):
         make_policy(str(tmp_path / "nothing.npz") + ":search=2")
-    with pytest.raises(ValueError, match="PATH.npz:search=M"):
+    with pytest.raises(FileNotFoundError, match="model.zip: no such policy file"):
         make_policy(str(tmp_path / "model.zip") + ":search=2")
+    residual = Path(__file__).resolve().parents[1] / "baselines" / "ppo_realistic" / "ppo_realistic.zip"
+    with pytest.raises(ValueError, match="search=M searches the picks of a choice policy"):
+        make_policy(f"{residual}:search=2")
+    with pytest.raises(ValueError, match="PATH.zip:search=M"):
+        make_policy(str(tmp_path / "model.pt") + ":search=2")
 
 
 def test_search_prior_script_compares_the_learned_and_a_random_ranking(tmp_path, monkeypatch):

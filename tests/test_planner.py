@@ -52,7 +52,7 @@ def test_rollouts_reproduce_the_task_bit_for_bit():
     pl._prepare(task)
     b, k, h = task.num_envs, 3, 5
     costs = pl.rollout_costs(task, np.zeros((b, k, h, task.action_size)))
-    ro = pl._rollout
+    ro = pl._rollout_task(b * k)
     for _ in range(h):
         task.step(np.zeros((b, task.action_size)))
     for i in range(b):
@@ -62,6 +62,17 @@ def test_rollouts_reproduce_the_task_bit_for_bit():
             np.testing.assert_array_equal(ro.obs[i * k + j], task.obs[i])
             np.testing.assert_array_equal(ro.ev.obs_pos[i * k + j], task.ev.obs_pos[i])
         assert np.all(costs[i] == costs[i, 0])
+
+
+def test_costs_of_some_environments_are_theirs_among_all():
+    """``held_costs(..., envs=...)`` rolls out only those environments, in a rollout task of a power-of-two size,
+    and gives the numbers the call for all of them gives, bit for bit (the rollouts are the same environments)."""
+    task = started_task(b=5)
+    cand = np.random.default_rng(1).uniform(-1, 1, (5, 3, task.action_size))
+    full = Planner(PlannerSettings(samples=3, horizon=4, observed=1)).held_costs(task, cand)
+    some = np.array([4, 1, 2])
+    part = Planner(PlannerSettings(samples=3, horizon=4, observed=1)).held_costs(task, cand[some], envs=some)
+    np.testing.assert_array_equal(part, full[some])
 
 
 @pytest.mark.parametrize("settings", [{"residual_gate": 1.0}, {"controller": {"inter_robot_avoidance": True}}])
@@ -76,8 +87,8 @@ def test_rollouts_act_as_the_scored_task_with_its_gate_and_controller(settings):
     pl.rollout_costs(task, cand)
     for j in range(4):
         task.step(cand[:, 0, j])
-    np.testing.assert_array_equal(pl._rollout.state.pos[0::2], task.state.pos)
-    np.testing.assert_array_equal(pl._rollout.obs[0::2], task.obs)
+    np.testing.assert_array_equal(pl._rollout_task(4).state.pos[0::2], task.state.pos)
+    np.testing.assert_array_equal(pl._rollout_task(4).obs[0::2], task.obs)
 
 
 def test_the_fixed_planner_acts_as_a_function_of_the_state():
@@ -199,7 +210,7 @@ def test_observed_planner_plans_from_the_sensed_state():
     task = started_task()
     pl = Planner(parse_planner_spec("planner:samples=2,horizon=2,observed=1"))
     pl(task.obs, task)
-    ro = pl._rollout
+    ro = pl._rollout_task(task.num_envs * 2)
     rows = np.repeat(np.arange(task.num_envs), 2)
     ro.set_state(task.get_state(rows))
     pl._believe_observed(task, ro, rows)
@@ -219,7 +230,7 @@ def test_observed_planner_plans_from_the_sensed_state():
         a_truth = truth(free.obs, free)
         free.step(a_truth)
     a_seen, a_truth = seen(free.obs, free), truth(free.obs, free)
-    ro = seen._rollout
+    ro = seen._rollout_task(b * 4)
     rows = np.repeat(np.arange(b), 4)
     ro.set_state(free.get_state(rows))
     seen._believe_observed(free, ro, rows)

@@ -94,3 +94,22 @@ def test_with_every_step_a_decision_it_is_sb3s_gae():
     np.testing.assert_allclose(ours.returns, sb3.returns, rtol=1e-5, atol=1e-6)
     a = sb3.advantages
     np.testing.assert_allclose(ours.advantages, (a - a.mean()) / (a.std() + 1e-8), rtol=1e-4, atol=1e-5)
+
+
+def test_minibatches_hold_the_decisions_and_a_share_of_the_forced_steps():
+    t_len, n_envs = 16, 2
+    decide = np.zeros((t_len, n_envs), dtype=bool)
+    decide[[0, 5, 6], 0] = True
+    decide[[3, 9], 1] = True
+    z = np.zeros((t_len, n_envs), dtype=np.float32)
+    buf = _buffer(DecisionRolloutBuffer, z, z, z, decide)
+    buf.observations[:, :, 0] = np.arange(t_len)[:, None] + 100 * np.arange(n_envs)[None, :]  # which step it is
+    buf.full = True
+    buf.compute_returns_and_advantage(th.zeros(n_envs), np.zeros(n_envs))
+    got = np.concatenate([b.observations[:, 0].numpy() for b in buf.get(batch_size=5)])
+    steps, envs = (got % 100).astype(int), (got // 100).astype(int)
+    forced_kept = ((steps + envs) % buf.forced_value_every == 0) & ~decide[steps, envs]
+    assert decide[steps, envs].sum() == decide.sum()  # every decision, once
+    assert np.all(decide[steps, envs] | forced_kept) and len(set(got)) == len(got)
+    assert forced_kept.sum() == sum(((t + e) % buf.forced_value_every == 0) and not decide[t, e]
+                                    for t in range(t_len) for e in range(n_envs))  # fmt: skip

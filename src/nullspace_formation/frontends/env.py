@@ -33,6 +33,11 @@ class NullSpaceFormationEnv(gym.Env):
     - ``residual_gate=g`` (m, residual mode; default ``None``): robot i's residual is scaled by
       ``clip(2 - d_i / g, 0, 1)``, ``d_i`` its distance to the nearest observed obstacle or free robot: away
       from obstacles the robot runs the paper's controller whatever the action.
+    - ``action_mode="choice"``: ``Discrete(C)`` (``n_candidates``, default 32), a pick among fixed candidate
+      residuals (``task.candidates``; pick 0 is the zero residual, the others the observed planner's fixed
+      candidates). With ``decision_gate=D`` (m) a pick is asked for only where a source comes within ``D`` of a
+      robot in the next ``decision_lookahead`` s (default 2); elsewhere pick 0 acts whatever the action, and
+      :meth:`action_masks` (also ``info["action_mask"]``) allows pick 0 alone (sb3-contrib's ``MaskablePPO``).
 
     ``u_max = 0.75 m/s``, ``omega_max = 1.75 rad/s`` unless the scenario's ``[robot]`` table says otherwise.
     A finite action outside the box is clipped to it; an action of the wrong shape raises ``ValueError``
@@ -114,7 +119,7 @@ class NullSpaceFormationEnv(gym.Env):
     ```python
     import gymnasium as gym, nullspace_formation
     env = gym.make("NullSpaceFormation-v0", scenario=None, action_mode="residual", residual_scale=0.3,
-                   n_robots=None, w_shape=1.0, w_posture=1.0, w_effort=0.01, w_collision=10.0,
+                   residual_gate=None, n_candidates=None, decision_gate=None, decision_lookahead=2.0, n_robots=None, w_shape=1.0, w_posture=1.0, w_effort=0.01, w_collision=10.0,
                    w_proximity=0.0, w_residual=0.0, terminate_on_collision=True, n_nearest_obstacles=4, render_mode=None)
     ```
 

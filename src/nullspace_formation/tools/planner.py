@@ -145,7 +145,8 @@ class Planner:
         self.settings = settings or PlannerSettings()
         self.rng = np.random.default_rng(self.settings.seed)
         self._key: tuple | None = None
-        self._rollout: FormationTask | None = None
+        self._rollouts: dict[int, FormationTask] = {}  # rollout tasks by their number of environments
+        self._rollout_kwargs: dict[str, Any] = {}
         self._nominal: np.ndarray | None = None
         self.stats = {"control_steps": 0, "env_steps": 0, "wall_s": 0.0}
         self._fixed: dict[int, np.ndarray] = {}  # fixed=1's candidates per action size
@@ -171,10 +172,10 @@ class Planner:
             # same source (its controller included) and settings (the residual gate included) as the scored
             # task, so that its snapshot rows restore into this one and a candidate's residual acts as it would
             weights = {f"w_{name}": float(w) for name, w in zip(REWARD_TERMS, task.weights, strict=True)}
-            self._rollout = FormationTask(task.num_envs * s.samples, task.source, action_mode="residual",
-                                          residual_scale=task.residual_scale, residual_gate=task.residual_gate,
-                                          n_nearest_obstacles=task.k_obs,
-                                          terminate_on_collision=task.terminate_on_collision, **weights)  # fmt: skip
+            self._rollout_kwargs = dict(scenario=task.source, action_mode="residual", residual_scale=task.residual_scale,
+                                        residual_gate=task.residual_gate, n_nearest_obstacles=task.k_obs,
+                                        terminate_on_collision=task.terminate_on_collision, **weights)  # fmt: skip
+            self._rollouts = {}
             self._key = key
             self._nominal = np.zeros((task.num_envs, s.horizon, task.action_size))
             self._tracks = np.zeros((task.num_envs, s.track, task.batch.n_obstacles, 2))
@@ -234,13 +235,28 @@ class Planner:
         par[..., OBS_Y1] = np.where(on, vel[rows][..., 1], par[..., OBS_Y1])
         bt.obs_kind[:] = np.where(on, OBS_LINEAR, OBS_OFF)
 
-    def rollout_costs(self, task: FormationTask, candidates: np.ndarray) -> np.ndarray:
-        """Roll ``candidates`` (B, K, H, 2N) out from the scored task's current state; their costs (B, K)."""
+    def _rollout_task(self, num_envs: int) -> FormationTask:
+        if num_envs not in self._rollouts:
+            self._rollouts[num_envs] = FormationTask(num_envs, **self._rollout_kwargs)
+        return self._rollouts[num_envs]
+
+    def rollout_costs(self, task: FormationTask, candidates: np.ndarray, envs: np.ndarray | None = None) -> np.ndarray:
+        """Roll ``candidates`` (B, K, H, 2N) out from the scored task's current state; their costs (B, K).
+        ``envs`` (B',): only those environments of the task, ``candidates`` then (B', K, H, 2N); they are rolled
+        out in a task of the next power of two of B' rows (the rest repeat the first), so that a few sizes of
+        rollout tasks serve every count."""
         s = self.settings
         b, k, h, a = candidates.shape
-        ro = self._rollout
         n = task.n
-        rows = np.repeat(np.arange(b), k)
+        if envs is None:
+            ro, source, pad = self._rollout_task(b * k), np.arange(b), 0
+        else:
+            rows_b = 1 << max(0, int(b - 1).bit_length())
+            ro, pad = self._rollout_task(rows_b * k), rows_b - b
+            source = np.concatenate([envs, np.repeat(envs[:1], pad)])
+            candidates = np.concatenate([candidates, np.repeat(candidates[:1], pad, axis=0)])
+            b = rows_b
+        rows = np.repeat(source, k)
         ro.set_state(task.get_residual_state(rows))  # a choice task's picks are residuals of the same task
         if s.observed:
             self._believe_observed(task, ro, rows)
@@ -255,7 +271,7 @@ class Planner:
             near = np.maximum(0.0, 1.0 - ev.clearance / s.clearance_margin)
             cost += s.collision_weight * ev.collision + track + s.clearance_weight * near**2
         self.stats["env_steps"] += b * k * h
-        return (cost / h).reshape(b, k)
+        return (cost / h).reshape(b, k)[: b - pad]
 
     def fixed_candidates(self, action_size: int) -> np.ndarray:
         """(K, H, 2N) the candidates of ``fixed=1``: the zero sequence, then K - 1 residuals of ``seed`` (the
@@ -279,17 +295,21 @@ class Planner:
         cand = self.fixed_candidates(task.action_size)
         return cand, self.held_costs(task, np.repeat(cand[None, :, 0], task.num_envs, axis=0))
 
-    def held_costs(self, task: FormationTask, residuals: np.ndarray) -> np.ndarray:
+    def held_costs(self, task: FormationTask, residuals: np.ndarray, envs: np.ndarray | None = None) -> np.ndarray:
         """(B, K) the rollout costs of each environment's own K residuals (B, K, 2N), each held over the horizon
         (K = ``samples``), from the task's current state. Like a call of the planner it first adds this step
-        to the obstacle tracks of ``observed=1``, so it is called at every step of the episodes, in order."""
+        to the obstacle tracks of ``observed=1``, so it is called at every step of the episodes, in order.
+        ``envs`` (B',): cost only those environments (``residuals`` (B', K, 2N)); the tracks of all are kept."""
         s = self.settings
-        want = (task.num_envs, s.samples, task.action_size)
+        count = task.num_envs if envs is None else len(envs)
+        want = (count, s.samples, task.action_size)
         if residuals.shape != want:
             raise ValueError(f"held_costs: residuals {residuals.shape}, expected (envs, samples, action size) = {want}")
         self._prepare(task)
+        if count == 0:
+            return np.zeros((0, s.samples))
         held = np.repeat(residuals[:, :, None], s.horizon, axis=2)
-        return self.rollout_costs(task, held)
+        return self.rollout_costs(task, held, None if envs is None else np.asarray(envs, dtype=np.int64))
 
     def mppi_weights(self, cost: np.ndarray) -> np.ndarray:
         """(B, K) ``w_k = exp(-(S_k - min S) / temperature)`` of the costs (B, K), normalised per row."""

@@ -119,8 +119,8 @@ def make_policy(spec: str, seed: int = 0) -> PolicySpec:
     file, opts = split_search_spec(spec)
     path = Path(file)
     if path.suffix not in (".zip", ".npz"):
-        raise ValueError(f"--policy must be baseline, baseline_plus, zero, random, planner, a PATH.zip, a PATH.npz or "
-                         f"PATH.npz:search=M, got {spec!r}")  # fmt: skip
+        raise ValueError(f"--policy must be baseline, baseline_plus, zero, random, planner, a PATH.zip, a PATH.npz, "
+                         f"PATH.npz:search=M or PATH.zip:search=M (a choice policy searching), got {spec!r}")  # fmt: skip
     search = None if opts is None else parse_search_options(opts)  # a bad option is named even for a missing file
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such policy file")

@@ -13,9 +13,11 @@ between them and it bootstraps with ``gamma^k``:
 
     delta_t = sum_{i<k} gamma^i r_{t+i} + gamma^k V(s_{t+k}) - V(s_t),   A_t = delta_t + gamma^k lambda A_{t+k}
 
-(no bootstrap past an episode's end). Forced steps have no advantage (0: no policy gradient from them) and are
-trained as value samples, their target the discounted rewards to the next decision plus ``gamma^k`` times
-its lambda-return, so that the value of the last state of a rollout, forced or not, is learned. The
+(no bootstrap past an episode's end). Forced steps have no advantage (0: no policy gradient from them) and one in
+``forced_value_every`` of them is trained as a value sample, its target the discounted rewards to the next
+decision plus ``gamma^k`` times its lambda-return, so that the value of the last state of a rollout, forced or
+not, is learned. The others are left out of the minibatches: they would add nothing to the policy's loss and
+little to the critic's (they are many and alike), and the update's cost is the samples it is given. The
 advantages of the decisions are normalised over the rollout's decisions here, and the algorithm is built with
 ``normalize_advantage=False``: a minibatch's normalisation would count the forced zeros.
 
@@ -42,6 +44,8 @@ class DecisionRolloutBuffer(MaskableRolloutBuffer):
     decisions."""
 
     decision_share: float = 0.0
+    #: one forced step in this many (by its index in the rollout) is a value sample
+    forced_value_every: int = 8
 
     def compute_returns_and_advantage(self, last_values: th.Tensor, dones: np.ndarray) -> None:
         last = last_values.clone().cpu().numpy().flatten()
@@ -78,3 +82,19 @@ class DecisionRolloutBuffer(MaskableRolloutBuffer):
         if n > 1:
             a = self.advantages[decide]
             self.advantages[decide] = (a - a.mean()) / (a.std() + 1e-8)
+
+    def get(self, batch_size: int | None = None):
+        """Minibatches of the decisions and of one forced step in :attr:`forced_value_every`, shuffled (the
+        layout and the sample type of sb3-contrib's ``MaskableRolloutBuffer.get``)."""
+        assert self.full, ""
+        if not self.generator_ready:
+            keep = decision_steps(self.action_masks)
+            keep |= (np.arange(self.buffer_size)[:, None] + np.arange(self.n_envs)[None, :]) % self.forced_value_every == 0
+            self._kept = np.flatnonzero(self.swap_and_flatten(keep[..., None])[:, 0])
+            for name in ("observations", "actions", "values", "log_probs", "advantages", "returns", "action_masks"):
+                self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
+            self.generator_ready = True
+        indices = np.random.permutation(self._kept)
+        size = len(indices) if batch_size is None else batch_size
+        for start in range(0, len(indices), size):
+            yield self._get_samples(indices[start : start + size])

@@ -24,6 +24,7 @@ the rest. The loop is short and written here because the ``imitation`` library p
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -112,7 +113,10 @@ def collect(env_kwargs: dict, seeds: list[int], gamma: float, student: Callable[
             logits = np.where(masks, student(obs), -np.inf)
             ranked = np.argsort(-logits, axis=1, kind="stable")
         chosen = ranked[:, : planner.settings.samples]
-        costs = planner.held_costs(task, task.candidates[chosen])  # (B, M); every step: the obstacle tracks
+        # the decisions alone are rolled out; the planner is called at every step for its obstacle tracks
+        at = np.flatnonzero(decide)
+        costs = np.full(chosen.shape, np.inf)
+        costs[at] = planner.held_costs(task, task.candidates[chosen[at]], envs=at)
         full = np.full((b, c), np.inf)
         full[rows[:, None], chosen] = costs
         obs_keep.append(obs[decide])
@@ -201,7 +205,7 @@ def fit(model, pairs: Pairs, vecnorm, *, epochs: int, batch_size: int, learning_
             loss.backward()
             th.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
             opt.step()
-            losses = {"cross_entropy": float(ce), "regret": float(reg), "value": float(vloss)}
+            losses = {"cross_entropy": ce.item(), "regret": reg.item(), "value": vloss.item()}
         if advance is not None:
             advance(1)
     policy.set_training_mode(False)
@@ -289,10 +293,11 @@ def run_teacher_start(cfg, model, vecnorm, env_kwargs: dict, folder, validate, c
                 with np.load(pairs_file) as f:
                     parts.append(Pairs.from_arrays({k: f[k] for k in f.files}))
                 if r == len(log) - 1:
-                    from .policy import load_model, load_vecnormalize, sidecars
+                    from .policy import load_model, load_vecnormalize, read_meta, sidecars
 
-                    _, norm = sidecars(folder / f"round_{r}.zip")
-                    loaded = load_model(folder / f"round_{r}.zip")
+                    saved_zip = folder / f"round_{r}.zip"
+                    meta_path, norm = sidecars(saved_zip)
+                    loaded = load_model(saved_zip, meta_path, read_meta(meta_path, saved_zip))
                     model.policy.load_state_dict(loaded.policy.state_dict())
                     saved_norm = load_vecnormalize(norm, vecnorm.venv)
                     vecnorm.obs_rms, vecnorm.ret_rms = saved_norm.obs_rms, saved_norm.ret_rms
@@ -303,6 +308,7 @@ def run_teacher_start(cfg, model, vecnorm, env_kwargs: dict, folder, validate, c
             who = "the teacher drives" if r == 0 else "the student drives"
             bar = prog.add_task(f"teacher round {r} ({who}): {len(seeds)} episodes", total=len(seeds))
             driver = None if r == 0 else student_logits(model, vecnorm)
+            t_round = time.time()
             got, stats = [], {"episodes": 0, "collided": 0}
             for j in range(0, len(seeds), COLLECT_BATCH):
                 batch = seeds[j : j + COLLECT_BATCH]
@@ -311,6 +317,9 @@ def run_teacher_start(cfg, model, vecnorm, env_kwargs: dict, folder, validate, c
                                 progress=lambda f, n=size, bar=bar: prog.advance(bar, f * n))  # fmt: skip
                 got.append(p)
                 stats = {k: stats[k] + st[k] for k in stats}
+                if console is not None and not console.is_terminal:  # a log file gets a line per batch instead of the bar
+                    console.print(f"[teacher] round {r}: {j + size} of {len(seeds)} episodes labelled, "
+                                  f"{time.time() - t_round:.0f} s")  # fmt: skip
             prog.remove_task(bar)
             part = Pairs.join(got)
             np.savez(pairs_file, **part.arrays())
