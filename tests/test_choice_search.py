@@ -4,7 +4,6 @@ observed planner's model at the gated steps, the cheapest acted on; ``--policy P
 from __future__ import annotations
 
 import json
-
 from pathlib import Path
 
 import numpy as np
