@@ -116,3 +116,34 @@ def test_the_vector_env_and_the_sb3_adapter_give_the_tasks_masks():
         masks = np.stack(sb3.env_method("action_masks"))
         assert np.array_equal(masks, sb3.task.action_masks())
         sb3.step(np.where(masks[:, 3], 3, 0))
+
+
+def test_the_reference_frame_turns_every_vector_and_keeps_the_distances():
+    """``observation_frame="reference"`` is the world's observation turned by the reference's heading, row by
+    row, after steps and after resets of some environments (never turned twice); distances, so the gates,
+    are unchanged."""
+    from nullspace_formation.rl.frames import to_reference_frame, vector_columns
+    from nullspace_formation.rl.observation import nearest_source_distance
+
+    world = _task(6, range(6), residual_scale=1.0)
+    ref = _task(6, range(6), residual_scale=1.0, observation_frame="reference")
+    rng = np.random.default_rng(0)
+    for k in range(40):
+        a = rng.uniform(-1, 1, (6, 6))
+        world.step(a)
+        ref.step(a)
+        if k == 20:
+            for t in (world, ref):
+                t.reset_envs(np.array([1, 4]), seeded_generators([100, 101], 2))
+        turned = world.obs.copy()
+        to_reference_frame(turned, 3, 4)
+        np.testing.assert_allclose(ref.obs, turned, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(nearest_source_distance(ref.obs, 3, 4, 2.0), nearest_source_distance(world.obs, 3, 4, 2.0),
+                                   rtol=1e-5, atol=1e-5)  # fmt: skip
+    m = 3
+    assert np.allclose(ref.obs[:, m + 4], 0, atol=1e-6) and np.all(ref.obs[:, m + 3] > 0)  # (|v_d|, 0)
+    cols = vector_columns(3, 4)
+    np.testing.assert_allclose(np.hypot(ref.obs[:, cols[:, 0]], ref.obs[:, cols[:, 1]]),
+                               np.hypot(world.obs[:, cols[:, 0]], world.obs[:, cols[:, 1]]), rtol=1e-5, atol=1e-5)  # fmt: skip
+    with pytest.raises(ValueError, match="observation_frame must be one of"):
+        FormationTask(1, "realistic", observation_frame="robot")

@@ -24,6 +24,7 @@ from ..scenarios.family import N_UNIFORMS, Family, load_any
 from ..scenarios.scenario import Scenario, controller_with
 from ..sim.core import Evaluation, check_indices
 from . import choice
+from .frames import to_reference_frame
 from .observation import OBS_CLIP, nearest_source_distance, obs_size
 from .reward import REWARD_TERMS, reward_weights
 from .snapshot import SNAPSHOT_VERSION, TaskSnapshot, check_snapshot, scenario_key
@@ -59,6 +60,8 @@ class FormationTask:
             a pick is asked for only where an obstacle or free robot comes within it of a robot in the next
             ``decision_lookahead`` seconds (default 2); elsewhere the controller acts whatever the action, and
             :meth:`action_masks` allows pick 0 alone (:mod:`.choice`).
+        observation_frame: ``"world"`` (default) or ``"reference"``: the observation's planar vectors turned
+            into the frame of the reference velocity (:mod:`.frames`).
         n_robots: N for a family (3-6); for a fixed scenario it must match.
         w_shape, w_posture, w_effort, w_collision, w_proximity, w_residual: reward weights, finite and >= 0 (see
             :mod:`.reward`).
@@ -84,6 +87,7 @@ class FormationTask:
         n_candidates: int | None = None,
         decision_gate: float | None = None,
         decision_lookahead: float = choice.DEFAULT_LOOKAHEAD_S,
+        observation_frame: str = "world",
         n_robots: int | None = None,
         w_shape: float = 1.0,
         w_posture: float = 1.0,
@@ -100,6 +104,7 @@ class FormationTask:
         kw = check_task_kwargs({"num_envs": num_envs, "action_mode": action_mode, "residual_scale": residual_scale,
                                 "residual_gate": residual_gate, "n_candidates": n_candidates,
                                 "decision_gate": decision_gate, "decision_lookahead": decision_lookahead,
+                                "observation_frame": observation_frame,
                                 "n_robots": n_robots, "w_shape": w_shape, "w_posture": w_posture,
                                 "w_effort": w_effort, "w_collision": w_collision, "w_proximity": w_proximity,
                                 "w_residual": w_residual,
@@ -140,6 +145,7 @@ class FormationTask:
                            if action_mode == "choice" else None)  # fmt: skip
         self.decision_gate = kw["decision_gate"]
         self.decision_lookahead = kw["decision_lookahead"]
+        self.observation_frame = observation_frame
         self.weights = weights
         self.terminate_on_collision = bool(terminate_on_collision)
         self.k_obs = int(n_nearest_obstacles)
@@ -237,6 +243,8 @@ class FormationTask:
         # environments idx, in place, in one compiled call (the one a step with restarts makes)
         restart(self.state, self.batch, self.ev, idx, u, seeds, *self._start, self.k_obs, self.obs, self.elapsed,
                 self.inputs, self.reward, self.terms, self.terminated, self.truncated)  # fmt: skip
+        if self.observation_frame == "reference":
+            to_reference_frame(self.obs, self.n, self.k_obs, idx)
 
     def check_actions(self, actions: Any) -> np.ndarray:
         """Validate ``actions`` (B, 2N): ValueError naming the expected shape, or the index of a NaN / inf;
@@ -311,6 +319,8 @@ class FormationTask:
         transition(self.state, self.ev, a, self._scale, self.action_mode != "direct", self.batch, self.k_obs,
                    self.weights, self.horizon, self.terminate_on_collision, self.elapsed, nxt, ev, inputs, obs,
                    terms, rew, term, trunc, restarts)  # fmt: skip
+        if self.observation_frame == "reference":  # every row is new: the kernel wrote them all
+            to_reference_frame(obs, self.n, self.k_obs)
         if not self.fresh_outputs:
             self._next = self.state
         self.state, self.ev = nxt, ev

@@ -103,6 +103,12 @@ def check_task_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
             raise ValueError("decision_gate must be None (every step a decision) or a distance > 0 m, got 0")
     if "decision_lookahead" in kwargs:
         out["decision_lookahead"] = check_real("decision_lookahead", kwargs["decision_lookahead"], lo=0.0)
+    if "observation_frame" in kwargs:
+        from .frames import OBSERVATION_FRAMES
+
+        frame = kwargs["observation_frame"]
+        if not isinstance(frame, str) or frame not in OBSERVATION_FRAMES:
+            raise ValueError(f"observation_frame must be one of {OBSERVATION_FRAMES}, got {frame!r}")
     if kwargs.get("n_robots") is not None:
         out["n_robots"] = check_int("n_robots", kwargs["n_robots"], lo=3, hi=MAX_ROBOTS)
     for w in WEIGHTS:

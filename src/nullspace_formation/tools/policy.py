@@ -50,7 +50,7 @@ CANDIDATE_CHOICE, NEAR_GATE_KEY = "candidate_choice", "near_gate"
 #: the rewards. ``controller`` carries ``inter_robot_avoidance`` for a residual trained over ``baseline_plus``;
 #: ``residual_gate`` fades the residual out away from obstacles.
 ACTING_KWARGS = ("action_mode", "residual_scale", "residual_gate", "n_candidates", "decision_gate",
-                 "decision_lookahead", "n_nearest_obstacles", "controller")
+                 "decision_lookahead", "observation_frame", "n_nearest_obstacles", "controller")
 #: The sidecar key naming the SB3 algorithm that saved a model: ``PPO`` (also when absent) or ``MaskablePPO``
 #: (sb3-contrib: a choice policy trained with action masks).
 ALGORITHM_KEY = "algorithm"

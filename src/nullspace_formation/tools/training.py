@@ -53,6 +53,7 @@ TRAINING_SEED_LIMIT = VALIDATION_SEED_START
 #: The TrainConfig fields that are env settings: on resume they come from the checkpoint's sidecar.
 ENV_FIELDS = ("scenario", "n_robots", "action_mode", "residual_scale", "w_shape", "w_posture", "w_collision",
               "w_proximity", "w_residual", "residual_gate", "n_candidates", "decision_gate", "decision_lookahead",
+              "observation_frame",
               "inter_robot_avoidance", "obstacle_track", "terminate_on_collision")  # fmt: skip
 #: The TrainConfig fields that exist only in ``action_mode="choice"`` (its env kwargs and its teacher start).
 CHOICE_FIELDS = ("n_candidates", "decision_gate", "decision_lookahead", "init_from", "semi_mdp")
@@ -84,6 +85,8 @@ class TrainConfig:
     #: ``decision_lookahead`` s; 0 is off (every step a decision)
     decision_gate: float = 0.0
     decision_lookahead: float = 2.0
+    #: the observation's vectors in the "world" frame or the "reference" velocity's (rl/frames.py)
+    observation_frame: str = "world"
     #: choice: PPO on the semi-MDP of the decisions (tools/semi_mdp.py); false: plain GAE over every step
     semi_mdp: bool = True
     #: choice: "planner" starts PPO from a student of the observed planner (behaviour cloning, then DAgger;
@@ -153,6 +156,8 @@ class TrainConfig:
                               "terminate_on_collision": self.terminate_on_collision}  # fmt: skip
         if self.residual_gate:
             kw["residual_gate"] = self.residual_gate
+        if self.observation_frame != "world":
+            kw["observation_frame"] = self.observation_frame
         if self.action_mode == "choice":
             kw["n_candidates"] = self.n_candidates
             kw["decision_lookahead"] = self.decision_lookahead
