@@ -35,11 +35,11 @@ demo: $(STAMP)
 
 # pytest exits 5 when it collects nothing: a non-zero exit, so `make test` (and CI) fail loudly.
 test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks examples baselines train.py
+	$(BIN)/ruff check src tests benchmarks examples baselines research train.py
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks examples baselines train.py
+	$(BIN)/ruff check src tests benchmarks examples baselines research train.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/core.py --out docs/benchmarks.md

@@ -4,6 +4,9 @@ observed planner's model at the gated steps, the cheapest acted on; ``--policy P
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -134,32 +137,20 @@ def test_a_search_of_another_kind_of_file_is_refused(tmp_path):
         make_policy(str(tmp_path / "model.zip") + ":search=2")
 
 
-def test_search_prior_script_compares_the_learned_and_a_random_ranking(tmp_path, monkeypatch):
-    """``baselines/search_prior.py`` end to end on two episodes: one row per M and ranking, and the random
-    ranking draws distinct candidates, a fresh order at every call, behind the same gate."""
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "baselines" / "search_prior.py"
-    spec = importlib.util.spec_from_file_location("search_prior", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    task = started_task()
-    pol = policy_for(task, out_scale=3.0, gate=NearGate(2.7, 2.0))
-    rand = module.RandomRanking(pol.obs_mean, pol.obs_scale, pol.layers, pol.candidates, pol.gate,
-                                np.random.default_rng(0))  # fmt: skip
-    first, second = rand.logits(task.obs), rand.logits(task.obs)
-    assert first.shape == (task.num_envs, K) and not np.array_equal(first.argsort(1), second.argsort(1))
-    np.testing.assert_array_equal(rand.pick(task.obs, task) >= 0, pol.pick(task.obs, task) >= 0)
+def test_search_prior_script_compares_the_learned_and_a_random_ranking(tmp_path):
+    """``research/search_prior.py`` end to end on two episodes, run as a process (the package never imports
+    research/): one row per M and ranking, and with every candidate searched the ranking does not matter."""
+    root = Path(__file__).resolve().parents[1]
+    pol = policy_for(started_task(), out_scale=3.0, gate=NearGate(2.7, 2.0))
     saved = tmp_path / "p.npz"
     save_choice_policy(pol, saved, {"action_mode": "residual"})
     out = tmp_path / "prior.json"
-    monkeypatch.setattr(sys, "argv", ["search_prior.py", "--policy", str(saved), "--suite", "standard",
-                                      "--seeds", "500000:2", "--search", "1", "3", "--out", str(out)])  # fmt: skip
-    module.main()
+    r = subprocess.run([sys.executable, str(root / "research" / "search_prior.py"), "--policy", str(saved), "--suite",
+                        "standard", "--seeds", "500000:2", "--search", "1", str(K), "--out", str(out)],
+                       capture_output=True, text=True, cwd=root)  # fmt: skip
+    assert r.returncode == 0, r.stderr
     rows = json.loads(out.read_text())["rows"]
-    assert [(r["search"], r["ranking"]) for r in rows] == [(1, "learned"), (1, "random"), (3, "learned"), (3, "random")]
+    assert [(r["search"], r["ranking"]) for r in rows] == [(1, "learned"), (1, "random"), (K, "learned"), (K, "random")]
     assert all(0 <= r["collisions"] <= 1 and 0 <= r["success"] <= 1 and 0 < r["gated_share"] <= 1 for r in rows)
     # with every candidate searched, the ranking cannot matter: the same actions, the same episodes
     assert {k: v for k, v in rows[2].items() if k not in ("ranking", "wall_s")} == {

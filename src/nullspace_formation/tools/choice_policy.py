@@ -1,6 +1,6 @@
 """A learned policy that picks one residual from a fixed table: ``NAME.npz`` (an MLP's weights, its observation
 normalisation and the table of residuals) with its sidecar ``NAME.json`` (env kwargs, sizes, ``policy_kind``
-and the near gate), as ``baselines/choice_student.py`` saves them (:func:`.policy.save_choice_policy`).
+and the near gate), as ``research/choice_student.py`` saves them (:func:`.policy.save_choice_policy`).
 
 At every step the MLP maps the normalised observation (B, D) to one logit per residual (B, K), and the policy
 acts with the residual (B, 2N) of the largest. The table is the fixed candidates of the planner's ``fixed=1``

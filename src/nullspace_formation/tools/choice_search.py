@@ -13,7 +13,7 @@ The planner the choice policies were trained on rolls out all 32 candidates at e
 decides which few are rolled out here. With ``M = 1`` the policy is the choice policy itself; with ``M = K``
 it acts with the planner's cheapest candidate at the gated steps and the paper's controller elsewhere,
 whatever was learned. How much a learned ranking is worth against M random candidates:
-``baselines/search_prior.py`` (docs/training.md). Beyond the observation the search needs the model: the
+``research/search_prior.py`` (research/NOTES.md). Beyond the observation the search needs the model: the
 formation's dynamics and its controller, and the straight-line obstacle tracks. Like the observed planner,
 it plans from what is sensed, but its rollouts carry the true actuator state and the obstacles' presence.
 

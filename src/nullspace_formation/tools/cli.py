@@ -233,7 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--policy", required=True, help="baseline, baseline_plus (controller fields as "
                     "baseline:obstacle_track=10), zero, random, planner (privileged MPPI; options as "
                     "planner:samples=16,horizon=15,..., see docs/scoring.md), PATH.zip (saved by train.py) or "
-                    "PATH.npz (a choice policy saved by baselines/choice_student.py; PATH.npz:search=M searches "
+                    "PATH.npz (a choice policy saved by research/choice_student.py; PATH.npz:search=M searches "
                     "its M best-ranked candidates with a model)")
     sp.add_argument("--suite", required=True, help="paper, standard, realistic, large, or a suite TOML path")
     sp.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")

@@ -31,7 +31,7 @@ the (privileged) state alone. MPPI's action also depends on its random draws: tw
 seeds label the same states with a correlation of about 0.2 (0.4 near obstacles), so a student that imitates
 it can fit little more than that; the fixed planner's labels carry no such noise (``nsf distill --teacher
 planner:samples=32,horizon=20,fixed=1``). :meth:`Planner.candidate_costs` gives the candidates and their costs
-(a student that picks one of them: ``baselines/choice_student.py``).
+(a student that picks one of them: ``research/choice_student.py``).
 
 With ``observed=1`` the planner plans from what is sensed instead of the truth: its rollouts start from the
 sensed (noisy, delayed) poses taken as the current ones, as the controller takes them, with a history at rest
@@ -66,7 +66,7 @@ from .options import option_values
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    """The planner's settings (defaults chosen on validation seeds by ``baselines/tune_planner.py``)."""
+    """The planner's settings (defaults chosen on validation seeds by ``research/tune_planner.py``)."""
 
     samples: int = 16  #: K candidates per episode, including the zero and the nominal sequence
     horizon: int = 15  #: H steps looked ahead (dt = 0.1 s in every suite)

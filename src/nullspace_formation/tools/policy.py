@@ -88,7 +88,7 @@ def zero_policy(obs: np.ndarray, task: FormationTask) -> np.ndarray:
 def make_policy(spec: str, seed: int = 0) -> PolicySpec:
     """``baseline``, ``baseline_plus``, ``zero``, ``random``, ``planner`` (or ``planner:NAME=VALUE,...``, see
     :mod:`.planner`), the path of an SB3 ``.zip`` saved by ``train.py`` or of a choice policy ``.npz`` saved by
-    ``baselines/choice_student.py`` (:mod:`.choice_policy`); ``PATH.npz:search=M`` (or ``search=M,horizon=H,track=T``)
+    ``research/choice_student.py`` (:mod:`.choice_policy`); ``PATH.npz:search=M`` (or ``search=M,horizon=H,track=T``)
     is that choice policy searching its M best-ranked candidates with a model (:mod:`.choice_search`).
 
     ``baseline_plus`` is the analytical controller with inter-robot avoidance (zero residuals on the task with
@@ -445,7 +445,7 @@ def read_choice_policy(path: str | Path) -> tuple[ChoicePolicy, dict[str, Any]]:
     naming it."""
     p = Path(path)
     meta_path = p.with_suffix(".json")
-    meta = read_meta(meta_path, p, writer="baselines/choice_student.py")
+    meta = read_meta(meta_path, p, writer="research/choice_student.py")
     if meta.get(POLICY_KIND_KEY) != CANDIDATE_CHOICE:
         raise ValueError(f"{meta_path}: {POLICY_KIND_KEY} is {meta.get(POLICY_KIND_KEY)!r}, expected "
                          f"{CANDIDATE_CHOICE!r} (a .npz policy is a choice policy)")  # fmt: skip

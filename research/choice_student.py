@@ -2,9 +2,9 @@
 """Where a student of the planner goes wrong: a student that picks one of the planner's candidates, and what
 putting it right on a few steps buys.
 
-    python baselines/choice_student.py --out runs/choice_student          # realistic: about 12 min on 2 cores
-    python baselines/choice_student.py --episodes 16 --dagger-rounds 1 --eval-episodes 8   # a quick look
-    python baselines/choice_student.py --resume runs/choice_student/pairs.npz --dagger-rounds 0 --epochs 40 --no-planner-rows --out runs/refit
+    python research/choice_student.py --out runs/choice_student          # realistic: about 12 min on 2 cores
+    python research/choice_student.py --episodes 16 --dagger-rounds 1 --eval-episodes 8   # a quick look
+    python research/choice_student.py --resume runs/choice_student/pairs.npz --dagger-rounds 0 --epochs 40 --no-planner-rows --out runs/refit
 
 The teacher is the planner that plans from what a policy observes (``--teacher``, by default
 ``planner:samples=32,horizon=20,fixed=1,observed=1``, docs/scoring.md). Its candidates are the same at every

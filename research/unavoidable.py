@@ -1,9 +1,9 @@
 #!/usr/bin/env python
 """The episodes of a suite that the privileged planner does not make collision-free: what hits what.
 
-    python baselines/unavoidable.py --suite realistic            # obstacle speeds only (seconds)
-    python baselines/unavoidable.py --suite realistic --rerun    # first contacts (as long as the card)
-    python baselines/unavoidable.py --suite realistic --stronger planner:samples=64,horizon=25
+    python research/unavoidable.py --suite realistic            # obstacle speeds only (seconds)
+    python research/unavoidable.py --suite realistic --rerun    # first contacts (as long as the card)
+    python research/unavoidable.py --suite realistic --stronger planner:samples=64,horizon=25
 
 Reads ``baselines/<suite>/planner.json``, reruns the planner (the card's settings) on the card's episodes of
 each entry with a planner collision (the same batch as the card, so the same numbers: the planner's
@@ -29,7 +29,8 @@ from nullspace_formation.rl.task import FormationTask
 from nullspace_formation.tools.policy import make_policy
 from nullspace_formation.tools.scoring import SuiteEntry, load_suite
 
-HERE = Path(__file__).resolve().parent
+#: the scorecards it reads are those of baselines/, beside this folder
+BASELINES = Path(__file__).resolve().parents[1] / "baselines"
 
 
 def first_contacts(entry: SuiteEntry, seeds: list[int], spec: str) -> list[dict]:
@@ -77,7 +78,7 @@ def main() -> None:
     ap.add_argument("--rerun", action="store_true", help="rerun the planner for the first contacts")
     ap.add_argument("--stronger", default=None, metavar="SPEC", help="a planner:NAME=VALUE,... to try on them")
     args = ap.parse_args()
-    card = json.loads((HERE / args.suite / "planner.json").read_text())
+    card = json.loads((BASELINES / args.suite / "planner.json").read_text())
     opts = card.get("made_by", {}).get("planner", {}).get("settings")
     spec = "planner" if not opts else "planner:" + ",".join(
         f"{k}={v}" for k, v in opts.items() if k != "env_steps_per_control_step_per_episode")  # fmt: skip

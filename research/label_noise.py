@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """How much of a planner's action is a function of the state: the ceiling of what a student can imitate.
 
-    python baselines/label_noise.py                                   # MPPI, the nsf distill teacher's size
-    python baselines/label_noise.py --teacher planner:samples=32,horizon=20,fixed=1
+    python research/label_noise.py                                   # MPPI, the nsf distill teacher's size
+    python research/label_noise.py --teacher planner:samples=32,horizon=20,fixed=1
 
 Planner A (``--teacher``, seed 0) drives ``--episodes`` training episodes of ``--scenario`` (seeds 0:EPISODES);
 at every visited state planner B, the same settings with seed 1, labels the same state too. The per-dimension

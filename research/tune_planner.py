@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Choose the planner's settings on validation seeds (never the scoring seeds): a small grid, its log.
 
-    python baselines/tune_planner.py                       # the committed log: baselines/planner_tuning.{json,md}
-    python baselines/tune_planner.py --episodes 8 --configs "samples=8,horizon=10" "samples=16,horizon=15"
+    python research/tune_planner.py                       # the committed log: research/planner_tuning.{json,md}
+    python research/tune_planner.py --episodes 8 --configs "samples=8,horizon=10" "samples=16,horizon=15"
 
 Each configuration runs the planner on ``--episodes`` validation episodes (seeds from
 ``VALIDATION_SEED_START``) of each scenario, paired with the paper's baseline on the same seeds; the log
@@ -45,7 +45,7 @@ def main() -> None:
     seeds = list(range(VALIDATION_SEED_START, VALIDATION_SEED_START + args.episodes))
     entries = [SuiteEntry(s) for s in args.scenarios]
     base = {e.label: run_episodes(e, seeds, make_policy("baseline")) for e in entries}
-    log = {"command": "python baselines/tune_planner.py " + " ".join(
+    log = {"command": "python research/tune_planner.py " + " ".join(
         f"--{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(args).items() if k != "out"),
         "seeds": [seeds[0], len(seeds)], "machine": platform.platform(), "baseline": {}, "configs": []}  # fmt: skip
     for label, rows in base.items():

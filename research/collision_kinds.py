@@ -2,9 +2,9 @@
 """Which pairs collide under a policy: robot-robot (two formation robots) or robot-obstacle, and how fast the
 obstacles that are hit move.
 
-    python baselines/collision_kinds.py --scenario random --seeds 500000:128
-    python baselines/collision_kinds.py --scenario random --seeds 500000:128 --inter-robot-avoidance  # baseline_plus
-    python baselines/collision_kinds.py --scenario realistic --seeds 1000000:128 \
+    python research/collision_kinds.py --scenario random --seeds 500000:128
+    python research/collision_kinds.py --scenario random --seeds 500000:128 --inter-robot-avoidance  # baseline_plus
+    python research/collision_kinds.py --scenario realistic --seeds 1000000:128 \
         --policy baselines/distilled_realistic/distilled_realistic.zip
 
 Runs the policy (``--policy``, any ``nsf score --policy``; the analytical baseline by default) over whole

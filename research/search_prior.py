@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """What the learned ranking adds to a choice policy's search: its M best-ranked candidates against M random ones.
 
-    python baselines/search_prior.py                                  # M = 1 2 4 8, realistic, 500000:256 (~4 min)
-    python baselines/search_prior.py --search 4 --seeds 500000:128 --out runs/search_prior.json
+    python research/search_prior.py                                  # M = 1 2 4 8, realistic, 500000:256 (~4 min)
+    python research/search_prior.py --search 4 --seeds 500000:128 --out runs/search_prior.json
 
 For each M, the choice policy (``--policy``, default ``choice_finetuned_realistic``) is scored on the validation
 seeds as ``nsf score --policy PATH.npz:search=M`` scores it (tools/choice_search.py: at its gated steps the M
@@ -12,7 +12,7 @@ of ranked by the policy. Both search the same number of candidates, so the diffe
 ranking is worth. M = 1 with a random ranking is a random candidate at the gated steps, without search.
 
 Prints one row per run and a summary table; ``--out`` writes them as JSON. Validation seeds only: this is the
-table the committed setting (``search=4``) was chosen on, see docs/training.md.
+table the committed setting (``search=4``) was chosen on, see research/NOTES.md.
 """
 
 from __future__ import annotations
@@ -39,8 +39,9 @@ from nullspace_formation.tools.scoring import (
     run_episodes,
 )
 
-HERE = Path(__file__).resolve().parent
-POLICY = HERE / "choice_finetuned_realistic" / "choice_finetuned_realistic.npz"
+#: the committed policies live in baselines/, beside this folder
+BASELINES = Path(__file__).resolve().parents[1] / "baselines"
+POLICY = BASELINES / "choice_finetuned_realistic" / "choice_finetuned_realistic.npz"
 
 
 @dataclass
