@@ -6,6 +6,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 PKG = Path(__file__).resolve().parents[1] / "src" / "nullspace_formation"
 #: Lowest first. The package's top level (``__init__``, ``registration``) may import any layer.
 LAYERS = ("physics", "sim", "scenarios", "rl", "frontends", "tools")
@@ -94,3 +96,50 @@ def test_no_import_cycle():
     # the package's __init__ re-exports from below; a subpackage importing "nullspace_formation" itself for
     # a public name would make every module depend on everything
     assert not cycles, "import cycles:\n" + "\n".join(" -> ".join(c) for c in cycles)
+
+
+
+#: The folders beside the package that use it: research/ (experiments) and baselines/ (the scorecards'
+#: scripts). The package must work installed, without them, so it never loads them.
+OUTSIDE = ("research", "baselines")
+#: The calls that load a module or a file by name (``importlib.import_module``, ``spec_from_file_location``,
+#: ``runpy``), and the ``sys.path`` edits that would make ``import research`` work.
+LOADERS = {"import_module", "__import__", "spec_from_file_location", "run_path", "run_module", "insert", "append"}
+
+
+def _loads_outside(source: str) -> list[str]:
+    """The imports and loader calls of ``source`` (a module's text) that name research/ or baselines/."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            names = [node.module or ""]
+        elif isinstance(node, ast.Call):
+            func = node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
+            if func not in LOADERS or (func in ("insert", "append") and ast.unparse(node.func.value) != "sys.path"):
+                continue
+            names = [c.value for arg in node.args for c in ast.walk(arg)
+                     if isinstance(c, ast.Constant) and isinstance(c.value, str)]  # fmt: skip
+        else:
+            continue
+        if any(part in OUTSIDE for name in names for part in name.replace(".", "/").split("/")):
+            found.append(f"line {node.lineno}: {ast.unparse(node)}")
+    return found
+
+
+def test_the_package_never_loads_research_or_baselines():
+    found = [f"{p.relative_to(PKG.parent)} {hit}" for p in sorted(PKG.rglob("*.py")) for hit in _loads_outside(p.read_text())]
+    assert not found, "the package loads a folder beside it:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize("source, loads", [
+    ("import research.search_prior", True), ("from baselines.headline import main", True),
+    ("import importlib\nimportlib.import_module('research.choice_student')", True),
+    ("import importlib.util as u\nu.spec_from_file_location('x', ROOT / 'research' / 'x.py')", True),
+    ("import sys\nsys.path.insert(0, 'baselines')", True),
+    ("from .policy import make_policy", False), ("import stable_baselines3", False),
+    ("names = []\nnames.append('baselines')", False), ('"""written by research/choice_student.py"""', False),
+])  # fmt: skip
+def test_the_check_sees_imports_and_loads_not_mentions(source, loads):
+    assert bool(_loads_outside(source)) is loads
