@@ -4,8 +4,9 @@ policy of examples/shared_policy_ppo.py saved and scored by ``nsf score``."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -153,26 +154,19 @@ def test_ppo_learns_1024_steps():
     assert action.shape == (6, 2) and np.all(np.isfinite(action))
 
 
-def load_example():
-    spec = importlib.util.spec_from_file_location("shared_policy_ppo", ROOT / "examples" / "shared_policy_ppo.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-@pytest.mark.filterwarnings("ignore:rich is experimental")  # SB3's progress bar (tqdm.rich)
-def test_shared_policy_example_trains_saves_and_scores(tmp_path, monkeypatch, capsys):
-    example = load_example()
+def test_shared_policy_example_trains_saves_and_scores(tmp_path, capsys):
+    # the example runs as a user runs it, a process of its own
     out = tmp_path / "shared"
-    monkeypatch.setattr(sys, "argv", ["shared_policy_ppo.py", "--timesteps", "256", "--n-envs", "4", "--out", str(out),
-                                      "--score-episodes", "2"])  # fmt: skip
-    example.main()
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "shared_policy_ppo.py"), "--timesteps", "256",
+                        "--n-envs", "4", "--out", str(out), "--score-episodes", "2"],
+                       capture_output=True, text=True, cwd=ROOT, env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "shared_policy vs baseline" in r.stdout
     path = out / "shared_policy.zip"
     assert path.is_file() and (out / "shared_policy.vecnormalize.pkl").is_file()
     meta = json.loads((out / "shared_policy.json").read_text())
     assert meta["policy_kind"] == "shared_agents" and meta["observation_size"] == agent_obs_size(3, 4)
     assert meta["action_size"] == 2
-    assert "shared_policy vs baseline" in capsys.readouterr().out
     # the scorer runs one model for every robot on the agents' observations (normalised)
     spec = load_sb3_policy(path)
     task = FormationTask(2, "random")
