@@ -133,8 +133,15 @@ def test_bad_options_are_named(tmp_path, suffix, error, needle):
 def test_a_search_of_another_kind_of_file_is_refused(tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing.npz: no such policy file"):
         make_policy(str(tmp_path / "nothing.npz") + ":search=2")
-    with pytest.raises(ValueError, match="PATH.npz:search=M"):
+    # a .zip may be a choice-mode model, which searches: a missing one is missing, a residual one is refused
+    with pytest.raises(FileNotFoundError, match="model.zip: no such policy file"):
         make_policy(str(tmp_path / "model.zip") + ":search=2")
+    with pytest.raises(ValueError, match="PATH.npz:search=M"):
+        make_policy(str(tmp_path / "model.pt") + ":search=2")
+    pytest.importorskip("stable_baselines3")
+    residual = Path(__file__).resolve().parents[1] / "baselines" / "ppo_realistic" / "ppo_realistic.zip"
+    with pytest.raises(ValueError, match="searches the picks of a choice policy; this model acts in 'residual' mode"):
+        make_policy(f"{residual}:search=2")
 
 
 def test_search_prior_script_compares_the_learned_and_a_random_ranking(tmp_path):

@@ -382,7 +382,8 @@ def test_train_py_help_runs():
 
 def test_summary_splits_the_wall_time_into_rollouts_updates_and_evaluations(run):
     _, out, summary = run
-    t = summary["timing"]
+    t = dict(summary["timing"])
+    assert t.pop("teacher_s") == 0.0  # no --init-from: no teacher phase, which runs before learn's wall time
     assert set(t) == {"rollout_s", "update_s", "eval_and_checkpoint_s"}
     assert all(v > 0 for v in t.values()), t  # the smoke run evaluates and checkpoints every 1024 steps
     assert sum(t.values()) == pytest.approx(summary["wall_s"], rel=1e-9)

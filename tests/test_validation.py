@@ -47,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
      ({"residual_scale": -0.1}, ValueError, "residual_scale must be finite and >= 0, got -0.1"),
      ({"residual_scale": math.inf}, ValueError, "residual_scale must be finite"),
      ({"residual_scale": "0.3"}, TypeError, "residual_scale must be a number"),
-     ({"action_mode": "Residual"}, ValueError, "action_mode must be one of ('residual', 'direct'), got 'Residual'"),
+     ({"action_mode": "Residual"}, ValueError, "action_mode must be one of ('residual', 'direct', 'choice'), got 'Residual'"),
      ({"action_mode": None}, ValueError, "action_mode must be one of")],
 )  # fmt: skip
 def test_gym_make_refuses_coercions_and_out_of_range_values(kwargs, error, needle):
