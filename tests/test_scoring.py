@@ -307,7 +307,7 @@ def test_seed_ranges_are_disjoint(tmp_path):
     assert parse_seeds("1000005", 3) == (1_000_005, 3)
     assert parse_seeds("7:2", 3) == (7, 2)
     # training: the environments' seeds stay below the validation seeds
-    TrainConfig(seed=499_000, n_envs=1000).validate()
+    TrainConfig(seed=499_000, n_envs=1000, init_from="none").validate()  # the teacher's seeds start 200000 above
     for bad in (TrainConfig(seed=500_000, n_envs=1), TrainConfig(seed=499_990, n_envs=16), TrainConfig(seed=-1)):
         with pytest.raises(ValueError, match="seed"):
             bad.validate()

@@ -28,7 +28,10 @@ from nullspace_formation.tools.scoring import VALIDATION_SEED_START, SuiteEntry,
 from nullspace_formation.tools.training import TrainConfig, init_residual_head, resume_config, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SMOKE = {"timesteps": 2048, "n_envs": 4, "n_steps": 128, "batch_size": 256, "n_epochs": 2, "eval_every": 1024,
+#: the residual PPO of these tests (train.py's defaults are the choice recipe: tests/test_teacher.py)
+RESIDUAL = {"action_mode": "residual", "init_from": "none", "residual_scale": 0.3, "inter_robot_avoidance": False,
+            "w_collision": 10.0, "w_proximity": 1.0, "learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2}  # fmt: skip
+SMOKE = {**RESIDUAL, "timesteps": 2048, "n_envs": 4, "n_steps": 128, "batch_size": 256, "n_epochs": 2, "eval_every": 1024,
          "eval_episodes": 2, "checkpoint_every": 1024, "scenario": "random", "net_arch": (64, 64)}  # fmt: skip
 
 
@@ -394,10 +397,10 @@ def test_summary_splits_the_wall_time_into_rollouts_updates_and_evaluations(run)
 def test_a_residual_over_baseline_plus_is_trained_evaluated_and_scored_on_it(run, tmp_path):
     """``--inter-robot-avoidance true`` trains the residual over ``baseline_plus``: the setting rides in the
     sidecars' ``controller``, the policy acts on it when scored, and resuming keeps it."""
-    cfg = TrainConfig(inter_robot_avoidance=True, w_residual=0.5)
+    cfg = TrainConfig(**{**RESIDUAL, "inter_robot_avoidance": True}, w_residual=0.5)
     kw = cfg.env_kwargs()
     assert kw["controller"] == {"inter_robot_avoidance": True} and kw["w_residual"] == 0.5
-    assert "controller" not in TrainConfig().env_kwargs()
+    assert "controller" not in TrainConfig(**RESIDUAL).env_kwargs()
     ckpt = _checkpoint_with_settings(run, tmp_path, controller={"inter_robot_avoidance": True})
     spec = load_sb3_policy(ckpt)
     assert spec.env_kwargs["controller"] == {"inter_robot_avoidance": True}
@@ -481,15 +484,15 @@ def test_resume_reads_and_writes_the_controller_fields_of_the_sidecar(tmp_path):
     model.write_bytes(b"")
     saved = {"scenario": "realistic", "controller": {"inter_robot_avoidance": True, "obstacle_track": 10}}
     (tmp_path / "m.json").write_text(json.dumps({"env_kwargs": saved}))
-    cfg, kw = resume_config(TrainConfig(resume=str(model)))
+    cfg, kw = resume_config(TrainConfig(resume=str(model), **RESIDUAL), given=set())
     assert cfg.inter_robot_avoidance is True and cfg.obstacle_track == 10 and kw["controller"] == saved["controller"]
     assert cfg.env_kwargs()["controller"] == saved["controller"]
     with pytest.raises(ValueError, match=r"--obstacle-track 5 \(the checkpoint has 10\)"):
-        resume_config(TrainConfig(resume=str(model), obstacle_track=5))
-    cfg, kw = resume_config(TrainConfig(resume=str(model), obstacle_track=2, allow_env_change=True),
+        resume_config(TrainConfig(resume=str(model), obstacle_track=5, **RESIDUAL), given={"obstacle_track"})
+    cfg, kw = resume_config(TrainConfig(resume=str(model), obstacle_track=2, allow_env_change=True, **RESIDUAL),
                             given={"obstacle_track"})  # fmt: skip
     assert cfg.obstacle_track == 2 and kw["controller"] == {"inter_robot_avoidance": True}
     # a sidecar written before these fields (no controller table) resumes on the scenario's own controller
     (tmp_path / "m.json").write_text(json.dumps({"env_kwargs": {"scenario": "realistic"}}))
-    cfg, kw = resume_config(TrainConfig(resume=str(model)))
+    cfg, kw = resume_config(TrainConfig(resume=str(model), **RESIDUAL), given=set())
     assert cfg.inter_robot_avoidance is False and cfg.obstacle_track == 2 and "controller" not in cfg.env_kwargs()

@@ -56,7 +56,9 @@ ENV_FIELDS = ("scenario", "n_robots", "action_mode", "residual_scale", "w_shape"
               "observation_frame",
               "inter_robot_avoidance", "obstacle_track", "terminate_on_collision")  # fmt: skip
 #: The TrainConfig fields that exist only in ``action_mode="choice"`` (its env kwargs and its teacher start).
-CHOICE_FIELDS = ("n_candidates", "decision_gate", "decision_lookahead", "init_from", "semi_mdp")
+CHOICE_FIELDS = ("n_candidates", "decision_gate", "decision_lookahead", "init_from", "semi_mdp", "teacher_episodes",
+                 "dagger_rounds", "dagger_episodes", "teacher_search", "bc_epochs", "bc_learning_rate",
+                 "regret_weight", "teacher_temperature", "eval_search")  # fmt: skip
 #: The TrainConfig fields that ride in the env kwarg ``controller`` (``[controller]`` fields), with the values
 #: that leave them out of it: the scenario keeps its own (off, and the finite difference, in every shipped file).
 CONTROLLER_FIELDS = {"inter_robot_avoidance": False, "obstacle_track": 2}
@@ -68,33 +70,36 @@ EXIT_INTERRUPTED = 130
 
 @dataclass
 class TrainConfig:
-    """Every knob of a training run (TOML keys of ``--config`` and flags of the same names)."""
+    """Every knob of a training run (TOML keys of ``--config`` and flags of the same names). The defaults are
+    the recipe of the shipped choice policy (``baselines/choice_ppo_realistic``, docs/training.md): a student
+    of the observed planner (behaviour cloning and three DAgger rounds), then MaskablePPO on the semi-MDP of
+    its decisions near obstacles, over ``baseline_plus``."""
 
     scenario: str = "realistic"
     n_robots: int | None = None
-    timesteps: int = 200_000
+    timesteps: int = 16_000_000
     seed: int = 0
-    n_envs: int = 16
-    action_mode: str = "residual"
-    residual_scale: float = 0.3
+    n_envs: int = 512
+    action_mode: str = "choice"
+    residual_scale: float = 1.0
     #: the task's ``residual_gate`` (m); 0 is off (no gate)
     residual_gate: float = 0.0
     #: ``action_mode="choice"``: C candidate residuals to pick from (rl/choice.py)
     n_candidates: int = 32
     #: choice: a pick is asked for only where a source comes within this distance (m) of a robot in the next
     #: ``decision_lookahead`` s; 0 is off (every step a decision)
-    decision_gate: float = 0.0
+    decision_gate: float = 1.0
     decision_lookahead: float = 2.0
     #: the observation's vectors in the "world" frame or the "reference" velocity's (rl/frames.py)
     observation_frame: str = "world"
     #: choice: PPO on the semi-MDP of the decisions (tools/semi_mdp.py); false: plain GAE over every step
     semi_mdp: bool = True
     #: choice: "planner" starts PPO from a student of the observed planner (behaviour cloning, then DAgger;
-    #: tools/teacher.py); "" starts from scratch
-    init_from: str = ""
-    teacher_episodes: int = 512
-    dagger_rounds: int = 2
-    dagger_episodes: int = 256
+    #: tools/teacher.py); "none" starts from scratch
+    init_from: str = "planner"
+    teacher_episodes: int = 1024
+    dagger_rounds: int = 3
+    dagger_episodes: int = 512
     #: 0: the teacher costs every candidate; M: in the DAgger rounds it costs the student's M best-ranked picks
     #: (expert iteration: the policy's own search relabels what it visits)
     teacher_search: int = 0
@@ -106,11 +111,11 @@ class TrainConfig:
     eval_search: int = 4
     w_shape: float = 1.0
     w_posture: float = 1.0
-    w_collision: float = 10.0
-    w_proximity: float = 1.0
+    w_collision: float = 20.0
+    w_proximity: float = 5.0
     w_residual: float = 0.0
     #: residual over ``baseline_plus``: the paper's controller with inter-robot avoidance (docs/design.md item 9)
-    inter_robot_avoidance: bool = False
+    inter_robot_avoidance: bool = True
     #: the controller's and the observation's obstacles from the least-squares line through this many sensed
     #: positions (``[controller] obstacle_track``); 2 is the scenario's finite difference
     obstacle_track: int = 2
@@ -125,21 +130,21 @@ class TrainConfig:
     terminate_on_collision: bool = False
     out: str = "runs/train"
     # PPO
-    learning_rate: float = 3e-4
-    n_steps: int = 256
-    batch_size: int = 1024
-    n_epochs: int = 5
-    gamma: float = 0.99
+    learning_rate: float = 1e-4
+    n_steps: int = 64
+    batch_size: int = 4096
+    n_epochs: int = 4
+    gamma: float = 0.98
     gae_lambda: float = 0.95
-    clip_range: float = 0.2
+    clip_range: float = 0.1
     ent_coef: float = 0.0
-    net_arch: tuple[int, ...] = (128, 128)
+    net_arch: tuple[int, ...] = (256, 256)
     log_std_init: float = -2.0
     head_scale: float = 0.1
     # evaluation and checkpoints
-    eval_every: int = 25_000
-    eval_episodes: int = 32
-    checkpoint_every: int = 50_000
+    eval_every: int = 2_000_000
+    eval_episodes: int = 256
+    checkpoint_every: int = 2_000_000
     resume: str | None = None
     allow_env_change: bool = False
 
@@ -201,8 +206,14 @@ class TrainConfig:
                 data[name] = tuple(int(v) for v in data[name])
         return TrainConfig(**data)
 
-    def validate(self) -> None:
-        """Check every field before any work starts; errors name the field (as its flag)."""
+    @property
+    def teaches(self) -> bool:
+        """Whether the run starts with the teacher phase (a choice policy with ``--init-from planner``)."""
+        return self.action_mode == "choice" and self.init_from == "planner"
+
+    def validate(self, given: Collection[str] | None = None) -> None:
+        """Check every field before any work starts; errors name the field (as its flag). ``given``: the fields
+        set explicitly; a choice-mode field given for another action mode is an error."""
         from ..rl.validation import check_task_kwargs
 
         def flag(name: str) -> str:
@@ -242,13 +253,16 @@ class TrainConfig:
         if (not isinstance(arch, tuple) or not arch
                 or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in arch)):  # fmt: skip
             raise ValueError(f"--net-arch: expected one or more layer sizes >= 1, got {arch!r}")
+        if self.init_from not in ("none", "planner"):
+            raise ValueError(f"--init-from must be planner (the observed planner) or none, got {self.init_from!r}")
         if self.action_mode != "choice":
-            changed = [f.name for f in fields(self) if f.name in CHOICE_FIELDS and getattr(self, f.name) != f.default]
-            if changed:
-                raise ValueError(f"{', '.join(flag(n) for n in changed)}: settings of --action-mode choice")
-        if self.init_from not in ("", "planner"):
-            raise ValueError(f"--init-from must be planner (the observed planner) or empty, got {self.init_from!r}")
-        if self.init_from and not self.decision_gate:
+            named = [flag(n) for n in CHOICE_FIELDS if n in (given or ()) and n != "init_from"]
+            if named:
+                raise ValueError(f"{', '.join(named)}: settings of --action-mode choice (this run's is {self.action_mode})")
+            if self.init_from != "none":
+                raise ValueError(f"--init-from {self.init_from} starts a choice policy (--action-mode choice); a "
+                                 f"{self.action_mode} policy starts without one: add --init-from none")  # fmt: skip
+        if self.teaches and not self.decision_gate:
             raise ValueError("--init-from planner labels the decisions: give --decision-gate D (m)")
         for name in ("teacher_episodes", "dagger_episodes", "bc_epochs"):
             if getattr(self, name) < 1:
@@ -259,7 +273,7 @@ class TrainConfig:
         for name in ("teacher_search", "eval_search"):
             if getattr(self, name) > self.n_candidates:
                 raise ValueError(f"{flag(name)} must be at most --n-candidates ({self.n_candidates})")
-        if self.init_from:
+        if self.teaches:
             from .teacher import last_teacher_seed
 
             if last_teacher_seed(self) > TRAINING_SEED_LIMIT:
@@ -341,6 +355,9 @@ def resume_config(cfg: TrainConfig, given: Collection[str] | None = None) -> tup
         raise ValueError(f"{model_path}: --shared-robots {list(cfg.shared_robots)} contradicts the checkpoint's "
                          f"{list(robots)} ({meta_path})")  # fmt: skip
     updates["shared_robots"] = robots
+    if "init_from" in given and cfg.init_from != "none":
+        raise ValueError(f"--init-from {cfg.init_from} starts a new run; a resumed run continues the checkpoint's PPO")
+    updates["init_from"] = "none"  # the teacher phase is a new run's start
     if wrong and not cfg.allow_env_change:
         raise ValueError(f"{model_path}: resuming keeps the checkpoint's env settings ({meta_path}); these flags "
                          f"contradict them: {', '.join(wrong)}. Drop them, or add --allow-env-change true to "
@@ -673,7 +690,7 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
     from ..frontends.sb3 import make_vec_env
     from .policy import RUN_META, load_model, load_vecnormalize, save_policy, sidecars
 
-    cfg.validate()
+    cfg.validate(given)
     saved_env: dict[str, Any] = {}
     if cfg.resume:
         cfg, saved_env = resume_config(cfg, given)
@@ -727,7 +744,7 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
     evalcb = BaselineEvalCallback(cfg, out, env_kwargs, console=console if progress else None, command=command)
     teacher_log: list[dict[str, Any]] = []
     teacher_s = 0.0
-    if cfg.init_from and not cfg.resume:
+    if cfg.teaches and not cfg.resume:
         from .teacher import run_teacher_start
 
         t_teacher = time.time()
