@@ -4,7 +4,9 @@ resuming works and refuses another N; config errors name the field; ``train.py -
 from __future__ import annotations
 
 import json
+import os
 import pickle
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -258,6 +260,37 @@ def test_files_are_written_atomically(run, tmp_path):
     assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]
     write_atomic(target, lambda tmp: tmp.write_bytes(b"new"))
     assert target.read_bytes() == b"new" and sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_atomic_writes_get_the_umasks_mode(tmp_path, umask):
+    """A file written by write_atomic has the mode of any new file of the process: 0o666 less the umask."""
+    from nullspace_formation.tools.policy import write_atomic
+
+    old = os.umask(umask)
+    try:
+        write_atomic(tmp_path / "a.json", lambda t: t.write_text("{}"))
+        write_atomic(tmp_path / "b.zip", lambda t: t.write_bytes(b"x"))
+    finally:
+        os.umask(old)
+    for name in ("a.json", "b.zip"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o666 & ~umask, name
+
+
+def test_a_runs_files_get_the_umasks_mode(run):
+    """Models, sidecars, checkpoints, logs and the summary: none private to their owner unless the umask
+    says so."""
+    _, out, _ = run
+    want = 0o666 & ~_umask()
+    modes = {str(p.relative_to(out)): oct(stat.S_IMODE(p.stat().st_mode)) for p in out.rglob("*") if p.is_file()}
+    assert "summary.json" in modes and "checkpoints/env.json" in modes and "best_model.zip" in modes
+    assert {k: v for k, v in modes.items() if v != oct(want)} == {}
 
 
 def test_ctrl_c_saves_a_checkpoint_and_the_summary(tmp_path):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
+import secrets
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -149,16 +149,31 @@ def write_atomic(path: str | Path, write: Callable[[Path], None]) -> None:
     """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``.
 
     ``os.replace`` within one directory is atomic: an interrupted save leaves the previous file (or none),
-    never a truncated one. The temporary name ends like ``path`` (SB3 appends ``.zip`` to names without it)."""
+    never a truncated one. The temporary name ends like ``path`` (SB3 appends ``.zip`` to names without it).
+    The file gets the mode any other new file of this process gets (``0o666`` less the umask), which
+    ``tempfile.mkstemp``'s private ``0o600`` would not give: a shared run folder stays readable by others."""
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix="".join(p.suffixes) or ".tmp", dir=p.parent)
-    os.close(fd)
+    tmp = _new_file_beside(p)
     try:
-        write(Path(tmp))
+        write(tmp)
         os.replace(tmp, p)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+
+
+def _new_file_beside(p: Path) -> Path:
+    """An empty file of a new random name ``.STEM.XXXXXXXX.SUFFIXES`` in ``p``'s folder, created (as ``open``
+    creates files) with mode ``0o666`` less the umask."""
+    suffix = "".join(p.suffixes) or ".tmp"
+    for _ in range(100):
+        tmp = p.parent / f".{p.stem}.{secrets.token_hex(4)}{suffix}"
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return tmp
+    raise FileExistsError(f"{p.parent}: no free temporary name for {p.name}")
 
 
 def save_policy(model, vecnorm, path: str | Path, env_kwargs: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
