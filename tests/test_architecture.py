@@ -1,5 +1,6 @@
 """The package's folders are its layers: every import points to the same folder or one below it, and no
-module imports itself back through others (lazy imports inside functions included)."""
+module imports itself back through others (lazy imports inside functions included). A module path once
+published keeps importing: as the module, or as the alias of its new path (``nullspace_formation/aliases.py``)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,28 @@ import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "nullspace_formation"
-#: Lowest first. The package's top level (``__init__``, ``registration``) may import any layer.
+#: Lowest first. The package's top level (:data:`TOP_LEVEL`) may import any layer.
 LAYERS = ("physics", "sim", "scenarios", "rl", "frontends", "tools")
+#: The modules outside the layers: the package, the env's registration, and the finder of moved modules' old
+#: paths (which imports nothing of the package: the old paths are only its table's entries).
+TOP_LEVEL = ("nullspace_formation", "nullspace_formation.registration", "nullspace_formation.aliases")
+#: Every module path users have been given. A module that moves keeps its old path here and gets an entry in
+#: ``aliases.MOVED_MODULES``; a new module is added here (its path is then kept as well).
+PUBLISHED = """
+    aliases registration
+    frontends frontends.env frontends.pettingzoo_env frontends.render frontends.sb3 frontends.sb3_agents
+    frontends.tianshou frontends.vector
+    physics physics.config physics.controller physics.elementary physics.geometry physics.kinematics
+    physics.potential physics.sensing physics.trajectory
+    rl rl.observation rl.reward rl.snapshot rl.streams rl.task rl.transition rl.validation rl.warmup
+    scenarios scenarios.batching scenarios.family scenarios.scenario
+    sim sim.core sim.runtime
+    tools tools.choice_policy tools.choice_search tools.cli tools.distill tools.metrics tools.options
+    tools.planner tools.policy tools.reproduce tools.scoring tools.training
+    batching cli config controller core elementary env family geometry kinematics metrics observation parallel
+    policy potential reproduce render sb3 sb3_agents scenario scoring sensing streams task training trajectory
+    transition vector
+""".split()
 
 
 def _module_name(path: Path) -> str:
@@ -54,7 +75,7 @@ GRAPH = {_module_name(p): _imports(p) for p in PKG.rglob("*.py")}
 
 
 def test_every_module_sits_in_a_layer_or_the_top_level():
-    loose = [m for m in GRAPH if _layer(m) is None and m not in ("nullspace_formation", "nullspace_formation.registration")]
+    loose = [m for m in GRAPH if _layer(m) is None and m not in TOP_LEVEL]
     assert not loose, f"modules outside the layers {LAYERS}: {loose}"
 
 
@@ -94,3 +115,26 @@ def test_no_import_cycle():
     # the package's __init__ re-exports from below; a subpackage importing "nullspace_formation" itself for
     # a public name would make every module depend on everything
     assert not cycles, "import cycles:\n" + "\n".join(" -> ".join(c) for c in cycles)
+
+
+def test_aliases_only_name_modules_that_moved_and_where_they_went():
+    """An old path never shadows a real module (the finder answers after every other), and its new path is a
+    module of the package; the alias table imports nothing of the package."""
+    from nullspace_formation.aliases import MOVED_MODULES
+
+    shadowing = [old for old in MOVED_MODULES if _exists(f"nullspace_formation.{old}")]
+    assert not shadowing, f"aliases that are also real modules: {shadowing}"
+    lost = {old: new for old, new in MOVED_MODULES.items() if not _exists(f"nullspace_formation.{new}")}
+    assert not lost, f"aliases to modules that do not exist: {lost}"
+    assert GRAPH["nullspace_formation.aliases"] == set()
+
+
+def test_every_published_module_path_still_imports():
+    """A move or removal without an alias fails here, and so does a module that is not yet listed."""
+    from nullspace_formation.aliases import MOVED_MODULES
+
+    here = {m.removeprefix("nullspace_formation.") for m in GRAPH} - {"nullspace_formation"}
+    gone = sorted(set(PUBLISHED) - here - set(MOVED_MODULES))
+    assert not gone, f"published module paths that no longer import (add them to aliases.MOVED_MODULES): {gone}"
+    unlisted = sorted(here - set(PUBLISHED))
+    assert not unlisted, f"modules to add to PUBLISHED (their path is then kept): {unlisted}"
