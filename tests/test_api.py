@@ -23,8 +23,8 @@ OLD_PATHS = [f"{PKG}.{old}" for old in aliases.MOVED_MODULES]
 
 
 def test_api_page_is_generated_from_the_declarations():
-    make_api = runpy.run_path(str(ROOT / "docs" / "make_api.py"))
-    assert (ROOT / "docs" / "api.md").read_text() == make_api["render"](), "docs/api.md is stale: run python docs/make_api.py"
+    make_docs = runpy.run_path(str(ROOT / "docs" / "make_docs.py"))
+    assert (ROOT / "docs" / "api.md").read_text() == make_docs["api_page"](), "docs/api.md is stale: run python docs/make_docs.py"
 
 
 def _documented_names() -> list[tuple[str, str]]:

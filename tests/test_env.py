@@ -194,7 +194,7 @@ def test_bad_arguments_raise_clear_errors(tmp_path):
         NullSpaceFormationEnv(render_mode="ascii")
     with pytest.raises(ValueError, match="n_nearest_obstacles"):
         make(n_nearest_obstacles=-1)
-    with pytest.raises(ValueError, match="weights"):
+    with pytest.raises(ValueError, match="w_effort"):
         make(w_effort=math.nan)
     with pytest.raises(ScenarioError, match="no_such_scenario"):
         make(scenario="no_such_scenario")
@@ -554,7 +554,7 @@ def test_the_residual_gate_runs_the_baseline_away_from_obstacles():
     g_far, p_far = run(0.01, 0.7)  # 2 g = 2 cm: the robots never come that close
     _, p_zero = run(None, 0.0)
     assert np.all(g_far == 0.0) and np.array_equal(p_far, p_zero)
-    g_big, p_big = run(1e3, 0.7)
+    g_big, p_big = run(100.0, 0.7)  # the largest gate: every obstacle of paper_exp1 is within 100 m
     _, p_plain = run(None, 0.7)
     assert np.all(g_big == 1.0) and np.array_equal(p_big, p_plain)
     g_mid, _ = run(1.0, 0.7)
@@ -563,9 +563,10 @@ def test_the_residual_gate_runs_the_baseline_away_from_obstacles():
 
 @pytest.mark.parametrize(
     "kw, err, needle",
-    [({"residual_gate": 0.0}, ValueError, "residual_gate must be None (off) or a distance > 0"),
-     ({"residual_gate": -1.0}, ValueError, "residual_gate must be finite and >= 0"),
-     ({"residual_gate": "1"}, TypeError, "residual_gate must be a number"),
+    [({"residual_gate": 0.0}, ValueError, "residual_gate must be None or a number above 0, up to 100 m, got 0.0"),
+     ({"residual_gate": -1.0}, ValueError, "residual_gate must be None or a number above 0, up to 100 m, got -1.0"),
+     ({"residual_gate": 101}, ValueError, "residual_gate must be None or a number above 0, up to 100 m, got 101"),
+     ({"residual_gate": "1"}, TypeError, "residual_gate must be None or a number above 0, up to 100 m, got '1' (str)"),
      ({"residual_gate": 1.0, "action_mode": "direct"}, ValueError, "needs action_mode='residual'")],
 )  # fmt: skip
 def test_bad_residual_gates_are_errors(kw, err, needle):

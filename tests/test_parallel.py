@@ -31,6 +31,7 @@ def zeros(env):
 # PettingZoo's own tests
 # --------------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("kwargs", KW, ids=IDS)
+@pytest.mark.filterwarnings("ignore:NullSpaceFormationParallelEnv.reset. unknown options")  # the API test's own
 def test_pettingzoo_api_and_seed_tests(kwargs):
     env = nullspace_formation.parallel_env(**kwargs)
     assert isinstance(env, NullSpaceFormationParallelEnv) and isinstance(env, pettingzoo.ParallelEnv)

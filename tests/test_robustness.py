@@ -4,7 +4,10 @@
    over random actions (extreme finite values included) and random scenarios: random families (random
    ranges, robots 3..6, sensing and actuator options) with random seeds, direct and residual modes. The
    steps are batched in the native vector env to keep this fast (about 45,000 env-steps in all).
-2. Bad input (actions of the wrong shape or dtype, garbage objects) always raises ValueError and never
+2. Every accepted setting (each numeric kwarg anywhere in its range of ``rl/validation.py``'s ``RANGES``,
+   both action modes, the gate on or off) keeps rewards, observations and the state finite, at extreme
+   actions and over whole episodes at the ranges' ends.
+3. Bad input (actions of the wrong shape or dtype, garbage objects) always raises ValueError and never
    corrupts the state: the env steps afterwards exactly as a twin that never saw the bad input.
 """
 
@@ -20,6 +23,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from nullspace_formation.physics.trajectory import TRAJ_KINDS
+from nullspace_formation.rl.validation import OPTIONAL, RANGES, WEIGHTS
 from nullspace_formation.scenarios.family import Family, load_any
 from nullspace_formation.scenarios.scenario import Robot, Sensing
 
@@ -168,6 +172,65 @@ def test_parallel_path_stays_finite(mode, parallel_from_16):
         _check_state(venv, obs)
         obs, rew, *_ = venv.step(_actions(rng, venv.action_space.shape))
         assert np.all(np.isfinite(rew))
+
+
+# --------------------------------------------------------------------------------------------------------
+# every accepted setting keeps rewards and observations finite
+# --------------------------------------------------------------------------------------------------------
+def _in_range(name: str):
+    """Any value of the setting ``name`` that its range accepts (hypothesis favours the ends), or None where
+    None is its default."""
+    r = RANGES[name]
+    values = (st.integers(int(r.lo), int(r.hi)) if r.integer
+              else st.floats(r.lo, r.hi, exclude_min=r.open_lo, allow_nan=False))  # fmt: skip
+    return st.one_of(st.none(), values) if name in OPTIONAL else values
+
+
+@st.composite
+def accepted_settings(draw) -> dict:
+    """Every task kwarg of RANGES drawn from its range (``num_envs`` from 1 to 8: a million environments would
+    only take memory), with a shipped family and either action mode."""
+    kw = {name: draw(_in_range(name)) for name in ("residual_scale", "n_robots", "n_nearest_obstacles",
+                                                     "max_episode_steps", *WEIGHTS)}  # fmt: skip
+    kw["action_mode"] = draw(st.sampled_from(["residual", "direct"]))
+    if kw["action_mode"] == "residual":
+        kw["residual_gate"] = draw(_in_range("residual_gate"))
+    kw["scenario"] = draw(st.sampled_from(["random", "realistic"]))
+    kw["terminate_on_collision"] = draw(st.booleans())
+    return kw
+
+
+def _check_finite_steps(venv, steps: int, seed: int) -> None:
+    obs, _ = venv.reset(seed=seed)
+    _check_state(venv, obs)
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        obs, rew, term, trunc, info = venv.step(_actions(rng, venv.action_space.shape))
+        _check_state(venv, obs, rew)
+        assert np.all(rew <= 0.0)
+        for key in ("clearance", "shape_error", "posture_error", "phi", "baseline_action", *[f"reward_{w[2:]}" for w in WEIGHTS]):
+            assert np.all(np.isfinite(info[key])), key
+        # what SB3 hands its learners: the rewards as float32
+        assert np.all(np.isfinite(rew.astype(np.float32)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(kwargs=accepted_settings(), num_envs=st.integers(1, 8), seed=st.integers(0, 2**32 - 1))
+def test_every_accepted_setting_keeps_rewards_and_observations_finite(kwargs, num_envs, seed):
+    venv = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+    _check_finite_steps(venv, STEPS, seed)
+    venv.close()
+
+
+@pytest.mark.parametrize("scenario", ["random", "realistic"])
+def test_the_ranges_ends_stay_finite_over_whole_episodes(scenario):
+    """The largest residual, the heaviest weights, the most obstacle slots, the largest formation, bang-bang
+    actions and no collision ending the episode: 500 steps (a whole episode of both families)."""
+    top = {name: RANGES[name].hi for name in ("residual_scale", "n_robots", "n_nearest_obstacles", *WEIGHTS)}
+    venv = gym.make_vec(ENV_ID, num_envs=B, vectorization_mode="vector_entry_point", scenario=scenario,
+                        terminate_on_collision=False, **{k: int(v) if RANGES[k].integer else v for k, v in top.items()})  # fmt: skip
+    _check_finite_steps(venv, 500, seed=3)
+    venv.close()
 
 
 # --------------------------------------------------------------------------------------------------------

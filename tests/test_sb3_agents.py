@@ -251,9 +251,9 @@ def test_mixed_n_slots_step_each_formation_as_its_own_vec_env():
         np.testing.assert_array_equal(part_obs, want)
     with pytest.raises(ValueError, match="one row per agent slot"):
         venv.step(np.zeros((6, 2)))
-    with pytest.raises(ValueError, match="n_robots: expected different integers"):
+    with pytest.raises(ValueError, match="n_robots: expected different integers, each an integer from 3 to 6"):
         make_agent_vec_env(2, n_robots=(3, 3))
-    with pytest.raises(ValueError, match=r"n_robots must be an integer in \[3, 6\], got 7"):
+    with pytest.raises(ValueError, match="n_robots must be an integer from 3 to 6, got 7"):
         make_agent_vec_env(2, n_robots=(3, 7))
     with pytest.raises(ValueError, match=r"pad_to must be an integer in \[N, 6\] = \[5, 6\], got 4"):
         make_agent_vec_env(1, n_robots=5, pad_to=4)

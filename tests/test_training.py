@@ -337,8 +337,8 @@ def test_ctrl_c_saves_a_checkpoint_and_the_summary(tmp_path):
     [(["--eval-every", "0"], "--eval-every must be >= 1"),
      (["--checkpoint-every", "-1"], "--checkpoint-every must be >= 1"),
      (["--net-arch", "0"], "--net-arch: expected one or more layer sizes >= 1"),
-     (["--n-robots", "7"], "n_robots must be an integer in [3, 6]"),
-     (["--w-collision", "-1"], "w_collision must be finite and >= 0"),
+     (["--n-robots", "7"], "n_robots must be None or an integer from 3 to 6, got 7"),
+     (["--w-collision", "-1"], "w_collision must be a number from 0 to 1e6, got -1.0"),
      (["--learning-rate", "0"], "--learning-rate must be in (0, inf]"),
      (["--gamma", "1.5"], "--gamma must be in (0, 1]"),
      (["--obstacle-track", "1001"], "--obstacle-track must be an integer in [2, 1000], got 1001"),
@@ -498,7 +498,7 @@ def test_a_shared_policy_on_several_n_trains_once_and_acts_for_every_n(tmp_path)
         train(TrainConfig(out=str(tmp_path / "x"), resume=str(resumed), shared_policy=True, shared_robots=(3, 4),
                           **dict(SMOKE, timesteps=64)), progress=False, given={"shared_robots"})  # fmt: skip
     for bad, match in [({"shared_robots": (3, 5)}, "add --shared-policy true"),
-                       ({"shared_policy": True, "shared_robots": (3, 7)}, r"--shared-robots must be an integer in \[3, 6\]"),
+                       ({"shared_policy": True, "shared_robots": (3, 7)}, "--shared-robots must be an integer from 3 to 6, got 7"),
                        ({"shared_policy": True, "shared_robots": (4, 4)}, "different integers"),
                        ({"shared_policy": True, "shared_robots": (3, 5), "n_robots": 4}, "not both")]:  # fmt: skip
         with pytest.raises(ValueError, match=match):

@@ -5,6 +5,8 @@ collisions at t = 0)."""
 from __future__ import annotations
 
 import math
+import re
+import runpy
 from pathlib import Path
 
 import gymnasium as gym
@@ -16,9 +18,10 @@ from nullspace_formation.frontends.env import seeded_generators
 from nullspace_formation.physics import config as C
 from nullspace_formation.physics.trajectory import OBS_OFF
 from nullspace_formation.rl.task import FormationTask
-from nullspace_formation.rl.validation import check_task_kwargs
+from nullspace_formation.rl.validation import RANGES, Range, check_setting, check_task_kwargs
 from nullspace_formation.scenarios.family import MAX_ROBOTS, load_any
-from nullspace_formation.scenarios.scenario import RANGES, ScenarioError, envs_dir
+from nullspace_formation.scenarios.scenario import RANGES as SCENARIO_RANGES
+from nullspace_formation.scenarios.scenario import ScenarioError, envs_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,23 +33,27 @@ ROOT = Path(__file__).resolve().parents[1]
     "kwargs, error, needle",
     [({"terminate_on_collision": "no"}, TypeError, "terminate_on_collision must be True or False, got 'no'"),
      ({"terminate_on_collision": 0}, TypeError, "terminate_on_collision"),
-     ({"n_robots": 3.7}, TypeError, "n_robots must be an integer, got 3.7"),
-     ({"n_robots": "4"}, TypeError, "n_robots must be an integer, got '4'"),
-     ({"n_robots": 4.0}, TypeError, "n_robots must be an integer"),
-     ({"n_robots": True}, TypeError, "n_robots must be an integer"),
-     ({"n_robots": 7}, ValueError, "n_robots must be an integer in [3, 6], got 7"),
-     ({"n_robots": 8}, ValueError, "n_robots must be an integer in [3, 6], got 8"),
-     ({"n_robots": 2}, ValueError, "n_robots must be an integer in [3, 6], got 2"),
-     ({"n_nearest_obstacles": 2.5}, TypeError, "n_nearest_obstacles must be an integer, got 2.5"),
-     ({"n_nearest_obstacles": -1}, ValueError, "n_nearest_obstacles must be an integer >= 0, got -1"),
-     ({"w_collision": -1.0}, ValueError, "w_collision must be finite and >= 0 (the reward weights"),
-     ({"w_shape": -0.5}, ValueError, "w_shape must be finite and >= 0"),
-     ({"w_effort": math.inf}, ValueError, "w_effort must be finite"),
-     ({"w_posture": math.nan}, ValueError, "w_posture must be finite"),
-     ({"w_proximity": "1"}, TypeError, "w_proximity must be a number, got '1'"),
-     ({"residual_scale": -0.1}, ValueError, "residual_scale must be finite and >= 0, got -0.1"),
-     ({"residual_scale": math.inf}, ValueError, "residual_scale must be finite"),
+     ({"n_robots": 3.7}, TypeError, "n_robots must be None or an integer from 3 to 6, got 3.7 (float)"),
+     ({"n_robots": "4"}, TypeError, "n_robots must be None or an integer from 3 to 6, got '4' (str)"),
+     ({"n_robots": 4.0}, TypeError, "n_robots must be None or an integer"),
+     ({"n_robots": True}, TypeError, "n_robots must be None or an integer"),
+     ({"n_robots": 7}, ValueError, "n_robots must be None or an integer from 3 to 6, got 7"),
+     ({"n_robots": 8}, ValueError, "n_robots must be None or an integer from 3 to 6, got 8"),
+     ({"n_robots": 2}, ValueError, "n_robots must be None or an integer from 3 to 6, got 2"),
+     ({"n_nearest_obstacles": 2.5}, TypeError, "n_nearest_obstacles must be an integer from 0 to 64, got 2.5"),
+     ({"n_nearest_obstacles": -1}, ValueError, "n_nearest_obstacles must be an integer from 0 to 64, got -1"),
+     ({"n_nearest_obstacles": 10**6}, ValueError, "n_nearest_obstacles must be an integer from 0 to 64, got 1000000"),
+     ({"w_collision": -1.0}, ValueError, "w_collision must be a number from 0 to 1e6, got -1.0"),
+     ({"w_shape": -0.5}, ValueError, "w_shape must be a number from 0 to 1e6"),
+     ({"w_effort": math.inf}, ValueError, "w_effort must be a number from 0 to 1e6, got inf"),
+     ({"w_posture": math.nan}, ValueError, "w_posture must be a number from 0 to 1e6, got nan"),
+     ({"w_proximity": "1"}, TypeError, "w_proximity must be a number from 0 to 1e6, got '1' (str)"),
+     ({"residual_scale": -0.1}, ValueError, "residual_scale must be a number from 0 to 10, got -0.1"),
+     ({"residual_scale": 1e300}, ValueError, "residual_scale must be a number from 0 to 10, got 1e+300"),
+     ({"residual_scale": 1e9}, ValueError, "residual_scale must be a number from 0 to 10, got 1000000000.0"),
+     ({"residual_scale": math.inf}, ValueError, "residual_scale must be a number from 0 to 10"),
      ({"residual_scale": "0.3"}, TypeError, "residual_scale must be a number"),
+     ({"scenario": 123}, TypeError, "scenario must be None, a name, a path, a Scenario or a Family, got 123 (int)"),
      ({"action_mode": "Residual"}, ValueError, "action_mode must be one of ('residual', 'direct'), got 'Residual'"),
      ({"action_mode": None}, ValueError, "action_mode must be one of")],
 )  # fmt: skip
@@ -73,6 +80,125 @@ def test_numpy_scalars_and_plain_values_are_accepted():
 def test_task_num_envs(num_envs, error):
     with pytest.raises(error, match="num_envs"):
         FormationTask(num_envs)
+
+
+def _build(name: str, value):
+    """The front end that takes the setting ``name``, built with ``value``."""
+    if name == "num_envs":
+        return FormationTask(value)
+    if name == "max_episode_steps":
+        return gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=value)
+    return gym.make(ENV_ID, **{name: value})
+
+
+def _outside(r: Range) -> list:
+    """Values just outside ``r``, and absurd ones."""
+    step = 1 if r.integer else max(1e-9, 1e-9 * abs(r.hi))
+    out = [r.lo if r.open_lo else r.lo - step, r.hi + step, 10**9 if r.integer else 1e300, -(10**9)]
+    return out + ([] if r.integer else [math.nan, math.inf, -math.inf])
+
+
+@pytest.mark.parametrize("name", sorted(RANGES))
+def test_every_numeric_setting_is_refused_outside_its_range_naming_it_and_the_range(name):
+    r = RANGES[name]
+    for value in _outside(r):
+        with pytest.raises(ValueError) as exc:
+            _build(name, value)
+        assert f"{name} must be " in str(exc.value) and r.text() in str(exc.value), (value, str(exc.value))
+    for value in ("1", [1], 1j, True):
+        with pytest.raises(TypeError) as exc:
+            _build(name, value)
+        assert f"{name} must be " in str(exc.value) and r.text() in str(exc.value), (value, str(exc.value))
+
+
+@pytest.mark.parametrize("name", sorted(RANGES))
+def test_the_ends_of_every_range_are_accepted(name):
+    r = RANGES[name]
+    ends = [r.hi] if r.open_lo else [r.lo, r.hi]
+    for value in ends:
+        if name == "num_envs" and value > 64:
+            assert check_setting(name, value) == value  # (not built: a million environments)
+            continue
+        if name == "max_episode_steps":
+            env = _build(name, int(value))
+            assert env.unwrapped.task.horizon.tolist() == [int(value)] * 2
+        else:
+            env = _build(name, int(value) if r.integer else float(value))
+        if hasattr(env, "close"):
+            env.close()
+
+
+def test_the_arguments_table_states_the_ranges_the_code_enforces():
+    """docs/env.md's "accepted" column is what docs/make_docs.py generates from RANGES, FLAGS and
+    ACTION_MODES, and every numeric setting has a row."""
+    make_docs = runpy.run_path(str(ROOT / "docs" / "make_docs.py"))
+    text = (ROOT / "docs" / "env.md").read_text()
+    assert make_docs["env_page"](text) == text, "docs/env.md's arguments table is stale: run python docs/make_docs.py"
+    table = text.split("| kwarg | default | accepted | meaning |")[1].split("\n\n")[0]
+    rows = {n for line in table.splitlines() for n in re.findall(r"`(\w+)`", line.split(" | ")[0])}
+    assert set(RANGES) <= rows and {"terminate_on_collision", "action_mode"} <= rows
+    for name in RANGES:
+        assert RANGES[name].text() in table
+
+
+@pytest.mark.parametrize("seed, error, needle", [
+    ("x", TypeError, "seed must be None, an integer >= 0 or a list of 4 of them (one per sub-environment), got 'x' (str)"),
+    (1.5, TypeError, "seed must be None, an integer >= 0 or a list of 4 of them"),
+    (-1, ValueError, "seed must be None or an integer >= 0, got -1"),
+    ([0, 1, 2], ValueError, "seed: a list of seeds must have 4 entries (one per sub-environment), got 3"),
+    ([0, 1, "2", 3], TypeError, "seed[2] must be None or an integer >= 0, got '2' (str)"),
+    ([0, 1, -2, 3], ValueError, "seed[2] must be None or an integer >= 0, got -2"),
+])  # fmt: skip
+def test_a_bad_seed_names_the_argument(seed, error, needle):
+    venv = gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point")
+    with pytest.raises(error) as exc:
+        venv.reset(seed=seed)
+    assert needle in str(exc.value)
+    venv.reset(seed=[0, None, np.int64(2), 3])  # ints, numpy ints and None are seeds
+
+
+def test_a_bad_seed_of_the_single_and_pettingzoo_envs_and_the_sb3_adapter_names_it():
+    import nullspace_formation
+
+    env = gym.make(ENV_ID)
+    for bad, error in (("x", TypeError), (-3, ValueError), (2.0, TypeError)):
+        with pytest.raises(error, match="seed must be None or an integer >= 0"):
+            env.reset(seed=bad)
+    env.reset(seed=np.int64(3))  # a numpy integer is a seed (gymnasium's own seeding takes Python ints only)
+    with pytest.raises(TypeError, match="seed must be None or an integer >= 0"):
+        nullspace_formation.parallel_env().reset(seed="x")
+    pytest.importorskip("stable_baselines3")
+    from nullspace_formation.frontends.sb3 import make_vec_env
+
+    with pytest.raises(TypeError, match="seed must be None or an integer >= 0"):
+        make_vec_env(2, seed="x")
+
+
+def test_unknown_reset_options_are_refused_naming_them():
+    import nullspace_formation
+
+    env = gym.make(ENV_ID)
+    with pytest.raises(ValueError, match=r"NullSpaceFormationEnv.reset: unknown options \['bogus'\] \(it takes none\)"):
+        env.reset(options={"bogus": 1})
+    with pytest.raises(TypeError, match="options must be None or a dict, got 'reset_mask' \\(str\\)"):
+        env.reset(options="reset_mask")
+    env.reset(seed=0, options={})  # gymnasium's checkers pass an empty dict
+    venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match=r"unknown options \['reset_msk'\] \(it takes only \['reset_mask'\]\)"):
+        venv.reset(options={"reset_msk": np.ones(2, bool)})
+    venv.reset(seed=0, options={"reset_mask": np.ones(2, bool)})
+    # PettingZoo's API test resets with options={"options": 1}: a warning there, still naming the option
+    with pytest.warns(UserWarning, match=r"NullSpaceFormationParallelEnv.reset: unknown options \['bogus'\].*ignored"):
+        nullspace_formation.parallel_env().reset(options={"bogus": 1})
+    pytest.importorskip("stable_baselines3")
+    from nullspace_formation.frontends.sb3 import make_vec_env
+    from nullspace_formation.frontends.sb3_agents import make_agent_vec_env
+
+    for sb3 in (make_vec_env(2), make_agent_vec_env(2), make_agent_vec_env(2, n_robots=[3, 4])):
+        sb3.reset()
+        sb3.set_options({"bogus": 1})
+        with pytest.raises(ValueError, match=r"reset: unknown options \['bogus'\] \(it takes none\)"):
+            sb3.reset()
 
 
 def test_docs_state_the_n_robots_range_the_code_enforces():
@@ -185,7 +311,7 @@ def test_the_ranges_admit_the_papers_values():
              "potential.l_o": 0.35, "potential.p_o": 0.35, "potential.r_o": 0.1, "potential.eps": 0.1,
              "collision.obstacle_distance": 0.35, "collision.robot_distance": 0.4, "speed": 1.8}  # fmt: skip
     for key, v in paper.items():
-        lo, hi = RANGES[key]
+        lo, hi = SCENARIO_RANGES[key]
         assert lo <= v <= hi, key
 
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import numbers
+import warnings
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -10,6 +13,9 @@ from gymnasium.utils import seeding
 
 from ..rl.snapshot import SNAPSHOT_VERSION, EnvSnapshot, check_snapshot
 from ..rl.task import FormationTask
+
+#: The keys ``reset(options=...)`` accepts: none (gymnasium passes ``options={}`` or None).
+RESET_OPTIONS: tuple[str, ...] = ()
 
 
 class NullSpaceFormationEnv(gym.Env):
@@ -149,7 +155,8 @@ class NullSpaceFormationEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if self._closed:
             raise RuntimeError("NullSpaceFormationEnv: reset() called on a closed environment")
-        super().reset(seed=seed)
+        check_reset_options(options, RESET_OPTIONS, "NullSpaceFormationEnv")
+        super().reset(seed=check_seed(seed))
         self.task.reset_envs(np.zeros(1, dtype=np.int64), [self.np_random])
         self._needs_reset = False
         if self.render_mode == "human":
@@ -226,15 +233,47 @@ class NullSpaceFormationEnv(gym.Env):
         return {**self.__dict__, "_renderer": None, "_viewer": None}
 
 
-def seeded_generators(seed: int | list[int | None] | None, num_envs: int) -> list[np.random.Generator]:
-    """Generators of ``num_envs`` sub-environments as gymnasium seeds them: ``seed + i`` for an int,
-    one seed each for a list, fresh entropy for None."""
+def check_seed(seed: Any, name: str = "seed") -> int | None:
+    """None or an integer >= 0 (Python or numpy: gymnasium's seeding takes Python ints only), as an int."""
     if seed is None:
-        seeds: list[int | None] = [None] * num_envs
-    elif isinstance(seed, (int, np.integer)):
-        seeds = [int(seed) + i for i in range(num_envs)]
-    else:
-        seeds = list(seed)
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise TypeError(f"{name} must be None or an integer >= 0, got {seed!r} ({type(seed).__name__})")
+    if seed < 0:
+        raise ValueError(f"{name} must be None or an integer >= 0, got {seed}")
+    return int(seed)
+
+
+def check_reset_options(options: Any, allowed: tuple[str, ...], owner: str, refuse: bool = True) -> dict[str, Any]:
+    """``reset``'s ``options``: None or a dict whose keys are among ``allowed``. An unknown key is an error
+    naming it, never ignored in silence: a misspelt option would otherwise change nothing. With ``refuse``
+    off it is a warning instead (PettingZoo's API test resets with ``options={"options": 1}``)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TypeError(f"options must be None or a dict, got {options!r} ({type(options).__name__})")
+    unknown = [k for k in options if k not in allowed]
+    if unknown:
+        takes = f"it takes only {list(allowed)}" if allowed else "it takes none"
+        message = f"{owner}.reset: unknown options {unknown} ({takes})"
+        if refuse:
+            raise ValueError(message)
+        warnings.warn(message + "; ignored", UserWarning, stacklevel=3)
+    return {k: v for k, v in options.items() if k in allowed}
+
+
+def seeded_generators(seed: Any, num_envs: int) -> list[np.random.Generator]:
+    """Generators of ``num_envs`` sub-environments as gymnasium seeds them: ``seed + i`` for an int,
+    one seed each for a list (or tuple, or array), fresh entropy for None."""
+    if seed is None or (isinstance(seed, numbers.Integral) and not isinstance(seed, bool)):
+        first = check_seed(seed)
+        seeds: list[int | None] = [None if first is None else first + i for i in range(num_envs)]
+    elif isinstance(seed, (list, tuple, np.ndarray)):
+        seeds = [check_seed(s, f"seed[{i}]") for i, s in enumerate(seed)]
         if len(seeds) != num_envs:
-            raise ValueError(f"seed list must have {num_envs} entries, got {len(seeds)}")
+            raise ValueError(f"seed: a list of seeds must have {num_envs} entries (one per sub-environment), "
+                             f"got {len(seeds)}")  # fmt: skip
+    else:
+        raise TypeError(f"seed must be None, an integer >= 0 or a list of {num_envs} of them (one per "
+                        f"sub-environment), got {seed!r} ({type(seed).__name__})")  # fmt: skip
     return [seeding.np_random(s)[0] for s in seeds]

@@ -57,6 +57,8 @@ from pettingzoo import ParallelEnv
 
 from ..rl.observation import OBS_CLIP, agent_obs_size, agent_observe
 from ..rl.task import REWARD_INFO_KEYS, FormationTask
+from ..rl.validation import check_setting
+from .env import RESET_OPTIONS, check_reset_options, check_seed
 
 
 class NullSpaceFormationParallelEnv(ParallelEnv):
@@ -69,9 +71,10 @@ class NullSpaceFormationParallelEnv(ParallelEnv):
                  **kwargs: Any) -> None:  # fmt: skip
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        steps = check_setting("max_episode_steps", max_episode_steps)
         self.task = FormationTask(1, scenario, **kwargs)
-        if max_episode_steps is not None:
-            self.task.horizon[:] = int(max_episode_steps)
+        if steps is not None:
+            self.task.horizon[:] = steps
         self.render_mode = render_mode
         n = self.task.n
         self.possible_agents = [f"robot_{i}" for i in range(n)]
@@ -95,8 +98,10 @@ class NullSpaceFormationParallelEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if self._closed:
             raise RuntimeError("NullSpaceFormationParallelEnv: reset() called on a closed environment")
+        # a warning, not an error: PettingZoo's own API test resets with an option no env knows
+        check_reset_options(options, RESET_OPTIONS, "NullSpaceFormationParallelEnv", refuse=False)
         if seed is not None:
-            self._rng = seeding.np_random(seed)[0]
+            self._rng = seeding.np_random(check_seed(seed))[0]
         self.task.reset_envs(np.zeros(1, dtype=np.int64), [self._rng])
         self.agents = list(self.possible_agents)
         return self._observations(), self._infos()

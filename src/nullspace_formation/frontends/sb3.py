@@ -17,7 +17,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from ..rl.streams import Streams
 from ..rl.task import FormationTask
-from .env import seeded_generators
+from ..rl.validation import check_setting
+from .env import RESET_OPTIONS, check_reset_options, check_seed, seeded_generators
 
 #: Attributes every sub-environment shares (they belong to the one batched task).
 SHARED_ATTRS = ("action_mode", "residual_scale", "weights", "terminate_on_collision", "k_obs", "dt", "n",
@@ -73,9 +74,10 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
                  max_episode_steps: int | None = None, **env_kwargs: Any) -> None:  # fmt: skip
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        steps = check_setting("max_episode_steps", max_episode_steps)
         self.task = FormationTask(num_envs, **env_kwargs)
-        if max_episode_steps is not None:
-            self.task.horizon[:] = int(max_episode_steps)
+        if steps is not None:
+            self.task.horizon[:] = steps
         self.render_mode = render_mode
         self._views = [_SubEnv(self, i) for i in range(self.task.num_envs)]
         self._streams = Streams(seeded_generators(None, self.task.num_envs))  # one generator per environment
@@ -93,10 +95,15 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         for i, s in enumerate(self._seeds):
             if s is not None:
                 self._streams.set(i, seeded_generators([s], 1)[0])
+        for opts in self._options:  # VecEnv.set_options
+            check_reset_options(opts, RESET_OPTIONS, "NullSpaceFormationSB3VecEnv")
         self._reset_seeds()
         self._reset_options()
         self.task.reset_envs(np.arange(self.num_envs), self._streams)
         return self.task.obs.copy()
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        return super().seed(check_seed(seed))
 
     def step_async(self, actions: np.ndarray) -> None:
         if self._closed:

@@ -23,9 +23,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 from ..rl.observation import OBS_CLIP, agent_obs_size, agent_observe, pad_agent_obs, padded_agent_obs_size
 from ..rl.streams import Streams
 from ..rl.task import FormationTask
-from ..rl.validation import check_robot_counts
+from ..rl.validation import check_robot_counts, check_setting
 from ..scenarios.family import MAX_ROBOTS
-from .env import seeded_generators
+from .env import RESET_OPTIONS, check_reset_options, check_seed, seeded_generators
 
 
 class _SlotsVecEnv(VecEnv):
@@ -34,6 +34,11 @@ class _SlotsVecEnv(VecEnv):
 
     def close(self) -> None:
         pass
+
+    def _check_options(self) -> None:
+        """The options of ``VecEnv.set_options``: none is accepted (an unknown one is an error, not ignored)."""
+        for opts in self._options:
+            check_reset_options(opts, RESET_OPTIONS, type(self).__name__)
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         return [getattr(self, attr_name) for _ in self._get_indices(indices)]
@@ -53,13 +58,14 @@ class AgentSlotsVecEnv(_SlotsVecEnv):
 
     def __init__(self, num_envs: int, seed: int | None = None, max_episode_steps: int | None = None,
                  pad_to: int | None = None, **env_kwargs: Any) -> None:  # fmt: skip
+        steps = check_setting("max_episode_steps", max_episode_steps)
         self.task = FormationTask(num_envs, **env_kwargs)
         if pad_to is not None and not (isinstance(pad_to, int) and self.task.n <= pad_to <= MAX_ROBOTS):
             raise ValueError(f"pad_to must be an integer in [N, {MAX_ROBOTS}] = [{self.task.n}, {MAX_ROBOTS}], "
                              f"got {pad_to!r}")  # fmt: skip
         self.pad_to = pad_to
-        if max_episode_steps is not None:
-            self.task.horizon[:] = int(max_episode_steps)
+        if steps is not None:
+            self.task.horizon[:] = steps
         self.n_agents = self.task.n
         self.n_envs = self.task.num_envs
         self.render_mode = None
@@ -76,12 +82,14 @@ class AgentSlotsVecEnv(_SlotsVecEnv):
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seeds the B environments with ``seed + b`` at the next reset (one seed per environment, not slot)."""
+        seed = check_seed(seed)
         if seed is None:
             return [None] * self.num_envs
         self._env_seeds = [seed + b for b in range(self.n_envs)]
         return [seed + b for b in range(self.n_envs) for _ in range(self.n_agents)]
 
     def reset(self):
+        self._check_options()
         seeds = getattr(self, "_env_seeds", None)
         if seeds is not None:
             self._rngs = Streams(seeded_generators(seeds, self.n_envs))
@@ -152,12 +160,14 @@ class MixedAgentSlotsVecEnv(_SlotsVecEnv):
             self.seed(seed)
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        seed = check_seed(seed)
         out: list[int | None] = []
         for j, part in enumerate(self.parts):
             out += part.seed(None if seed is None else seed + j * part.n_envs)
         return out
 
     def reset(self):
+        self._check_options()
         return np.concatenate([p.reset() for p in self.parts])
 
     def step_async(self, actions: np.ndarray) -> None:

@@ -29,8 +29,12 @@ from gymnasium.vector.utils import batch_space
 from ..rl.snapshot import SNAPSHOT_VERSION, VectorEnvSnapshot, check_snapshot
 from ..rl.streams import Streams
 from ..rl.task import FormationTask, with_masks
+from ..rl.validation import check_setting
 from ..sim.core import check_indices
-from .env import seeded_generators
+from .env import check_reset_options, seeded_generators
+
+#: The keys ``reset(options=...)`` accepts (docs/env.md, "Autoreset").
+RESET_OPTIONS = ("reset_mask",)
 
 
 class NullSpaceFormationVectorEnv(VectorEnv):
@@ -54,12 +58,11 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        steps = check_setting("max_episode_steps", max_episode_steps)
         # fresh arrays every step: what step() returns is never written again, so it is returned without copies
         self.task = FormationTask(num_envs, scenario, fresh_outputs=True, **kwargs)
-        if max_episode_steps is not None:
-            if int(max_episode_steps) < 1:
-                raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
-            self.task.horizon[:] = int(max_episode_steps)
+        if steps is not None:
+            self.task.horizon[:] = steps
         self.num_envs = self.task.num_envs
         self.render_mode = render_mode
         self.render_env = 0
@@ -77,8 +80,9 @@ class NullSpaceFormationVectorEnv(VectorEnv):
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         if self.closed:
             raise RuntimeError("NullSpaceFormationVectorEnv: reset() called on a closed environment")
+        options = check_reset_options(options, RESET_OPTIONS, "NullSpaceFormationVectorEnv")
         mask = None
-        if options is not None and "reset_mask" in options:
+        if "reset_mask" in options:
             mask = np.asarray(options["reset_mask"])
             if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
                 raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), got "

@@ -87,7 +87,8 @@ class FormationTask:
         fresh_outputs: bool = False,
     ) -> None:
         # every argument checked before any work (rl/validation.py): no coercion, documented ranges
-        kw = check_task_kwargs({"num_envs": num_envs, "action_mode": action_mode, "residual_scale": residual_scale,
+        kw = check_task_kwargs({"num_envs": num_envs, "scenario": scenario, "action_mode": action_mode,
+                                "residual_scale": residual_scale,
                                 "residual_gate": residual_gate,
                                 "n_robots": n_robots, "w_shape": w_shape, "w_posture": w_posture,
                                 "w_effort": w_effort, "w_collision": w_collision, "w_proximity": w_proximity,

@@ -1,25 +1,81 @@
 """The checks of :class:`~.task.FormationTask`'s arguments (and so of ``gym.make``'s kwargs), before any work.
 
 No silent coercion: a flag must be a bool, a count an integer (a Python or numpy integer, not ``3.7`` nor
-``"4"``), a weight a finite number >= 0 (the rewards are costs, <= 0, as docs/env.md promises), and every
-documented range is enforced. Errors are ``ValueError`` (``TypeError`` for a wrong type) naming the argument
-and the value.
+``"4"``), a number a finite real, and every numeric setting lies in its range of :data:`RANGES` (docs/env.md's
+"Arguments" table states them, generated from it). The ranges keep every reward and observation finite and
+of a meaningful size: a residual of ``1e300`` would make the next positions infinite, one of ``1e9`` rewards of
+``-1e16``, ``n_nearest_obstacles=10**6`` an observation of millions of values. Errors are ``ValueError``
+(``TypeError`` for a wrong type) naming the argument, its range and the value.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
+import os
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from ..scenarios.family import MAX_ROBOTS, Family
+from ..scenarios.scenario import Scenario
 from .reward import REWARD_TERMS
 
 #: The action modes (docs/env.md, "Action").
 ACTION_MODES = ("residual", "direct")
 #: The reward weights (docs/env.md, "Rewards"): ``w_<term>`` of every term of :mod:`.reward`.
 WEIGHTS = tuple(f"w_{term}" for term in REWARD_TERMS)
+
+
+@dataclass(frozen=True)
+class Range:
+    """The accepted values of a numeric setting: integers or finite reals in ``[lo, hi]`` (``(lo, hi]`` when
+    ``open_lo``), in ``unit``."""
+
+    integer: bool
+    lo: float
+    hi: float
+    open_lo: bool = False
+    unit: str = ""
+
+    def text(self) -> str:
+        """``an integer from 1 to 1,048,576``, ``a number above 0, up to 100 m``: the docs' and the errors'
+        wording."""
+        def fmt(v: float) -> str:
+            return f"{int(v):,}" if self.integer else f"{v:g}".replace("e+0", "e").replace("e+", "e")
+
+        kind = "an integer" if self.integer else "a number"
+        unit = f" {self.unit}" if self.unit else ""
+        if self.open_lo:
+            return f"{kind} above {fmt(self.lo)}, up to {fmt(self.hi)}{unit}"
+        return f"{kind} from {fmt(self.lo)} to {fmt(self.hi)}{unit}"
+
+    def contains(self, v: float) -> bool:
+        return (v > self.lo if self.open_lo else v >= self.lo) and v <= self.hi
+
+
+#: A reward weight: the rewards are costs (<= 0, as docs/env.md promises), and 1e6 times the largest term
+#: stays far inside float32, which SB3 hands its learners.
+WEIGHT_RANGE = Range(False, 0.0, 1e6)
+#: Every numeric setting of the task and of its front ends (``num_envs`` of the vector envs,
+#: ``max_episode_steps``), inclusive unless ``open_lo``.
+RANGES: dict[str, Range] = {
+    "num_envs": Range(True, 1, 2**20),
+    "n_robots": Range(True, 3, MAX_ROBOTS),
+    # a residual of 1 adds up to 10 times the robot's largest command (u_max, omega_max)
+    "residual_scale": Range(False, 0.0, 10.0),
+    # None is off; 1 m in the committed runs: a gate of more than 100 m no longer tells near from far
+    "residual_gate": Range(False, 0.0, 100.0, open_lo=True, unit="m"),
+    **{w: WEIGHT_RANGE for w in WEIGHTS},
+    "n_nearest_obstacles": Range(True, 0, 64),
+    # the longest scenario horizon (100,000 s at dt = 0.001 s, scenario RANGES)
+    "max_episode_steps": Range(True, 1, 10**8),
+}
+#: The settings of :data:`RANGES` whose None means a default: the scenario's N, no gate, the scenario's horizon.
+OPTIONAL = ("n_robots", "residual_gate", "max_episode_steps")
+#: The bool settings.
+FLAGS = ("terminate_on_collision", "fresh_outputs")
 
 
 def _bad_type(name: str, want: str, value: Any) -> TypeError:
@@ -33,69 +89,55 @@ def check_bool(name: str, value: Any) -> bool:
     raise _bad_type(name, "True or False", value)
 
 
-def check_int(name: str, value: Any, lo: int | None = None, hi: int | None = None) -> int:
-    """An integer (Python or numpy, not a bool, a float or a string) in ``[lo, hi]``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise _bad_type(name, "an integer", value)
-    v = int(value)
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        rng = f"in [{lo}, {hi}]" if lo is not None and hi is not None else (f">= {lo}" if lo is not None else f"<= {hi}")
-        raise ValueError(f"{name} must be an integer {rng}, got {v}")
+def check_in_range(name: str, value: Any, r: Range, want: str | None = None) -> int | float:
+    """``value`` as a plain int or float if it is one of ``r``'s (a Python or numpy number of the right kind,
+    not a bool nor a string); a ``TypeError`` or ``ValueError`` saying ``name`` must be ``want`` (default
+    ``r.text()``) otherwise."""
+    want = want or r.text()
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral if r.integer else numbers.Real):
+        raise _bad_type(name, want, value)
+    v: int | float = int(value) if r.integer else float(value)
+    if not (math.isfinite(v) and r.contains(v)):
+        raise ValueError(f"{name} must be {want}, got {value!r}")
     return v
+
+
+def check_setting(name: str, value: Any) -> int | float | None:
+    """``value`` of the numeric setting ``name`` (a key of :data:`RANGES`), checked by :func:`check_in_range`;
+    None stays None for an :data:`OPTIONAL` one (its default)."""
+    if value is None and name in OPTIONAL:
+        return None
+    return check_in_range(name, value, RANGES[name], ("None or " if name in OPTIONAL else "") + RANGES[name].text())
 
 
 def check_robot_counts(name: str, values: Any) -> tuple[int, ...]:
-    """One or more different formation sizes N, each an integer in [3, MAX_ROBOTS]."""
-    from ..scenarios.family import MAX_ROBOTS
-
+    """One or more different formation sizes N, each in ``RANGES["n_robots"]``."""
+    r = RANGES["n_robots"]
     if isinstance(values, (str, bytes)) or not hasattr(values, "__len__") or len(values) == 0:
-        raise ValueError(f"{name}: expected one or more different integers in [3, {MAX_ROBOTS}], got {values!r}")
-    out = tuple(check_int(name, v, lo=3, hi=MAX_ROBOTS) for v in values)
+        raise ValueError(f"{name}: expected one or more different integers, each {r.text()}, got {values!r}")
+    out = tuple(int(check_in_range(name, v, r)) for v in values)
     if len(set(out)) != len(out):
-        raise ValueError(f"{name}: expected different integers in [3, {MAX_ROBOTS}], got {list(out)}")
+        raise ValueError(f"{name}: expected different integers, each {r.text()}, got {list(out)}")
     return out
 
 
-def check_real(name: str, value: Any, lo: float = -math.inf, why: str = "") -> float:
-    """A finite real number (not a bool nor a string) ``>= lo``; ``why`` is added to the message."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise _bad_type(name, "a number", value)
-    v = float(value)
-    if not math.isfinite(v) or v < lo:
-        raise ValueError(f"{name} must be finite" + (f" and >= {lo:g}" if lo > -math.inf else "") + why
-                         + f", got {value!r}")  # fmt: skip
-    return v
-
-
 def check_task_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
-    """Check the keyword arguments of :class:`~.task.FormationTask` that are given (all but ``scenario``,
-    which :func:`~..scenarios.family.load_any` checks); returns them converted to plain Python values."""
-    from ..scenarios.family import MAX_ROBOTS
-
+    """Check the keyword arguments of :class:`~.task.FormationTask` that are given (``scenario`` by its type:
+    :func:`~..scenarios.family.load_any` checks the file); returns them converted to plain Python values."""
     out = dict(kwargs)
-    if "num_envs" in kwargs:
-        out["num_envs"] = check_int("num_envs", kwargs["num_envs"], lo=1)
+    scenario = kwargs.get("scenario")
+    if scenario is not None and not isinstance(scenario, (str, os.PathLike, Scenario, Family)):
+        raise _bad_type("scenario", "None, a name, a path, a Scenario or a Family", scenario)
     if "action_mode" in kwargs:
         mode = kwargs["action_mode"]
         if not isinstance(mode, str) or mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {mode!r}")
-    if "residual_scale" in kwargs:
-        out["residual_scale"] = check_real("residual_scale", kwargs["residual_scale"], lo=0.0)
-    if kwargs.get("residual_gate") is not None:
-        g = check_real("residual_gate", kwargs["residual_gate"], lo=0.0)
-        if g == 0.0:
-            raise ValueError("residual_gate must be None (off) or a distance > 0 m, got 0")
-        if kwargs.get("action_mode", "residual") != "residual":
-            raise ValueError("residual_gate scales residuals: it needs action_mode='residual'")
-        out["residual_gate"] = g
-    if kwargs.get("n_robots") is not None:
-        out["n_robots"] = check_int("n_robots", kwargs["n_robots"], lo=3, hi=MAX_ROBOTS)
-    for w in WEIGHTS:
-        if w in kwargs:
-            out[w] = check_real(w, kwargs[w], lo=0.0, why=" (the reward weights weigh costs: rewards are <= 0)")
-    for flag in ("terminate_on_collision", "fresh_outputs"):
+    for name in RANGES:
+        if name in kwargs:
+            out[name] = check_setting(name, kwargs[name])
+    if out.get("residual_gate") is not None and kwargs.get("action_mode", "residual") != "residual":
+        raise ValueError("residual_gate scales residuals: it needs action_mode='residual'")
+    for flag in FLAGS:
         if flag in kwargs:
             out[flag] = check_bool(flag, kwargs[flag])
-    if "n_nearest_obstacles" in kwargs:
-        out["n_nearest_obstacles"] = check_int("n_nearest_obstacles", kwargs["n_nearest_obstacles"], lo=0)
     return out
