@@ -59,13 +59,18 @@ def test_smoke_run_writes_models_sidecars_logs_and_summary(run):
         assert meta["env_kwargs"] == cfg.env_kwargs()
         assert meta["observation_size"] == obs_size(3, 4) == 55 and meta["action_size"] == 6
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
-        "env.json", "ppo_1024_steps.zip", "ppo_2048_steps.zip", "ppo_vecnormalize_1024_steps.pkl",
-        "ppo_vecnormalize_2048_steps.pkl"]  # fmt: skip
-    # a checkpoint scores like any saved policy: its sidecars are the run's env.json and SB3's vecnormalize file
+        "env.json", "ppo_1024_steps.json", "ppo_1024_steps.zip", "ppo_2048_steps.json", "ppo_2048_steps.zip",
+        "ppo_vecnormalize_1024_steps.pkl", "ppo_vecnormalize_2048_steps.pkl"]  # fmt: skip
+    # a checkpoint scores like any saved policy: its sidecars are its own json and SB3's vecnormalize file
     from nullspace_formation.tools.policy import sidecars
 
     meta_p, norm_p = sidecars(out / "checkpoints" / "ppo_1024_steps.zip")
-    assert meta_p.name == "env.json" and norm_p.name == "ppo_vecnormalize_1024_steps.pkl" and norm_p.is_file()
+    assert meta_p.name == "ppo_1024_steps.json" and norm_p.name == "ppo_vecnormalize_1024_steps.pkl" and norm_p.is_file()
+    first = [{"from_step": 0, "env_kwargs": json.loads(json.dumps(cfg.env_kwargs()))}]
+    for name in ("ppo_1024_steps.json", "ppo_2048_steps.json", "env.json"):
+        meta = json.loads((out / "checkpoints" / name).read_text())
+        assert meta["env_kwargs"] == cfg.env_kwargs() and meta["settings_history"] == first, name
+    assert json.loads(meta_p.read_text())["timesteps"] == 1024
     assert list((out / "tb").rglob("events.out.tfevents*"))
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["timesteps"] == summary["timesteps"] == 2048
@@ -163,13 +168,13 @@ def test_resume_with_another_n_fails_naming_the_flag(run, tmp_path, capsys):
         train(cfg, progress=False)
     msg = str(exc.value)
     assert "--n-robots 4 (the checkpoint has None)" in msg and "best_model.zip" in msg
-    # a checkpoint (its sidecar is the run's env.json), through nsf train
+    # a checkpoint (its sidecar is its own ppo_1024_steps.json), through nsf train
     ckpt = out / "checkpoints" / "ppo_1024_steps.zip"
     rc = nsf(["train", "--resume", str(ckpt), "--n-robots", "5", "--timesteps", "64", "--n-envs", "2",
               "--out", str(tmp_path / "x"), "--no-progress"])  # fmt: skip
     assert rc == 2
     err = capsys.readouterr().err
-    assert "--n-robots 5 (the checkpoint has None)" in err and "env.json" in err
+    assert "--n-robots 5 (the checkpoint has None)" in err and "ppo_1024_steps.json" in err
     assert not (tmp_path / "x").exists()  # refused before any work
 
 
@@ -225,6 +230,114 @@ def test_resume_refuses_flags_that_contradict_the_checkpoint(run, tmp_path, caps
     assert rc == 0
     kw = json.loads((tmp_path / "y" / "final_model.json").read_text())["env_kwargs"]
     assert kw["w_posture"] == 20.0 and kw["w_proximity"] == 5.0 and kw["residual_scale"] == 0.5
+
+
+def _copy_run(run, to: Path) -> Path:
+    """The smoke run's folder copied (its checkpoints, sidecars and models): a run to resume into."""
+    import shutil
+
+    _, out, _ = run
+    shutil.copytree(out, to, ignore=shutil.ignore_patterns("tb"))
+    return to
+
+
+RESUME_FLAGS = ["--timesteps", "1024", "--n-envs", "4", "--n-steps", "128", "--batch-size", "256", "--n-epochs", "1",
+                "--eval-every", "100000", "--eval-episodes", "1", "--checkpoint-every", "1024", "--no-progress"]  # fmt: skip
+
+
+def _kw(path: Path) -> dict:
+    return json.loads(path.read_text())["env_kwargs"]
+
+
+def test_resuming_with_a_changed_setting_into_the_same_out_keeps_the_history(run, tmp_path):
+    """Issue 30: resuming with --allow-env-change into the run's own --out relabelled its checkpoints (the
+    shared env.json was rewritten), so an older checkpoint then resumed on the new settings without a flag.
+    Now every checkpoint keeps its own settings, env.json only grows by the change (with its step), and an
+    older checkpoint resumes on what it was trained with."""
+    out = _copy_run(run, tmp_path / "run")
+    ck = out / "checkpoints"
+    before = {p.name: p.read_bytes() for p in ck.iterdir()}
+    rc = nsf(["train", "--resume", str(ck / "ppo_2048_steps.zip"), "--w-collision", "3", "--allow-env-change", "true",
+              "--out", str(out), *RESUME_FLAGS])  # fmt: skip
+    assert rc == 0
+    # nothing the first run wrote into checkpoints/ was rewritten but env.json, which only gained an entry
+    for name, data in before.items():
+        if name != "env.json":
+            assert (ck / name).read_bytes() == data, name
+    env = json.loads((ck / "env.json").read_text())
+    assert env["env_kwargs"]["w_collision"] == 10.0  # the first run's settings, as before
+    assert env["settings_history"][0]["env_kwargs"]["w_collision"] == 10.0
+    change = env["settings_history"][1]
+    assert change["from_step"] == 2048 and change["changed"] == {"w_collision": [10.0, 3.0]}
+    assert change["resumed_from"] == str(ck / "ppo_2048_steps.zip") and change["env_kwargs"]["w_collision"] == 3.0
+    # the new checkpoint says what it was trained with, step by step; the first one written is 1024 new steps in
+    new = sorted(set(p.name for p in ck.iterdir()) - set(before))
+    assert new == ["ppo_3072_steps.json", "ppo_3072_steps.zip", "ppo_vecnormalize_3072_steps.pkl"]
+    meta = json.loads((ck / "ppo_3072_steps.json").read_text())
+    assert meta["env_kwargs"]["w_collision"] == 3.0 and meta["settings_history"] == env["settings_history"]
+    final = json.loads((out / "final_model.json").read_text())
+    assert final["env_kwargs"]["w_collision"] == 3.0 and final["settings_history"] == env["settings_history"]
+    # an older checkpoint of the run resumes on its own settings, with no flag and nothing to refuse
+    rc = nsf(["train", "--resume", str(ck / "ppo_1024_steps.zip"), "--out", str(tmp_path / "older"), *RESUME_FLAGS])
+    assert rc == 0
+    assert _kw(tmp_path / "older" / "final_model.json")["w_collision"] == 10.0
+    # and resuming it with 10 is not a contradiction, while the newer one's 3 is
+    cfg = TrainConfig(resume=str(ck / "ppo_1024_steps.zip"), w_collision=10.0)
+    assert resume_config(cfg, given={"w_collision"})[1]["w_collision"] == 10.0
+    with pytest.raises(ValueError, match=r"--w-collision 10.0 \(the checkpoint has 3.0\)"):
+        resume_config(TrainConfig(resume=str(ck / "ppo_3072_steps.zip"), w_collision=10.0), given={"w_collision"})
+
+
+def test_a_checkpoint_without_its_own_sidecar_keeps_reading_the_first_settings(run, tmp_path):
+    """Checkpoints written before each had its own sidecar read the run's env.json: a resume into their folder
+    with a changed setting leaves its env_kwargs alone."""
+    out = _copy_run(run, tmp_path / "run")
+    ck = out / "checkpoints"
+    for p in ck.glob("ppo_*_steps.json"):
+        p.unlink()
+    env = json.loads((ck / "env.json").read_text())
+    del env["settings_history"]
+    (ck / "env.json").write_text(json.dumps(env))
+    rc = nsf(["train", "--resume", str(ck / "ppo_2048_steps.zip"), "--w-collision", "3", "--allow-env-change", "true",
+              "--out", str(out), *RESUME_FLAGS])  # fmt: skip
+    assert rc == 0
+    after = json.loads((ck / "env.json").read_text())
+    assert after["env_kwargs"] == env["env_kwargs"]
+    assert [e["from_step"] for e in after["settings_history"]] == [2048]
+    assert after["settings_history"][0]["changed"] == {"w_collision": [10.0, 3.0]}
+    from nullspace_formation.tools.policy import sidecars
+
+    assert _kw(sidecars(ck / "ppo_1024_steps.zip")[0])["w_collision"] == 10.0
+    assert _kw(sidecars(ck / "ppo_3072_steps.zip")[0])["w_collision"] == 3.0
+
+
+def test_resuming_an_older_checkpoint_into_its_own_out_would_overwrite_later_ones(run, tmp_path, capsys):
+    out = _copy_run(run, tmp_path / "run")
+    ck = out / "checkpoints"
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    rc = nsf(["train", "--resume", str(ck / "ppo_1024_steps.zip"), "--out", str(out), *RESUME_FLAGS])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "resuming at step 1024 into" in err and "ppo_2048_steps.zip" in err and "another --out" in err
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_no_checkpoint_is_written_before_the_first_new_step(run):
+    """A resumed run's checkpoint callback counts from the step it starts at, and saving before a new step
+    (Ctrl-C at once) writes nothing: the model is the checkpoint it started from."""
+    from nullspace_formation.tools.training import AtomicCheckpoints
+
+    _, out, _ = run
+    model = PPO.load(out / "checkpoints" / "ppo_2048_steps.zip", device="cpu")
+    folder = out / "never"
+    cb = AtomicCheckpoints(folder, 1024)
+    assert cb.save(model) is None  # before learning started
+    cb.init_callback(model)
+    cb.on_training_start({}, {})
+    assert cb.save(model) is None and not folder.exists()
+    model.num_timesteps += 4  # one step of 4 environments
+    cb.update_locals({})
+    assert cb.on_step() and not folder.exists()  # 4 new steps, not 1024
 
 
 @pytest.mark.parametrize("damage", ["missing", "truncated"])

@@ -8,8 +8,9 @@ module also zeroes its bias and scales its weights by ``head_scale``, and the lo
 statistics) and :class:`BaselineEvalCallback`, which scores the current policy against the baseline on the
 validation seeds (paired, with a bootstrap CI of the primary cost), logs it to tensorboard and keeps the
 best model. Every file is written atomically (a temporary file, then a rename). Resuming takes the env
-settings from the checkpoint's sidecar json and refuses flags that contradict them; Ctrl-C saves a final
-checkpoint and the summary.
+settings from the checkpoint's sidecar json and refuses flags that contradict them; a run's history is
+append-only (every checkpoint has its own sidecar, with the settings history of its lineage, and
+``checkpoints/env.json`` only grows). Ctrl-C saves a final checkpoint and the summary.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import sys
 import tempfile
@@ -58,6 +60,9 @@ CONTROLLER_FIELDS = {"inter_robot_avoidance": False, "obstacle_track": 2}
 PPO_FIELDS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range", "ent_coef")
 #: The exit code of a run ended by Ctrl-C (128 + SIGINT, the shell's convention).
 EXIT_INTERRUPTED = 130
+#: The sidecar key of the settings a model was trained with, step by step: ``[{"from_step": S, "env_kwargs":
+#: {...}}, {"from_step": S2, "resumed_from": PATH, "env_kwargs": {...}, "changed": {NAME: [WAS, NOW]}}, ...]``.
+SETTINGS_HISTORY = "settings_history"
 
 
 @dataclass
@@ -362,7 +367,8 @@ def init_residual_head(model, head_scale: float) -> float:
 class BaselineEvalCallback:
     """Factory of an SB3 callback that scores the policy against the baseline every ``every`` steps."""
 
-    def __new__(cls, cfg: TrainConfig, out: Path, env_kwargs: dict[str, Any], console=None):
+    def __new__(cls, cfg: TrainConfig, out: Path, env_kwargs: dict[str, Any], console=None,
+                extra_meta: dict[str, Any] | None = None):  # fmt: skip
         from stable_baselines3.common.callbacks import BaseCallback
 
         from ..frontends.sb3_agents import slot_observations
@@ -382,6 +388,9 @@ class BaselineEvalCallback:
                 self.eval_s = 0.0  # wall time spent in evaluate()
                 self.baseline_rows = [r for e in entries for r in run_episodes(e, seeds, make_policy("baseline"))]
                 self._last = 0
+
+            def _on_training_start(self) -> None:
+                self._last = self.num_timesteps  # a resumed run evaluates eval_every new steps in, not at once
 
             def _on_step(self) -> bool:
                 if self.num_timesteps - self._last >= cfg.eval_every:
@@ -420,7 +429,7 @@ class BaselineEvalCallback:
                     self.best = pc["policy"]
                     save_policy(self.model, venv, out / "best_model.zip", env_kwargs,
                                 {"timesteps": rec["timesteps"], "validation": rec, "config": asdict(cfg),
-                                 **policy_kind(cfg)})  # fmt: skip
+                                 **policy_kind(cfg), **(extra_meta or {})})  # fmt: skip
                 _write_json(out / "eval_log.json", {"history": self.history, "first_beat_wall_s": self.first_beat_s})
                 if console is not None:
                     console.print(f"[eval] {rec['timesteps']:>8d} steps  success {rec['success_rate']:.2f} vs "
@@ -462,17 +471,24 @@ class RolloutTimer:
 
 class AtomicCheckpoints:
     """Factory of an SB3 callback that saves ``PREFIX_N_steps.zip`` and ``PREFIX_vecnormalize_N_steps.pkl``
-    every ``every`` steps (the names of SB3's ``CheckpointCallback``), each written atomically and the
-    statistics first: a checkpoint's ``.zip`` on disk always has its ``.pkl``."""
+    every ``every`` new steps (the names of SB3's ``CheckpointCallback``) and, given ``meta``, the checkpoint's
+    own sidecar ``PREFIX_N_steps.json`` (``meta`` and ``timesteps``): what this checkpoint was trained with,
+    which a later resume into the same folder cannot relabel. Each file is written atomically, the sidecars
+    first: a checkpoint's ``.zip`` on disk always has them. The first checkpoint comes ``every`` steps after
+    the step the run starts at (a resumed run's too), and none is written before a new step."""
 
-    def __new__(cls, folder: Path, every: int, prefix: str = "ppo"):
+    def __new__(cls, folder: Path, every: int, prefix: str = "ppo", meta: dict[str, Any] | None = None):
         from stable_baselines3.common.callbacks import BaseCallback
 
         class _Callback(BaseCallback):
             def __init__(self) -> None:
                 super().__init__()
+                self._start: int | None = None  # the step learning started at
                 self._last = 0
                 self.save_s = 0.0  # wall time spent saving
+
+            def _on_training_start(self) -> None:
+                self._start = self._last = self.num_timesteps
 
             def _on_step(self) -> bool:
                 if self.num_timesteps - self._last >= every:
@@ -480,11 +496,17 @@ class AtomicCheckpoints:
                     self.save()
                 return True
 
-            def save(self, model=None) -> Path:
+            def save(self, model=None) -> Path | None:
+                """The checkpoint of the steps so far; None (and nothing written) before the first new step:
+                the model is then the one the run started from, which has its own files."""
                 t_save = time.perf_counter()
                 model = self.model if model is None else model
                 steps = model.num_timesteps
+                if self._start is None or steps <= self._start:
+                    return None
                 path = folder / f"{prefix}_{steps}_steps.zip"
+                if meta is not None:
+                    _write_json(path.with_suffix(".json"), {**meta, "timesteps": int(steps)})
                 venv = model.get_vec_normalize_env()
                 if venv is not None:
                     write_atomic(folder / f"{prefix}_vecnormalize_{steps}_steps.pkl", lambda t: venv.save(str(t)))
@@ -493,6 +515,52 @@ class AtomicCheckpoints:
                 return path
 
         return _Callback()
+
+
+def settings_history(env_kwargs: dict[str, Any], parent: dict[str, Any] | None = None,
+                     parent_path: Path | None = None, start: int = 0) -> list[dict[str, Any]]:  # fmt: skip
+    """The :data:`SETTINGS_HISTORY` of a run on ``env_kwargs``: from step 0 for a new run; for a run resumed
+    at step ``start`` from the model at ``parent_path`` (its sidecar ``parent``), that model's history (none
+    in sidecars written before it was kept) and an entry for the resume, with the settings it changed."""
+    now = _plain(env_kwargs)
+    if parent is None:
+        return [{"from_step": 0, "env_kwargs": now}]
+    was = _plain(parent["env_kwargs"])
+    changed = {k: [was.get(k), now.get(k)] for k in sorted(set(was) | set(now)) if was.get(k) != now.get(k)}
+    return [*parent.get(SETTINGS_HISTORY, []),
+            {"from_step": int(start), "resumed_from": str(parent_path), "env_kwargs": now, "changed": changed}]  # fmt: skip
+
+
+def _plain(data: Any) -> Any:
+    """``data`` as its json round trip (tuples as lists...): history entries compare equal to the stored ones."""
+    return json.loads(json.dumps(data, default=str))
+
+
+def record_run_meta(folder: Path, meta: dict[str, Any], resumed: bool) -> None:
+    """Write the run's ``env.json`` (:data:`~.policy.RUN_META`) in the checkpoint folder. A resumed run appends
+    its entries to the :data:`SETTINGS_HISTORY` of the one there and changes nothing else of it: that file is
+    the sidecar of the checkpoints written before each had its own, which must keep reading what they were
+    trained with."""
+    from .policy import RUN_META
+
+    path = folder / RUN_META
+    if not (resumed and path.is_file()):
+        _write_json(path, meta)
+        return
+    old = read_meta(path, path)
+    known = old.get(SETTINGS_HISTORY, [])
+    _write_json(path, {**old, SETTINGS_HISTORY: known + [e for e in meta[SETTINGS_HISTORY] if e not in known]})
+
+
+def check_no_later_checkpoints(folder: Path, start: int, resume: Path, prefix: str = "ppo") -> None:
+    """A run resumed at step ``start`` into ``folder`` would overwrite its checkpoints of later steps (those of
+    another lineage): an error naming them, before anything is written."""
+    later = sorted((int(m[1]), p.name) for p in folder.glob(f"{prefix}_*_steps.zip")
+                   if (m := re.fullmatch(rf"{re.escape(prefix)}_(\d+)_steps", p.stem)) and int(m[1]) > start)  # fmt: skip
+    if later:
+        names = ", ".join(name for _, name in later[:3]) + (", ..." if len(later) > 3 else "")
+        raise ValueError(f"{resume}: resuming at step {start} into {folder.parent} would overwrite its checkpoints "
+                         f"of later steps ({names}); resume into another --out")  # fmt: skip
 
 
 @contextmanager
@@ -546,7 +614,7 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from ..frontends.sb3 import make_vec_env
-    from .policy import RUN_META, load_model, load_vecnormalize, save_policy, sidecars
+    from .policy import load_model, load_vecnormalize, save_policy, sidecars
 
     cfg.validate()
     saved_env: dict[str, Any] = {}
@@ -566,11 +634,13 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
         base = VecMonitor(make_agent_vec_env(cfg.n_envs, seed=cfg.seed, **mixed, **env_kwargs))
     else:
         base = VecMonitor(make_vec_env(cfg.n_envs, seed=cfg.seed, **env_kwargs))
+    parent: dict[str, Any] | None = None  # the resumed model's sidecar
     if cfg.resume:
         model_path = Path(cfg.resume)
         meta_path, norm_path = sidecars(model_path)  # also finds CheckpointCallback's file names
-        meta = read_meta(meta_path, model_path)
+        meta = parent = read_meta(meta_path, model_path)
         model = load_model(model_path, meta_path, meta)
+        check_no_later_checkpoints(out / "checkpoints", int(model.num_timesteps), model_path)
         want_obs = int(base.observation_space.shape[0])
         want_act = int(base.action_space.shape[0])
         got_obs, got_act = int(model.observation_space.shape[0]), int(model.action_space.shape[0])
@@ -601,11 +671,13 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
 
     ckpt_dir = out / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
-    _write_json(ckpt_dir / RUN_META, {
-        "env_kwargs": env_kwargs, "observation_size": int(base.observation_space.shape[0]),
-        "action_size": int(base.action_space.shape[0]), "vecnormalize": True, **policy_kind(cfg)})  # fmt: skip
-    evalcb = BaselineEvalCallback(cfg, out, env_kwargs, console=console if progress else None)
-    ckpt = AtomicCheckpoints(ckpt_dir, cfg.checkpoint_every)
+    history = {SETTINGS_HISTORY: settings_history(env_kwargs, parent, Path(cfg.resume) if cfg.resume else None,
+                                                  int(model.num_timesteps))}  # fmt: skip
+    run_meta = {"env_kwargs": env_kwargs, "observation_size": int(base.observation_space.shape[0]),
+                "action_size": int(base.action_space.shape[0]), "vecnormalize": True, **policy_kind(cfg), **history}  # fmt: skip
+    record_run_meta(ckpt_dir, run_meta, resumed=parent is not None)
+    evalcb = BaselineEvalCallback(cfg, out, env_kwargs, console=console if progress else None, extra_meta=history)
+    ckpt = AtomicCheckpoints(ckpt_dir, cfg.checkpoint_every, meta=run_meta)
     timer = RolloutTimer()
     # agent slots per environment: N for a shared policy (their mean over --shared-robots), else 1
     n_slots = base.num_envs / (cfg.n_envs * max(1, len(cfg.shared_robots)))
@@ -624,12 +696,14 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
     with _no_interrupts():
         if interrupted:  # no final evaluation: the user asked to stop; keep what was learnt
             final = evalcb.history[-1] if evalcb.history else None
-            last_ckpt = str(ckpt.save(model))
+            saved = ckpt.save(model)  # None before the first new step: the resumed checkpoint is the last one
+            last_ckpt = str(saved) if saved is not None else cfg.resume
         else:
             final = evalcb.evaluate()
             last_ckpt = None
         save_policy(model, venv, out / "final_model.zip", env_kwargs, {"timesteps": int(model.num_timesteps),
-                                                                      "config": asdict(cfg), **policy_kind(cfg)})  # fmt: skip
+                                                                      "config": asdict(cfg), **policy_kind(cfg),
+                                                                      **history})  # fmt: skip
         summary = {"config": asdict(cfg), "timesteps": int(model.num_timesteps), "wall_s": wall,
                    "env_steps_per_s": cfg.timesteps / n_slots / wall if wall > 0 and not interrupted else None,
                    "timing": timing,
