@@ -50,3 +50,12 @@ def test_env_md_shows_autoreset_mode_for_both_vector_forms():
                      vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP})  # fmt: skip
     with pytest.raises(TypeError, match="autoreset_mode"):
         gym.make_vec("NullSpaceFormation-v0", num_envs=2, vectorization_mode="sync", autoreset_mode=AutoresetMode.SAME_STEP)
+
+
+def test_every_test_the_reliability_page_names_exists():
+    """docs/reliability.md names the test behind each promise: each is a test function of that module."""
+    text = (ROOT / "docs" / "reliability.md").read_text()
+    refs = re.findall(r"`(tests/test_\w+\.py)::(test_\w+)`", text)
+    assert len(refs) >= 40
+    missing = [f"{f}::{name}" for f, name in refs if not re.search(rf"^def {name}\(", (ROOT / f).read_text(), re.M)]
+    assert not missing, f"docs/reliability.md names tests that do not exist: {missing}"
