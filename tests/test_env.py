@@ -563,10 +563,10 @@ def test_the_residual_gate_runs_the_baseline_away_from_obstacles():
 
 @pytest.mark.parametrize(
     "kw, err, needle",
-    [({"residual_gate": 0.0}, ValueError, "residual_gate must be None or a number above 0, up to 100 m, got 0.0"),
-     ({"residual_gate": -1.0}, ValueError, "residual_gate must be None or a number above 0, up to 100 m, got -1.0"),
-     ({"residual_gate": 101}, ValueError, "residual_gate must be None or a number above 0, up to 100 m, got 101"),
-     ({"residual_gate": "1"}, TypeError, "residual_gate must be None or a number above 0, up to 100 m, got '1' (str)"),
+    [({"residual_gate": 0.0}, ValueError, "residual_gate must be None or a number from 0.001 to 100 m, got 0.0"),
+     ({"residual_gate": -1.0}, ValueError, "residual_gate must be None or a number from 0.001 to 100 m, got -1.0"),
+     ({"residual_gate": 101}, ValueError, "residual_gate must be None or a number from 0.001 to 100 m, got 101"),
+     ({"residual_gate": "1"}, TypeError, "residual_gate must be None or a number from 0.001 to 100 m, got '1' (str)"),
      ({"residual_gate": 1.0, "action_mode": "direct"}, ValueError, "needs action_mode='residual'")],
 )  # fmt: skip
 def test_bad_residual_gates_are_errors(kw, err, needle):

@@ -182,7 +182,7 @@ def _in_range(name: str):
     None is its default."""
     r = RANGES[name]
     values = (st.integers(int(r.lo), int(r.hi)) if r.integer
-              else st.floats(r.lo, r.hi, exclude_min=r.open_lo, allow_nan=False))  # fmt: skip
+              else st.floats(r.lo, r.hi, allow_nan=False))  # fmt: skip
     return st.one_of(st.none(), values) if name in OPTIONAL else values
 
 

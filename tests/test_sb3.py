@@ -89,8 +89,9 @@ def test_attributes_methods_and_render():
     assert venv.get_attr("n") == [3, 3, 3]
     venv.set_attr("residual_scale", 0.5)
     assert venv.get_attr("residual_scale") == [0.5] * 3 and venv.task.residual_scale == 0.5
-    with pytest.raises(ValueError, match="residual_scale"):
-        venv.set_attr("residual_scale", -1.0)
+    for bad in (-1.0, 1e300):  # the range of gym.make's residual_scale holds for set_attr too
+        with pytest.raises(ValueError, match="residual_scale must be a number from 0 to 10"):
+            venv.set_attr("residual_scale", bad)
     with pytest.raises(ValueError, match="all"):
         venv.set_attr("residual_scale", 0.2, indices=[0])
     with pytest.raises(AttributeError):

@@ -94,7 +94,7 @@ def _build(name: str, value):
 def _outside(r: Range) -> list:
     """Values just outside ``r``, and absurd ones."""
     step = 1 if r.integer else max(1e-9, 1e-9 * abs(r.hi))
-    out = [r.lo if r.open_lo else r.lo - step, r.hi + step, 10**9 if r.integer else 1e300, -(10**9)]
+    out = [r.lo - step, r.hi + step, 10**9 if r.integer else 1e300, -(10**9)]
     return out + ([] if r.integer else [math.nan, math.inf, -math.inf])
 
 
@@ -114,8 +114,7 @@ def test_every_numeric_setting_is_refused_outside_its_range_naming_it_and_the_ra
 @pytest.mark.parametrize("name", sorted(RANGES))
 def test_the_ends_of_every_range_are_accepted(name):
     r = RANGES[name]
-    ends = [r.hi] if r.open_lo else [r.lo, r.hi]
-    for value in ends:
+    for value in (r.lo, r.hi):
         if name == "num_envs" and value > 64:
             assert check_setting(name, value) == value  # (not built: a million environments)
             continue

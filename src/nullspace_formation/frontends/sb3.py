@@ -92,11 +92,11 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
     def reset(self):
         if self._closed:
             raise RuntimeError("NullSpaceFormationSB3VecEnv: reset() called on a closed environment")
+        for opts in self._options:  # VecEnv.set_options, checked before anything changes
+            check_reset_options(opts, RESET_OPTIONS, "NullSpaceFormationSB3VecEnv")
         for i, s in enumerate(self._seeds):
             if s is not None:
                 self._streams.set(i, seeded_generators([s], 1)[0])
-        for opts in self._options:  # VecEnv.set_options
-            check_reset_options(opts, RESET_OPTIONS, "NullSpaceFormationSB3VecEnv")
         self._reset_seeds()
         self._reset_options()
         self.task.reset_envs(np.arange(self.num_envs), self._streams)

@@ -28,7 +28,7 @@ from .reward import REWARD_TERMS, reward_weights
 from .snapshot import SNAPSHOT_VERSION, TaskSnapshot, check_snapshot, scenario_key
 from .streams import Streams
 from .transition import Restarts, clip_actions, restart, transition
-from .validation import ACTION_MODES, WEIGHTS, check_task_kwargs  # noqa: F401 (ACTION_MODES is re-exported)
+from .validation import ACTION_MODES, WEIGHTS, check_setting, check_task_kwargs  # noqa: F401 (ACTION_MODES is re-exported)
 from .warmup import ensure_path_compiled, path_of
 
 #: The info keys of the weighted reward terms, one per entry of ``REWARD_TERMS`` (``reward_shape``, ...): flat
@@ -150,9 +150,7 @@ class FormationTask:
 
     @residual_scale.setter
     def residual_scale(self, value: float) -> None:
-        value = float(value)
-        if not np.isfinite(value) or value < 0:
-            raise ValueError(f"residual_scale must be finite and >= 0, got {value}")
+        value = float(check_setting("residual_scale", value))  # also when set later (SB3's set_attr)
         self._residual_scale = value
         self._scale = self.u_max * (value if self.action_mode == "residual" else 1.0)
 

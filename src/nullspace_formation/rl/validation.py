@@ -30,43 +30,38 @@ WEIGHTS = tuple(f"w_{term}" for term in REWARD_TERMS)
 
 @dataclass(frozen=True)
 class Range:
-    """The accepted values of a numeric setting: integers or finite reals in ``[lo, hi]`` (``(lo, hi]`` when
-    ``open_lo``), in ``unit``."""
+    """The accepted values of a numeric setting: integers or finite reals in ``[lo, hi]``, in ``unit``."""
 
     integer: bool
     lo: float
     hi: float
-    open_lo: bool = False
     unit: str = ""
 
     def text(self) -> str:
-        """``an integer from 1 to 1,048,576``, ``a number above 0, up to 100 m``: the docs' and the errors'
+        """``an integer from 1 to 1,048,576``, ``a number from 0.001 to 100 m``: the docs' and the errors'
         wording."""
         def fmt(v: float) -> str:
             return f"{int(v):,}" if self.integer else f"{v:g}".replace("e+0", "e").replace("e+", "e")
 
         kind = "an integer" if self.integer else "a number"
-        unit = f" {self.unit}" if self.unit else ""
-        if self.open_lo:
-            return f"{kind} above {fmt(self.lo)}, up to {fmt(self.hi)}{unit}"
-        return f"{kind} from {fmt(self.lo)} to {fmt(self.hi)}{unit}"
+        return f"{kind} from {fmt(self.lo)} to {fmt(self.hi)}" + (f" {self.unit}" if self.unit else "")
 
     def contains(self, v: float) -> bool:
-        return (v > self.lo if self.open_lo else v >= self.lo) and v <= self.hi
+        return self.lo <= v <= self.hi
 
 
 #: A reward weight: the rewards are costs (<= 0, as docs/env.md promises), and 1e6 times the largest term
 #: stays far inside float32, which SB3 hands its learners.
 WEIGHT_RANGE = Range(False, 0.0, 1e6)
 #: Every numeric setting of the task and of its front ends (``num_envs`` of the vector envs,
-#: ``max_episode_steps``), inclusive unless ``open_lo``.
+#: ``max_episode_steps``), inclusive.
 RANGES: dict[str, Range] = {
     "num_envs": Range(True, 1, 2**20),
     "n_robots": Range(True, 3, MAX_ROBOTS),
     # a residual of 1 adds up to 10 times the robot's largest command (u_max, omega_max)
     "residual_scale": Range(False, 0.0, 10.0),
-    # None is off; 1 m in the committed runs: a gate of more than 100 m no longer tells near from far
-    "residual_gate": Range(False, 0.0, 100.0, open_lo=True, unit="m"),
+    # None is off; 1 m in the committed runs: below 1 mm or above 100 m a gate no longer tells near from far
+    "residual_gate": Range(False, 0.001, 100.0, unit="m"),
     **{w: WEIGHT_RANGE for w in WEIGHTS},
     "n_nearest_obstacles": Range(True, 0, 64),
     # the longest scenario horizon (100,000 s at dt = 0.001 s, scenario RANGES)

@@ -124,15 +124,16 @@ AGENT_PAD_KEY = "agent_obs_robots"
 #: The sidecar key of the formation sizes such a policy was trained on (``train.py --shared-robots``).
 SHARED_ROBOTS_KEY = "shared_robots"
 
-#: Written by ``train.py`` beside its checkpoints: the env kwargs every checkpoint of the run shares.
+#: Written by ``train.py`` beside its checkpoints: the run's first env kwargs and the history of its settings;
+#: the sidecar of a checkpoint that has none of its own (written before each checkpoint had one).
 RUN_META = "env.json"
 
 
 def sidecars(path: str | Path) -> tuple[Path, Path]:
     """The ``.json`` (env kwargs) and ``.vecnormalize.pkl`` files that go with ``path`` (a ``.zip``).
 
-    For SB3's ``CheckpointCallback`` files ``PREFIX_N_steps.zip`` they are the run's ``env.json`` in the same
-    folder and ``PREFIX_vecnormalize_N_steps.pkl``."""
+    For SB3's ``CheckpointCallback`` files ``PREFIX_N_steps.zip`` without a ``PREFIX_N_steps.json`` of their
+    own they are the run's ``env.json`` in the same folder, and ``PREFIX_vecnormalize_N_steps.pkl``."""
     p = Path(path)
     stem = p.with_suffix("")
     meta, norm = stem.with_suffix(".json"), Path(str(stem) + ".vecnormalize.pkl")
