@@ -4,7 +4,9 @@ resuming works and refuses another N; config errors name the field; ``train.py -
 from __future__ import annotations
 
 import json
+import os
 import pickle
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -60,13 +62,18 @@ def test_smoke_run_writes_models_sidecars_logs_and_summary(run):
         assert meta["env_kwargs"] == cfg.env_kwargs()
         assert meta["observation_size"] == obs_size(3, 4) == 55 and meta["action_size"] == 6
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
-        "env.json", "ppo_1024_steps.zip", "ppo_2048_steps.zip", "ppo_vecnormalize_1024_steps.pkl",
-        "ppo_vecnormalize_2048_steps.pkl"]  # fmt: skip
-    # a checkpoint scores like any saved policy: its sidecars are the run's env.json and SB3's vecnormalize file
+        "env.json", "ppo_1024_steps.json", "ppo_1024_steps.zip", "ppo_2048_steps.json", "ppo_2048_steps.zip",
+        "ppo_vecnormalize_1024_steps.pkl", "ppo_vecnormalize_2048_steps.pkl"]  # fmt: skip
+    # a checkpoint scores like any saved policy: its sidecars are its own json and SB3's vecnormalize file
     from nullspace_formation.tools.policy import sidecars
 
     meta_p, norm_p = sidecars(out / "checkpoints" / "ppo_1024_steps.zip")
-    assert meta_p.name == "env.json" and norm_p.name == "ppo_vecnormalize_1024_steps.pkl" and norm_p.is_file()
+    assert meta_p.name == "ppo_1024_steps.json" and norm_p.name == "ppo_vecnormalize_1024_steps.pkl" and norm_p.is_file()
+    first = [{"from_step": 0, "env_kwargs": json.loads(json.dumps(cfg.env_kwargs()))}]
+    for name in ("ppo_1024_steps.json", "ppo_2048_steps.json", "env.json"):
+        meta = json.loads((out / "checkpoints" / name).read_text())
+        assert meta["env_kwargs"] == cfg.env_kwargs() and meta["settings_history"] == first, name
+    assert json.loads(meta_p.read_text())["timesteps"] == 1024
     assert list((out / "tb").rglob("events.out.tfevents*"))
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["timesteps"] == summary["timesteps"] == 2048
@@ -164,13 +171,13 @@ def test_resume_with_another_n_fails_naming_the_flag(run, tmp_path, capsys):
         train(cfg, progress=False)
     msg = str(exc.value)
     assert "--n-robots 4 (the checkpoint has None)" in msg and "best_model.zip" in msg
-    # a checkpoint (its sidecar is the run's env.json), through nsf train
+    # a checkpoint (its sidecar is its own ppo_1024_steps.json), through nsf train
     ckpt = out / "checkpoints" / "ppo_1024_steps.zip"
     rc = nsf(["train", "--resume", str(ckpt), "--n-robots", "5", "--timesteps", "64", "--n-envs", "2",
               "--out", str(tmp_path / "x"), "--no-progress"])  # fmt: skip
     assert rc == 2
     err = capsys.readouterr().err
-    assert "--n-robots 5 (the checkpoint has None)" in err and "env.json" in err
+    assert "--n-robots 5 (the checkpoint has None)" in err and "ppo_1024_steps.json" in err
     assert not (tmp_path / "x").exists()  # refused before any work
 
 
@@ -228,6 +235,114 @@ def test_resume_refuses_flags_that_contradict_the_checkpoint(run, tmp_path, caps
     assert kw["w_posture"] == 20.0 and kw["w_proximity"] == 5.0 and kw["residual_scale"] == 0.5
 
 
+def _copy_run(run, to: Path) -> Path:
+    """The smoke run's folder copied (its checkpoints, sidecars and models): a run to resume into."""
+    import shutil
+
+    _, out, _ = run
+    shutil.copytree(out, to, ignore=shutil.ignore_patterns("tb"))
+    return to
+
+
+RESUME_FLAGS = ["--timesteps", "1024", "--n-envs", "4", "--n-steps", "128", "--batch-size", "256", "--n-epochs", "1",
+                "--eval-every", "100000", "--eval-episodes", "1", "--checkpoint-every", "1024", "--no-progress"]  # fmt: skip
+
+
+def _kw(path: Path) -> dict:
+    return json.loads(path.read_text())["env_kwargs"]
+
+
+def test_resuming_with_a_changed_setting_into_the_same_out_keeps_the_history(run, tmp_path):
+    """Issue 30: resuming with --allow-env-change into the run's own --out relabelled its checkpoints (the
+    shared env.json was rewritten), so an older checkpoint then resumed on the new settings without a flag.
+    Now every checkpoint keeps its own settings, env.json only grows by the change (with its step), and an
+    older checkpoint resumes on what it was trained with."""
+    out = _copy_run(run, tmp_path / "run")
+    ck = out / "checkpoints"
+    before = {p.name: p.read_bytes() for p in ck.iterdir()}
+    rc = nsf(["train", "--resume", str(ck / "ppo_2048_steps.zip"), "--w-collision", "3", "--allow-env-change", "true",
+              "--out", str(out), *RESUME_FLAGS])  # fmt: skip
+    assert rc == 0
+    # nothing the first run wrote into checkpoints/ was rewritten but env.json, which only gained an entry
+    for name, data in before.items():
+        if name != "env.json":
+            assert (ck / name).read_bytes() == data, name
+    env = json.loads((ck / "env.json").read_text())
+    assert env["env_kwargs"]["w_collision"] == 10.0  # the first run's settings, as before
+    assert env["settings_history"][0]["env_kwargs"]["w_collision"] == 10.0
+    change = env["settings_history"][1]
+    assert change["from_step"] == 2048 and change["changed"] == {"w_collision": [10.0, 3.0]}
+    assert change["resumed_from"] == str(ck / "ppo_2048_steps.zip") and change["env_kwargs"]["w_collision"] == 3.0
+    # the new checkpoint says what it was trained with, step by step; the first one written is 1024 new steps in
+    new = sorted(set(p.name for p in ck.iterdir()) - set(before))
+    assert new == ["ppo_3072_steps.json", "ppo_3072_steps.zip", "ppo_vecnormalize_3072_steps.pkl"]
+    meta = json.loads((ck / "ppo_3072_steps.json").read_text())
+    assert meta["env_kwargs"]["w_collision"] == 3.0 and meta["settings_history"] == env["settings_history"]
+    final = json.loads((out / "final_model.json").read_text())
+    assert final["env_kwargs"]["w_collision"] == 3.0 and final["settings_history"] == env["settings_history"]
+    # an older checkpoint of the run resumes on its own settings, with no flag and nothing to refuse
+    rc = nsf(["train", "--resume", str(ck / "ppo_1024_steps.zip"), "--out", str(tmp_path / "older"), *RESUME_FLAGS])
+    assert rc == 0
+    assert _kw(tmp_path / "older" / "final_model.json")["w_collision"] == 10.0
+    # and resuming it with 10 is not a contradiction, while the newer one's 3 is
+    cfg = TrainConfig(resume=str(ck / "ppo_1024_steps.zip"), w_collision=10.0)
+    assert resume_config(cfg, given={"w_collision"})[1]["w_collision"] == 10.0
+    with pytest.raises(ValueError, match=r"--w-collision 10.0 \(the checkpoint has 3.0\)"):
+        resume_config(TrainConfig(resume=str(ck / "ppo_3072_steps.zip"), w_collision=10.0), given={"w_collision"})
+
+
+def test_a_checkpoint_without_its_own_sidecar_keeps_reading_the_first_settings(run, tmp_path):
+    """Checkpoints written before each had its own sidecar read the run's env.json: a resume into their folder
+    with a changed setting leaves its env_kwargs alone."""
+    out = _copy_run(run, tmp_path / "run")
+    ck = out / "checkpoints"
+    for p in ck.glob("ppo_*_steps.json"):
+        p.unlink()
+    env = json.loads((ck / "env.json").read_text())
+    del env["settings_history"]
+    (ck / "env.json").write_text(json.dumps(env))
+    rc = nsf(["train", "--resume", str(ck / "ppo_2048_steps.zip"), "--w-collision", "3", "--allow-env-change", "true",
+              "--out", str(out), *RESUME_FLAGS])  # fmt: skip
+    assert rc == 0
+    after = json.loads((ck / "env.json").read_text())
+    assert after["env_kwargs"] == env["env_kwargs"]
+    assert [e["from_step"] for e in after["settings_history"]] == [2048]
+    assert after["settings_history"][0]["changed"] == {"w_collision": [10.0, 3.0]}
+    from nullspace_formation.tools.policy import sidecars
+
+    assert _kw(sidecars(ck / "ppo_1024_steps.zip")[0])["w_collision"] == 10.0
+    assert _kw(sidecars(ck / "ppo_3072_steps.zip")[0])["w_collision"] == 3.0
+
+
+def test_resuming_an_older_checkpoint_into_its_own_out_would_overwrite_later_ones(run, tmp_path, capsys):
+    out = _copy_run(run, tmp_path / "run")
+    ck = out / "checkpoints"
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    rc = nsf(["train", "--resume", str(ck / "ppo_1024_steps.zip"), "--out", str(out), *RESUME_FLAGS])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "resuming at step 1024 into" in err and "ppo_2048_steps.zip" in err and "another --out" in err
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_no_checkpoint_is_written_before_the_first_new_step(run):
+    """A resumed run's checkpoint callback counts from the step it starts at, and saving before a new step
+    (Ctrl-C at once) writes nothing: the model is the checkpoint it started from."""
+    from nullspace_formation.tools.training import AtomicCheckpoints
+
+    _, out, _ = run
+    model = PPO.load(out / "checkpoints" / "ppo_2048_steps.zip", device="cpu")
+    folder = out / "never"
+    cb = AtomicCheckpoints(folder, 1024)
+    assert cb.save(model) is None  # before learning started
+    cb.init_callback(model)
+    cb.on_training_start({}, {})
+    assert cb.save(model) is None and not folder.exists()
+    model.num_timesteps += 4  # one step of 4 environments
+    cb.update_locals({})
+    assert cb.on_step() and not folder.exists()  # 4 new steps, not 1024
+
+
 @pytest.mark.parametrize("damage", ["missing", "truncated"])
 def test_resume_without_a_good_normalisation_file_is_an_error(run, tmp_path, damage):
     ckpt = _checkpoint_with_settings(run, tmp_path)
@@ -261,6 +376,37 @@ def test_files_are_written_atomically(run, tmp_path):
     assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]
     write_atomic(target, lambda tmp: tmp.write_bytes(b"new"))
     assert target.read_bytes() == b"new" and sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_atomic_writes_get_the_umasks_mode(tmp_path, umask):
+    """A file written by write_atomic has the mode of any new file of the process: 0o666 less the umask."""
+    from nullspace_formation.tools.policy import write_atomic
+
+    old = os.umask(umask)
+    try:
+        write_atomic(tmp_path / "a.json", lambda t: t.write_text("{}"))
+        write_atomic(tmp_path / "b.zip", lambda t: t.write_bytes(b"x"))
+    finally:
+        os.umask(old)
+    for name in ("a.json", "b.zip"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o666 & ~umask, name
+
+
+def test_a_runs_files_get_the_umasks_mode(run):
+    """Models, sidecars, checkpoints, logs and the summary: none private to their owner unless the umask
+    says so."""
+    _, out, _ = run
+    want = 0o666 & ~_umask()
+    modes = {str(p.relative_to(out)): oct(stat.S_IMODE(p.stat().st_mode)) for p in out.rglob("*") if p.is_file()}
+    assert "summary.json" in modes and "checkpoints/env.json" in modes and "best_model.zip" in modes
+    assert {k: v for k, v in modes.items() if v != oct(want)} == {}
 
 
 def test_ctrl_c_saves_a_checkpoint_and_the_summary(tmp_path):
@@ -307,8 +453,8 @@ def test_ctrl_c_saves_a_checkpoint_and_the_summary(tmp_path):
     [(["--eval-every", "0"], "--eval-every must be >= 1"),
      (["--checkpoint-every", "-1"], "--checkpoint-every must be >= 1"),
      (["--net-arch", "0"], "--net-arch: expected one or more layer sizes >= 1"),
-     (["--n-robots", "7"], "n_robots must be an integer in [3, 6]"),
-     (["--w-collision", "-1"], "w_collision must be finite and >= 0"),
+     (["--n-robots", "7"], "n_robots must be None or an integer from 3 to 6, got 7"),
+     (["--w-collision", "-1"], "w_collision must be a number from 0 to 1e6, got -1.0"),
      (["--learning-rate", "0"], "--learning-rate must be in (0, inf]"),
      (["--gamma", "1.5"], "--gamma must be in (0, 1]"),
      (["--obstacle-track", "1001"], "--obstacle-track must be an integer in [2, 1000], got 1001"),
@@ -469,7 +615,7 @@ def test_a_shared_policy_on_several_n_trains_once_and_acts_for_every_n(tmp_path)
         train(TrainConfig(out=str(tmp_path / "x"), resume=str(resumed), shared_policy=True, shared_robots=(3, 4),
                           **dict(SMOKE, timesteps=64)), progress=False, given={"shared_robots"})  # fmt: skip
     for bad, match in [({"shared_robots": (3, 5)}, "add --shared-policy true"),
-                       ({"shared_policy": True, "shared_robots": (3, 7)}, r"--shared-robots must be an integer in \[3, 6\]"),
+                       ({"shared_policy": True, "shared_robots": (3, 7)}, "--shared-robots must be an integer from 3 to 6, got 7"),
                        ({"shared_policy": True, "shared_robots": (4, 4)}, "different integers"),
                        ({"shared_policy": True, "shared_robots": (3, 5), "n_robots": 4}, "not both")]:  # fmt: skip
         with pytest.raises(ValueError, match=match):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
+import secrets
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -134,15 +134,16 @@ AGENT_PAD_KEY = "agent_obs_robots"
 #: The sidecar key of the formation sizes such a policy was trained on (``train.py --shared-robots``).
 SHARED_ROBOTS_KEY = "shared_robots"
 
-#: Written by ``train.py`` beside its checkpoints: the env kwargs every checkpoint of the run shares.
+#: Written by ``train.py`` beside its checkpoints: the run's first env kwargs and the history of its settings;
+#: the sidecar of a checkpoint that has none of its own (written before each checkpoint had one).
 RUN_META = "env.json"
 
 
 def sidecars(path: str | Path) -> tuple[Path, Path]:
     """The ``.json`` (env kwargs) and ``.vecnormalize.pkl`` files that go with ``path`` (a ``.zip``).
 
-    For SB3's ``CheckpointCallback`` files ``PREFIX_N_steps.zip`` they are the run's ``env.json`` in the same
-    folder and ``PREFIX_vecnormalize_N_steps.pkl``."""
+    For SB3's ``CheckpointCallback`` files ``PREFIX_N_steps.zip`` without a ``PREFIX_N_steps.json`` of their
+    own they are the run's ``env.json`` in the same folder, and ``PREFIX_vecnormalize_N_steps.pkl``."""
     p = Path(path)
     stem = p.with_suffix("")
     meta, norm = stem.with_suffix(".json"), Path(str(stem) + ".vecnormalize.pkl")
@@ -159,16 +160,31 @@ def write_atomic(path: str | Path, write: Callable[[Path], None]) -> None:
     """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``.
 
     ``os.replace`` within one directory is atomic: an interrupted save leaves the previous file (or none),
-    never a truncated one. The temporary name ends like ``path`` (SB3 appends ``.zip`` to names without it)."""
+    never a truncated one. The temporary name ends like ``path`` (SB3 appends ``.zip`` to names without it).
+    The file gets the mode any other new file of this process gets (``0o666`` less the umask), which
+    ``tempfile.mkstemp``'s private ``0o600`` would not give: a shared run folder stays readable by others."""
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix="".join(p.suffixes) or ".tmp", dir=p.parent)
-    os.close(fd)
+    tmp = _new_file_beside(p)
     try:
-        write(Path(tmp))
+        write(tmp)
         os.replace(tmp, p)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+
+
+def _new_file_beside(p: Path) -> Path:
+    """An empty file of a new random name ``.STEM.XXXXXXXX.SUFFIXES`` in ``p``'s folder, created (as ``open``
+    creates files) with mode ``0o666`` less the umask."""
+    suffix = "".join(p.suffixes) or ".tmp"
+    for _ in range(100):
+        tmp = p.parent / f".{p.stem}.{secrets.token_hex(4)}{suffix}"
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return tmp
+    raise FileExistsError(f"{p.parent}: no free temporary name for {p.name}")
 
 
 def save_policy(model, vecnorm, path: str | Path, env_kwargs: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
