@@ -75,7 +75,8 @@ def main() -> None:
         t0 = time.time()
         losses = fit(model, pairs, venv, epochs=args.epochs, batch_size=args.batch_size, learning_rate=1e-3, regret_weight=1.0,
                      temperature=0.05, seed=0)  # fmt: skip
-        ranker = TaskChoiceRanker(lambda o, lg=student_logits(model, venv): lg(o).astype(np.float64), pairs.obs.shape[1], frame)
+        logits = student_logits(model, venv)
+        ranker = TaskChoiceRanker(lambda o, lg=logits: lg(o).astype(np.float64), pairs.obs.shape[1], frame)
         acting = {k: v for k, v in kw.items() if k != "scenario"}
         res = run_episodes(SuiteEntry("realistic", None, None), seeds, PolicySpec(frame, ranker, acting))
         s = summarize(res, res)
