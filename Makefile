@@ -18,20 +18,21 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[train,dev]'
 	touch $(STAMP)
 
-# The main job on defaults: the paper's experiments, a short residual-PPO run (about 4 CPU minutes, the
-# settings of baselines/INTRO.md but 1 M steps instead of 12 M) and the score table of that policy against
-# the analytical baseline on the realistic suite.
+# The main job on defaults: the paper's experiments (figures and summary.json), then train.py's recipe on a
+# budget (recipes/demo.toml: a student of the observed planner, 256 teacher episodes and one DAgger round, then
+# 200,000 steps of MaskablePPO on its decisions; about 3 minutes on 2 cores), and its scores on realistic's
+# first 128 scoring episodes: alone against the paper's controller and against baseline_plus, and searching
+# its 4 best-ranked picks against baseline_plus.
 DEMO_TRAIN ?= runs/demo_train
-# The paper's experiments, then 4 M steps of residual PPO (about 2.5 minutes on 2 cores, about 30 k env-steps/s)
-# over baseline_plus, gated to act near obstacles only (docs/training.md), and its score against the paper's
-# controller on the realistic suite. The best learned policy so far comes from `nsf distill` (about 15 minutes).
 demo: $(STAMP)
 	$(BIN)/nsf reproduce all --out $(OUT)
-	$(BIN)/python train.py --scenario realistic --timesteps 4000000 --n-envs 512 --n-steps 32 --batch-size 4096 \
-		--n-epochs 4 --net-arch 64 64 --residual-scale 0.5 --residual-gate 1.0 --inter-robot-avoidance true \
-		--w-residual 1 --w-posture 5 --w-proximity 5 --w-collision 20 --eval-every 1000000 --eval-episodes 64 \
-		--checkpoint-every 1000000 --seed 0 --out $(DEMO_TRAIN)
-	$(BIN)/nsf score --policy $(DEMO_TRAIN)/best_model.zip --suite realistic --out $(DEMO_TRAIN)/score_realistic.json
+	$(BIN)/python train.py --config recipes/demo.toml --out $(DEMO_TRAIN)
+	$(BIN)/nsf score --policy $(DEMO_TRAIN)/best_model.zip --suite realistic --episodes 128 \
+		--out $(DEMO_TRAIN)/score_realistic.json
+	$(BIN)/nsf score --policy $(DEMO_TRAIN)/best_model.zip --against baseline_plus --suite realistic --episodes 128 \
+		--out $(DEMO_TRAIN)/score_realistic_vs_baseline_plus.json
+	$(BIN)/nsf score --policy $(DEMO_TRAIN)/best_model.zip:search=4 --against baseline_plus --suite realistic \
+		--episodes 128 --out $(DEMO_TRAIN)/score_realistic_search4_vs_baseline_plus.json
 
 # pytest exits 5 when it collects nothing: a non-zero exit, so `make test` (and CI) fail loudly.
 test: $(STAMP)

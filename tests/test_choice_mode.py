@@ -80,9 +80,9 @@ def test_bad_picks_are_named(action, match):
 @pytest.mark.parametrize(("kwargs", "match"), [
     ({"n_candidates": 8}, "n_candidates is the number of picks of action_mode='choice'"),
     ({"decision_gate": 1.0}, "decision_gate says where a pick"),
-    ({"action_mode": "choice", "decision_gate": 0.0}, "distance > 0"),
-    ({"action_mode": "choice", "n_candidates": 1}, r"n_candidates must be an integer in \[2, 1024\]"),
-    ({"action_mode": "choice", "decision_lookahead": -1.0}, "decision_lookahead must be finite and >= 0"),
+    ({"action_mode": "choice", "decision_gate": 0.0}, "decision_gate must be None or a number from 0.001 to 100 m"),
+    ({"action_mode": "choice", "n_candidates": 1}, "n_candidates must be None or an integer from 2 to 1,024, got 1"),
+    ({"action_mode": "choice", "decision_lookahead": -1.0}, "decision_lookahead must be a number from 0 to 60 s"),
 ])  # fmt: skip
 def test_choice_settings_are_checked(kwargs, match):
     with pytest.raises(ValueError, match=match):

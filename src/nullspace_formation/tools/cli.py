@@ -122,7 +122,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
 
     try:
         score(args.policy, args.suite, episodes=args.episodes, seeds=args.seeds, out=args.out,
-              show=not args.quiet)  # fmt: skip
+              show=not args.quiet, against=args.against)  # fmt: skip
     except (ScenarioError, ValueError, TypeError, FileNotFoundError) as exc:
         print(f"nsf score: error: {exc}", file=sys.stderr)
         return 2
@@ -233,8 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--policy", required=True, help="baseline, baseline_plus (controller fields as "
                     "baseline:obstacle_track=10), zero, random, planner (privileged MPPI; options as "
                     "planner:samples=16,horizon=15,..., see docs/scoring.md), PATH.zip (saved by train.py) or "
-                    "PATH.npz (a choice policy saved by research/choice_student.py; PATH.npz:search=M searches "
-                    "its M best-ranked candidates with a model)")
+                    "PATH.npz (a choice policy saved by research/choice_student.py); PATH.zip:search=M or "
+                    "PATH.npz:search=M: a choice policy searching its M best-ranked candidates with a model")
+    sp.add_argument("--against", default="baseline", help="the policy compared with (any --policy value; "
+                    "default baseline: the paper's controller)")
     sp.add_argument("--suite", required=True, help="paper, standard, realistic, large, or a suite TOML path")
     sp.add_argument("--episodes", type=int, default=None, help="episodes per suite entry (default: the suite's)")
     sp.add_argument("--seeds", default=None, metavar="START:COUNT",

@@ -326,8 +326,10 @@ def summarize(policy_rows: list[dict], baseline_rows: list[dict], seed: int = 0)
 # the command
 # --------------------------------------------------------------------------------------------------------
 def score(policy: str, suite: str, episodes: int | None = None, seeds: str | None = None,
-          out: str | None = None, show: bool = True) -> dict[str, Any]:  # fmt: skip
-    """``nsf score``: run ``policy`` and the baseline on the suite's seeds; print the table; write JSON."""
+          out: str | None = None, show: bool = True, against: str = "baseline") -> dict[str, Any]:  # fmt: skip
+    """``nsf score``: run ``policy`` and ``against`` (the paper's controller by default; any policy spec, e.g.
+    ``baseline_plus``) on the suite's seeds; print the table; write JSON. The JSON's ``baseline_*`` keys are
+    ``against``'s, named in ``"against"``."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -342,7 +344,7 @@ def score(policy: str, suite: str, episodes: int | None = None, seeds: str | Non
     if episodes is not None and seeds is not None and ":" in seeds and int(seeds.split(":")[1] or count) != episodes:
         raise ValueError("--episodes and the COUNT of --seeds disagree; give one of them")
     pol = timed(make_policy(policy, seed=start))
-    base = timed(make_policy("baseline"))
+    base = timed(make_policy(against))
     seed_list = list(range(start, start + count))
     console = Console(stderr=False)
     rows_p: list[dict] = []
@@ -351,13 +353,13 @@ def score(policy: str, suite: str, episodes: int | None = None, seeds: str | Non
     total = 2 * sum(horizon.values())
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, disable=not show, transient=False) as prog:  # fmt: skip
-        bar = prog.add_task(f"{pol.name} vs baseline on {st.name}", total=total)
+        bar = prog.add_task(f"{pol.name} vs {base.name} on {st.name}", total=total)
         for e in st.entries:
             rows_p += run_episodes(e, seed_list, pol, progress=lambda k: prog.advance(bar, k))
             rows_b += run_episodes(e, seed_list, base, progress=lambda k: prog.advance(bar, k))
     summary = summarize(rows_p, rows_b, seed=start)
     result = {
-        "policy": pol.name, "suite": st.name, "suite_file": st.source, "seeds": [start, count],
+        "policy": pol.name, "against": base.name, "suite": st.name, "suite_file": st.source, "seeds": [start, count],
         "entries": [e.label for e in st.entries], "episodes_per_entry": count, "primary_cost":
         primary_cost.__doc__, "summary": summary, "policy_episodes": rows_p, "baseline_episodes": rows_b,
         "compute": {"policy_us_per_env_step": pol.act.us_per_env_step(), "baseline_us_per_env_step":
@@ -367,7 +369,7 @@ def score(policy: str, suite: str, episodes: int | None = None, seeds: str | Non
     if show:
         console.print(summary_table(result))
         console.print(f"compute per decision: {result['compute']['policy_us_per_env_step']:.3g} us per env-step for "
-                      f"{pol.name}, {result['compute']['baseline_us_per_env_step']:.3g} for the baseline ({COMPUTE_DOC})")  # fmt: skip
+                      f"{pol.name}, {result['compute']['baseline_us_per_env_step']:.3g} for {base.name} ({COMPUTE_DOC})")  # fmt: skip
     if out:
         write_atomic(out, lambda t: t.write_text(json.dumps(result, indent=1)))
     return result
@@ -434,9 +436,9 @@ def summary_table(result: dict[str, Any]):
     """A rich table of :func:`score`'s summary."""
     from rich.table import Table
 
-    t = Table(title=f"{result['policy']} vs baseline - suite {result['suite']} - seeds "
+    t = Table(title=f"{result['policy']} vs {result.get('against', 'baseline')} - suite {result['suite']} - seeds "
                     f"{result['seeds'][0]}:{result['seeds'][1]} x {len(result['entries'])} entries")  # fmt: skip
-    for col in ("metric", result["policy"], "baseline", "diff (paired)", "95% CI", "verdict"):
+    for col in ("metric", result["policy"], result.get("against", "baseline"), "diff (paired)", "95% CI", "verdict"):
         t.add_column(col, justify="right" if col != "metric" else "left", no_wrap=col == "metric")
     colors = {"better": "green", "worse": "red", "indistinguishable": "yellow"}
     for m, s in result["summary"].items():
