@@ -6,7 +6,8 @@
 Per suite: the paper's baseline, ``baseline_plus``, the planners (``planner``: MPPI; ``planner_fixed``:
 ``planner:samples=32,horizon=20,fixed=1``; ``planner_observed``: the same with ``observed=1``) and the learned policies
 (``distilled_realistic``, ``choice_realistic``, ``choice_finetuned_realistic``, ``choice_search_realistic``: that
-policy with ``:search=4``, ``choice_quick_search_realistic``: ``choice_quick_realistic`` with it, ``shared_mixed_n``, ``ppo_realistic``), each with its collision rate, success rate and RMS errors (mean
+policy with ``:search=4``, ``choice_quick_search_realistic``: ``choice_quick_realistic`` with it, ``choice_ppo_realistic`` (``python
+train.py``'s) and ``choice_ppo_search_realistic`` (it with ``:search=4``), ``shared_mixed_n``, ``ppo_realistic``), each with its collision rate, success rate and RMS errors (mean
 over the episodes, 95% bootstrap CI of the mean), and the share of the baseline's colliding episodes that it
 makes collision-free. A card not made yet shows as n/a. Every card scores the suite's seeds from the first
 scoring seed on, so the cards pair up on the episodes they all have (a card made at a larger episode count
@@ -33,6 +34,8 @@ POLICIES = (("baseline", "paper baseline"), ("baseline_plus", "`baseline_plus`")
             ("choice_finetuned_realistic", "that student fine-tuned on the outcome (`choice_finetuned_realistic`)"),
             ("choice_search_realistic", "that student searching its 4 best-ranked picks (`choice_search_realistic`)"),
             ("choice_quick_search_realistic", "a 12-min choice student searching its 4 best-ranked picks (`choice_quick_realistic`)"),
+            ("choice_ppo_realistic", "`python train.py`'s choice policy (`choice_ppo_realistic`)"),
+            ("choice_ppo_search_realistic", "that policy searching its 4 best-ranked picks (`choice_ppo_search_realistic`)"),
             ("shared_mixed_n", "shared per-robot (`shared_mixed_n`)"), ("ppo_realistic", "PPO (`ppo_realistic`)"))  # fmt: skip
 COLUMNS = (("collided", "collision rate", 2), ("success", "success", 2), ("rms_shape_m", "RMS shape (m)", 3),
            ("rms_shape_rad", "RMS shape (rad)", 3), ("rms_centroid_m", "RMS centroid (m)", 3),

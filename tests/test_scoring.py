@@ -353,16 +353,20 @@ def test_committed_ppo_policy_loads_and_scores():
     assert any("rms_shape_m" in d for d in scorecard_differences(moved, card))
 
 
-@pytest.mark.parametrize("name", ["choice_realistic", "choice_finetuned_realistic"])
+@pytest.mark.parametrize("name", ["choice_realistic.npz", "choice_finetuned_realistic.npz", "choice_ppo_realistic.zip"])
 def test_committed_choice_policies_score_as_their_cards(name):
-    """The committed choice policies (``PATH.npz``) score as their scorecards say, bit for bit, on the card's
+    """The committed choice policies (``PATH.npz``, and ``train.py``'s ``PATH.zip``) score as their scorecards
+    say, bit for bit, on the card's
     whole batch of 256 episodes (numpy's float64 products can round differently for another batch size). Only
     on the card's machine and versions: elsewhere a last-bit difference can flip an argmax between near-tied
     logits, and the closed loop turns that into another episode, so no tolerance would hold."""
     from nullspace_formation.tools.scoring import score, scorecard_differences
 
-    card = json.loads((ROOT / "baselines" / "realistic" / f"{name}.json").read_text())
-    res = score(str(ROOT / "baselines" / name / f"{name}.npz"), "realistic", seeds="1000000:256", show=False)
+    stem = Path(name).stem
+    if name.endswith(".zip"):
+        pytest.importorskip("sb3_contrib")
+    card = json.loads((ROOT / "baselines" / "realistic" / f"{stem}.json").read_text())
+    res = score(str(ROOT / "baselines" / stem / name), "realistic", seeds="1000000:256", show=False)
     assert len(res["policy_episodes"]) == len(card["policy_episodes"]) == 256
     if not same_machine(res, card):
         pytest.skip(f"the card was made on {card['machine'].get('cpu')!r} with other versions or another CPU")

@@ -417,7 +417,8 @@ def test_ctrl_c_saves_a_checkpoint_and_the_summary(tmp_path):
     import time
 
     out = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "train.py"), "--scenario", "random", "--timesteps", "10000000", "--n-envs", "2",
+    cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(ROOT / "recipes" / "residual_v0.toml"),
+           "--scenario", "random", "--timesteps", "10000000", "--n-envs", "2",
            "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--net-arch", "16", "--eval-every", "100000000",
            "--eval-episodes", "1", "--checkpoint-every", "128", "--out", str(out), "--no-progress"]  # fmt: skip
     # A shell's background job (`make test &`, nohup) starts with SIGINT ignored, and Python then installs no

@@ -82,7 +82,7 @@ class TrainConfig:
 
     scenario: str = "realistic"
     n_robots: int | None = None
-    timesteps: int = 16_000_000
+    timesteps: int = 4_000_000
     seed: int = 0
     n_envs: int = 512
     action_mode: str = "choice"
