@@ -558,8 +558,8 @@ def test_a_residual_over_baseline_plus_is_trained_evaluated_and_scored_on_it(run
     assert np.all(task.batch.cfg[:, C.PAIR_ON] == 1.0)
     assert np.all(FormationTask(2, "random", **make_policy("baseline").env_kwargs).batch.cfg[:, C.PAIR_ON] == 0.0)
     with pytest.raises(ValueError, match=r"--inter-robot-avoidance False \(the checkpoint has True\)"):
-        train(TrainConfig(out=str(tmp_path / "x"), resume=str(ckpt), inter_robot_avoidance=False,
-                          **dict(SMOKE, timesteps=64)), progress=False, given={"inter_robot_avoidance"})  # fmt: skip
+        train(TrainConfig(out=str(tmp_path / "x"), resume=str(ckpt), **dict(SMOKE, timesteps=64, inter_robot_avoidance=False)),
+              progress=False, given={"inter_robot_avoidance"})  # fmt: skip
 
 
 def test_a_shared_per_robot_policy_trains_saves_scores_and_resumes(tmp_path):

@@ -88,6 +88,8 @@ def _build(name: str, value):
         return FormationTask(value)
     if name == "max_episode_steps":
         return gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=value)
+    if name in ("n_candidates", "decision_gate", "decision_lookahead"):  # the choice mode's settings
+        return gym.make(ENV_ID, action_mode="choice", **{name: value})
     return gym.make(ENV_ID, **{name: value})
 
 

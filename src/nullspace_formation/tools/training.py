@@ -258,6 +258,7 @@ class TrainConfig:
         if (not isinstance(arch, tuple) or not arch
                 or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in arch)):  # fmt: skip
             raise ValueError(f"--net-arch: expected one or more layer sizes >= 1, got {arch!r}")
+        check_task_kwargs({"action_mode": self.action_mode})  # named first: the checks below depend on it
         if self.init_from not in ("none", "planner"):
             raise ValueError(f"--init-from must be planner (the observed planner) or none, got {self.init_from!r}")
         if self.action_mode != "choice":
