@@ -94,7 +94,16 @@ def test_a_second_run_resumes_the_teacher_rounds_instead_of_redoing_them(run):
 
 
 def test_choice_settings_need_the_choice_mode():
+    """The defaults are the choice recipe; a choice-mode setting given to another mode is named, and so is a
+    teacher start without a decision gate."""
+    TrainConfig().validate()
+    residual = {"action_mode": "residual", "init_from": "none"}
+    TrainConfig(**residual).validate(given={"action_mode", "init_from"})  # the choice defaults stay unused
     with pytest.raises(ValueError, match="--decision-gate: settings of --action-mode choice"):
-        TrainConfig(decision_gate=1.0).validate()
+        TrainConfig(**residual, decision_gate=2.0).validate(given={"decision_gate"})
+    with pytest.raises(ValueError, match="--init-from planner starts a choice policy"):
+        TrainConfig(action_mode="residual").validate()
     with pytest.raises(ValueError, match="--init-from planner labels the decisions"):
-        TrainConfig(action_mode="choice", residual_scale=1.0, init_from="planner").validate()
+        TrainConfig(decision_gate=0.0).validate()
+    with pytest.raises(ValueError, match="--init-from must be planner"):
+        TrainConfig(init_from="expert").validate()
