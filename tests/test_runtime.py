@@ -120,42 +120,35 @@ def test_package_functions_cache_through_its_locator_and_others_do_not():
     assert not isinstance(foreign._cache._impl.locator, cls)
 
 
-def test_source_hash_sees_an_edit_in_any_subpackage(tmp_path, monkeypatch):
+@pytest.mark.parametrize(("edited", "changes"), [
+    (("physics/elementary.py",), True),
+    (("tools/cli.py", "frontends/env.py", "__init__.py"), False),
+])  # fmt: skip
+def test_the_source_hash_follows_the_layers_that_compile(edited, changes, tmp_path, monkeypatch):
     """numba keys a cached function by its own file only (numba issue #1833); the kernel directory's hash
-    covers every source file of the layers that compile, so editing a helper that another file's kernel inlines starts a fresh cache."""
+    covers every source file of the layers that compile, so editing a helper that another file's kernel
+    inlines starts a fresh cache, and an edit above them (a front end, a tool) keeps it."""
     pkg = tmp_path / "nullspace_formation"
     shutil.copytree(runtime.PACKAGE_DIR, pkg, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(runtime, "PACKAGE_DIR", pkg)
     runtime.source_hash.cache_clear()
     try:
         first = runtime.source_hash()
-        helper = pkg / "physics" / "elementary.py"
-        helper.write_text(helper.read_text() + "\n# edited\n")
+        for name in edited:
+            (pkg / name).write_text((pkg / name).read_text() + "\n# edited\n")
         runtime.source_hash.cache_clear()
-        assert runtime.source_hash() != first
+        assert (runtime.source_hash() != first) is changes
     finally:
         runtime.source_hash.cache_clear()
 
 
-def test_source_hash_ignores_the_layers_that_compile_nothing(tmp_path, monkeypatch):
-    """An edit above the kernel layers (a front end, a tool) keeps the cache: those layers define no compiled
-    function (checked here by their sources), and the kernels cannot import them (tests/test_architecture.py)."""
+def test_the_layers_above_the_kernels_compile_nothing():
+    """Why the hash can leave them out: they define no compiled function, and the kernels cannot import them
+    (tests/test_architecture.py)."""
     for layer in ("frontends", "tools"):
         for f in (runtime.PACKAGE_DIR / layer).rglob("*.py"):
             text = f.read_text()
             assert "njit" not in text and "@numba" not in text and "from numba" not in text, f
-    pkg = tmp_path / "nullspace_formation"
-    shutil.copytree(runtime.PACKAGE_DIR, pkg, ignore=shutil.ignore_patterns("__pycache__"))
-    monkeypatch.setattr(runtime, "PACKAGE_DIR", pkg)
-    runtime.source_hash.cache_clear()
-    try:
-        first = runtime.source_hash()
-        for edited in (pkg / "tools" / "cli.py", pkg / "frontends" / "env.py", pkg / "__init__.py"):
-            edited.write_text(edited.read_text() + "\n# edited\n")
-        runtime.source_hash.cache_clear()
-        assert runtime.source_hash() == first
-    finally:
-        runtime.source_hash.cache_clear()
 
 
 def test_cache_root_overrides(monkeypatch, tmp_path):
