@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The main job on defaults: the paper's experiments (figures and summary.json), then train.py's recipe on a
-# budget (recipes/demo.toml: a student of the observed planner, 256 teacher episodes and one DAgger round, then
+# budget (recipes/demo.toml: a student of the observed planner, 192 teacher episodes and one DAgger round, then
 # 200,000 steps of MaskablePPO on its decisions; about 3 minutes on 2 cores), and its scores on realistic's
 # first 128 scoring episodes: alone against the paper's controller and against baseline_plus, and searching
 # its 4 best-ranked picks against baseline_plus.

@@ -15,13 +15,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import time
 from pathlib import Path
 
-from nullspace_formation.tools.choice_search import split_search_spec
-from nullspace_formation.tools.scoring import markdown_table, score
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as nsf score: torch's idle workers sleep (tools/cli.py)
+
+from nullspace_formation.tools.choice_search import split_search_spec  # noqa: E402
+from nullspace_formation.tools.scoring import markdown_table, score  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 SUITES = ("paper", "standard", "realistic", "large")

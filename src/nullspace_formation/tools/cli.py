@@ -117,6 +117,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_score(args: argparse.Namespace) -> int:
+    # a policy of SB3 runs torch between the simulator's steps: with OpenMP's default policy its idle workers
+    # spin on the cores the step needs (a choice policy's act took 307 us per env-step so on realistic, 12 us
+    # with PASSIVE). Set before torch loads; a value the user set wins
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from ..scenarios.scenario import ScenarioError
     from .scoring import score
 
