@@ -27,16 +27,18 @@ def test_one_candidate_is_the_choice_policy_itself():
     pol = policy_for(started_task(), bias=(0.0, 0.0, 0.0), out_scale=3.0, gate=gate, seed=1)  # picks vary
     search = ChoiceSearch(pol, SearchSettings(candidates=1, horizon=HORIZON))
     task = started_task()
-    picks, gated = set(), 0
+    picks, gated, rolled = set(), 0, 0
     for _ in range(8):
         want = pol(task.obs, task)
         np.testing.assert_array_equal(search(task.obs, task), want)
         picks |= set(pol.pick(task.obs, task).tolist())
-        gated += int(gate.open(task.obs, task).sum())
+        g = int(gate.open(task.obs, task).sum())
+        gated += g
+        rolled += (1 << (g - 1).bit_length()) if g else 0  # the gated ones alone, in a power-of-two rollout task
         task.step(want)
     assert -1 in picks and len(picks) >= 3  # the gate shut somewhere, and it acted with more than one candidate
     assert search.stats["gated"] == gated
-    assert search.stats["control_steps"] == 8 and search.stats["env_steps"] == 8 * task.num_envs * HORIZON
+    assert search.stats["control_steps"] == 8 and search.stats["env_steps"] == rolled * HORIZON
 
 
 def test_every_candidate_is_the_observed_planners_cheapest_at_the_gated_steps():

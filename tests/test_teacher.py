@@ -45,7 +45,8 @@ def test_collect_labels_the_decisions_with_the_costs_of_every_candidate():
     assert stats["episodes"] == 2
     assert len(pairs.obs) == len(pairs.costs) > 0 and pairs.costs.shape[1] == 32
     assert np.isfinite(pairs.costs).all()  # the teacher costs all C
-    assert len(pairs.value_obs) == len(pairs.value_returns) >= len(pairs.obs)
+    # value samples: the decisions and a share of the other steps, none in the last 3 / (1 - gamma) = 150 steps
+    assert len(pairs.value_obs) == len(pairs.value_returns) > 0
     assert np.all(pairs.value_returns <= 0)  # costs: returns are <= 0
     # a student's search of M costs M candidates per decision, the others unknown
     pairs2, _ = collect(kw, [7], gamma=0.98, student=lambda obs: np.zeros((len(obs), 32)), search=3)
@@ -107,3 +108,34 @@ def test_choice_settings_need_the_choice_mode():
         TrainConfig(decision_gate=0.0).validate()
     with pytest.raises(ValueError, match="--init-from must be planner"):
         TrainConfig(init_from="expert").validate()
+
+
+def test_a_missing_round_is_redone_with_every_round_after_it(run, tmp_path):
+    """A round's files gone: that round and every later one are labelled and fitted again (they were fitted on
+    it); the rounds before it are loaded."""
+    import shutil
+
+    cfg, out, first = run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    (copy / "teacher" / "round_0.zip").unlink()
+    stamp = (copy / "teacher" / "pairs_1.npz").stat().st_mtime_ns
+    again = train(TrainConfig(**{**TINY, "out": str(copy)}), progress=False, command="train.py --tiny")
+    assert [r["round"] for r in again["teacher_rounds"]] == [0, 1]
+    assert (copy / "teacher" / "round_0.zip").is_file()
+    assert (copy / "teacher" / "pairs_1.npz").stat().st_mtime_ns != stamp  # round 1 labelled again
+
+
+def test_a_choice_checkpoint_resumes(run, tmp_path):
+    """A choice run's checkpoint resumes as a MaskablePPO on the semi-MDP, with the checkpoint's settings."""
+    cfg, out, _ = run
+    ckpt = out / "final_model.zip"
+    resumed = train(TrainConfig(**{**TINY, "out": str(tmp_path / "more"), "resume": str(ckpt), "timesteps": 512}),
+                    progress=False, given={"timesteps", "resume", "out"})  # fmt: skip
+    meta = json.loads((tmp_path / "more" / "final_model.json").read_text())
+    assert meta["algorithm"] == "MaskablePPO" and meta["env_kwargs"]["action_mode"] == "choice"
+    assert resumed["timesteps"] > first_steps(out)
+
+
+def first_steps(out) -> int:
+    return json.loads((out / "final_model.json").read_text())["timesteps"]

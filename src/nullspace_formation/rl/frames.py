@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .observation import POSTURE_WIDTH, ROBOT_WIDTH, SLOT_WIDTH
+from .observation import OBS_CLIP, POSTURE_WIDTH, ROBOT_WIDTH, SLOT_WIDTH
 
 #: The values of ``observation_frame``.
 OBSERVATION_FRAMES = ("world", "reference")
@@ -50,6 +50,7 @@ def to_reference_frame(obs: np.ndarray, n: int, k: int, rows: np.ndarray | None 
     s = np.where(moving, vy / np.where(moving, speed, 1.0), 0.0)[:, None]
     cols = vector_columns(n, k)
     ax, ay = x[:, cols[:, 0]].astype(np.float64), x[:, cols[:, 1]].astype(np.float64)
-    x[:, cols[:, 0]] = c * ax + s * ay
-    x[:, cols[:, 1]] = -s * ax + c * ay
+    # a turned vector of clipped parts can reach sqrt(2) times the clip: clipped again, as the space promises
+    x[:, cols[:, 0]] = np.clip(c * ax + s * ay, -OBS_CLIP, OBS_CLIP)
+    x[:, cols[:, 1]] = np.clip(-s * ax + c * ay, -OBS_CLIP, OBS_CLIP)
     obs[sel] = x

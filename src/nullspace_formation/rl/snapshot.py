@@ -24,7 +24,7 @@ import numpy as np
 from ..sim.core import Batch, Evaluation, State
 
 #: The layout of the snapshots below; a snapshot of another version is refused.
-SNAPSHOT_VERSION = 1
+SNAPSHOT_VERSION = 2
 
 
 def scenario_key(source: Any) -> str:
@@ -44,7 +44,7 @@ class TaskSnapshot:
         scenario: the scenario's or family's name (for messages); scenario_key: :func:`scenario_key` of it.
         n: formation robots N; n_nearest_obstacles: K.
         settings: the task's settings that change its numbers: action mode, residual scale and gate, the six reward
-            weights, ``terminate_on_collision``.
+            weights, ``terminate_on_collision``, the observation's frame (version 2 added it).
         state: the core :class:`~nullspace_formation.sim.core.State` (step counter ``k``: the reference's and
             the obstacles' phase; poses; the dynamic model's velocities; the pose history of the measurement
             delay; the sensor-noise seed).

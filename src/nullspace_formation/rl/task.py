@@ -365,7 +365,7 @@ class FormationTask:
 
     def _settings(self) -> tuple:
         return (self.action_mode, self.residual_scale, self.residual_gate, tuple(self.weights.tolist()),
-                self.terminate_on_collision)  # fmt: skip
+                self.terminate_on_collision, self.observation_frame)  # fmt: skip
 
     def get_residual_state(self, indices: Any = None) -> TaskSnapshot:
         """:meth:`get_state` as the residual task of the same settings would give it: a choice task's state is
@@ -428,7 +428,8 @@ class FormationTask:
         if snapshot.scenario_key != self._scenario_key:
             raise ValueError(f"the snapshot is of scenario {snapshot.scenario!r} ({snapshot.scenario_key}), this "
                              f"task runs {self.source.name!r} ({self._scenario_key})")  # fmt: skip
-        names = ("action_mode", "residual_scale", "residual_gate", "reward weights", "terminate_on_collision")
+        names = ("action_mode", "residual_scale", "residual_gate", "reward weights", "terminate_on_collision",
+                 "observation_frame")
         for name, theirs, ours in zip(names, snapshot.settings, self._settings(), strict=True):
             if theirs != ours:
                 raise ValueError(f"the snapshot has {name} = {theirs!r}, this task {ours!r}")

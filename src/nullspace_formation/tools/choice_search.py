@@ -144,9 +144,13 @@ class ChoiceSearch:
                 raise ValueError(f"search={self.settings.candidates}: the task has only {len(candidates)} candidates")
         # stable: among equal logits the lower index ranks first, as the choice policy's argmax picks it
         ranked = np.argsort(-logits, axis=1, kind="stable")[:, : self.settings.candidates]  # (B, M)
-        cost = self.model.held_costs(task, candidates[ranked])  # (B, M); extends the tracks every step
-        best = ranked[np.arange(len(ranked)), cost.argmin(axis=1)]  # argmin: a tie goes to the better-ranked
         gated = pol.acting(obs, task)
+        # the gated environments alone are rolled out (where the gate is shut the action is pick 0 whatever the
+        # costs); the model is called at every step all the same, for every environment's obstacle tracks
+        at = np.flatnonzero(gated)
+        cost = np.zeros(ranked.shape)
+        cost[at] = self.model.held_costs(task, candidates[ranked[at]], envs=at)
+        best = ranked[np.arange(len(ranked)), cost.argmin(axis=1)]  # argmin: a tie goes to the better-ranked
         self.stats["control_steps"] += 1
         self.stats["gated"] += int(gated.sum())
         self.stats["env_steps"] = self.model.stats["env_steps"]

@@ -167,13 +167,14 @@ class Planner:
             raise ValueError("the planner plans residuals; the task's action_mode is 'direct'")
         s = self.settings
         key = (task._scenario_key, task.n, task.num_envs, task.residual_scale, task.residual_gate,
-               task.terminate_on_collision, task.k_obs, tuple(task.weights.tolist()))  # fmt: skip
+               task.terminate_on_collision, task.k_obs, tuple(task.weights.tolist()), task.observation_frame)  # fmt: skip
         if key != self._key:
             # same source (its controller included) and settings (the residual gate included) as the scored
             # task, so that its snapshot rows restore into this one and a candidate's residual acts as it would
             weights = {f"w_{name}": float(w) for name, w in zip(REWARD_TERMS, task.weights, strict=True)}
             self._rollout_kwargs = dict(scenario=task.source, action_mode="residual", residual_scale=task.residual_scale,
                                         residual_gate=task.residual_gate, n_nearest_obstacles=task.k_obs,
+                                        observation_frame=task.observation_frame,
                                         terminate_on_collision=task.terminate_on_collision, **weights)  # fmt: skip
             self._rollouts = {}
             self._key = key

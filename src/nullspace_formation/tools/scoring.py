@@ -368,7 +368,7 @@ def score(policy: str, suite: str, episodes: int | None = None, seeds: str | Non
     }  # fmt: skip
     if show:
         console.print(summary_table(result))
-        console.print(f"compute per decision: {result['compute']['policy_us_per_env_step']:.3g} us per env-step for "
+        console.print(f"compute: {result['compute']['policy_us_per_env_step']:.3g} us per env-step for "
                       f"{pol.name}, {result['compute']['baseline_us_per_env_step']:.3g} for {base.name} ({COMPUTE_DOC})")  # fmt: skip
     if out:
         write_atomic(out, lambda t: t.write_text(json.dumps(result, indent=1)))
@@ -401,7 +401,7 @@ class _TimedAct:
 
 
 def timed(spec: PolicySpec) -> PolicySpec:
-    """``spec`` whose act is timed (:class:`_TimedAct`), for the scorecard's compute per decision."""
+    """``spec`` whose act is timed (:class:`_TimedAct`), for the scorecard's compute per env-step."""
     return PolicySpec(spec.name, _TimedAct(spec.act), spec.env_kwargs)
 
 

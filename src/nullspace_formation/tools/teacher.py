@@ -100,6 +100,7 @@ def collect(env_kwargs: dict, seeds: list[int], gamma: float, student: Callable[
     obs_keep, cost_keep, value_obs, value_at = [], [], [], []
     rewards = np.zeros((steps, b))
     lived = np.zeros((steps, b), dtype=bool)
+    cut_at = np.full(b, steps + 1)  # the step an episode was cut at its time limit (its return to go is cut too)
     alive = np.ones(b, dtype=bool)
     collided = np.zeros(b, dtype=bool)
     obs_sum, obs_sq, obs_count = np.zeros(task.observation_size), np.zeros(task.observation_size), 0
@@ -133,6 +134,7 @@ def collect(env_kwargs: dict, seeds: list[int], gamma: float, student: Callable[
         rewards[k] = np.where(alive, task.reward, 0.0)
         lived[k] = alive
         collided |= alive & task.ev.collision
+        cut_at[alive & task.truncated & ~task.terminated] = k
         alive &= ~(task.terminated | task.truncated)
         if progress is not None:
             progress(1.0 / steps)
@@ -149,9 +151,13 @@ def collect(env_kwargs: dict, seeds: list[int], gamma: float, student: Callable[
     for k in range(steps):
         acc = acc * gamma + rewards[k]
         run[k] = acc
+    # a return to go that a time limit cut short is not the state's value (PPO bootstraps there; the observation
+    # has no clock): the value samples of the last 3 / (1 - gamma) steps before a cut are left out
     at = np.concatenate(value_at)
-    pairs = Pairs(np.concatenate(obs_keep), np.concatenate(cost_keep), np.concatenate(value_obs),
-                  to_go[at[:, 0], at[:, 1]], run[lived], obs_count, obs_sum, obs_sq)  # fmt: skip
+    horizon_of_credit = int(3.0 / max(1e-6, 1.0 - gamma))
+    whole = at[:, 0] < cut_at[at[:, 1]] - horizon_of_credit
+    pairs = Pairs(np.concatenate(obs_keep), np.concatenate(cost_keep), np.concatenate(value_obs)[whole],
+                  to_go[at[whole, 0], at[whole, 1]], run[lived], obs_count, obs_sum, obs_sq)  # fmt: skip
     return pairs, {"episodes": b, "collided": int(collided.sum())}
 
 
@@ -283,16 +289,21 @@ def run_teacher_start(cfg, model, vecnorm, env_kwargs: dict, folder, validate, c
         saved = json.loads(log_path.read_text())
         if saved.get("settings") == json.loads(json.dumps(settings, default=str)):
             log = saved["rounds"]
+    # the rounds kept are those up to the first whose files are missing: every later one was fitted on it
+    kept = 0
+    while kept < len(log) and (folder / f"pairs_{kept}.npz").exists() and (folder / f"round_{kept}.zip").exists():
+        kept += 1
+    log = log[:kept]
     parts: list[Pairs] = []
     search = cfg.teacher_search or None
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TimeRemainingColumn(), disable=not progress, transient=True) as prog:  # fmt: skip
         for r in range(cfg.dagger_rounds + 1):
             pairs_file = folder / f"pairs_{r}.npz"
-            if r < len(log) and pairs_file.exists() and (folder / f"round_{r}.zip").exists():
+            if r < kept:
                 with np.load(pairs_file) as f:
                     parts.append(Pairs.from_arrays({k: f[k] for k in f.files}))
-                if r == len(log) - 1:
+                if r == kept - 1:  # the student the next round starts from
                     from .policy import load_model, load_vecnormalize, read_meta, sidecars
 
                     saved_zip = folder / f"round_{r}.zip"

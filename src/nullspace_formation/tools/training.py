@@ -216,9 +216,10 @@ class TrainConfig:
         """Whether the run starts with the teacher phase (a choice policy with ``--init-from planner``)."""
         return self.action_mode == "choice" and self.init_from == "planner"
 
-    def validate(self, given: Collection[str] | None = None) -> None:
+    def validate(self, given: Collection[str] | None = None, resuming: bool = False) -> None:
         """Check every field before any work starts; errors name the field (as its flag). ``given``: the fields
-        set explicitly; a choice-mode field given for another action mode is an error."""
+        set explicitly; a choice-mode field given for another action mode is an error. ``resuming``: the
+        action mode and what depends on it are the checkpoint's, checked once they are known."""
         from ..rl.validation import check_task_kwargs
 
         def flag(name: str) -> str:
@@ -261,14 +262,17 @@ class TrainConfig:
         check_task_kwargs({"action_mode": self.action_mode})  # named first: the checks below depend on it
         if self.init_from not in ("none", "planner"):
             raise ValueError(f"--init-from must be planner (the observed planner) or none, got {self.init_from!r}")
-        if self.action_mode != "choice":
+        if self.shared_policy and not resuming and (self.action_mode != "residual" or self.observation_frame != "world"):
+            raise ValueError("--shared-policy true trains a residual per robot on its own view: add --action-mode "
+                             "residual --init-from none (and keep --observation-frame world)")  # fmt: skip
+        if not resuming and self.action_mode != "choice":
             named = [flag(n) for n in CHOICE_FIELDS if n in (given or ()) and n != "init_from"]
             if named:
                 raise ValueError(f"{', '.join(named)}: settings of --action-mode choice (this run's is {self.action_mode})")
             if self.init_from != "none":
                 raise ValueError(f"--init-from {self.init_from} starts a choice policy (--action-mode choice); a "
                                  f"{self.action_mode} policy starts without one: add --init-from none")  # fmt: skip
-        if self.teaches and not self.decision_gate:
+        if self.teaches and not resuming and not self.decision_gate:
             raise ValueError("--init-from planner labels the decisions: give --decision-gate D (m)")
         for name in ("teacher_episodes", "dagger_episodes", "bc_epochs"):
             if getattr(self, name) < 1:
@@ -279,7 +283,7 @@ class TrainConfig:
         for name in ("teacher_search", "eval_search"):
             if getattr(self, name) > self.n_candidates:
                 raise ValueError(f"{flag(name)} must be at most --n-candidates ({self.n_candidates})")
-        if self.teaches:
+        if self.teaches and not resuming:
             from .teacher import last_teacher_seed
 
             if last_teacher_seed(self) > TRAINING_SEED_LIMIT:
@@ -294,6 +298,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not ((v >= lo if closed else v > lo) and v <= hi):
                 raise ValueError(f"{flag(name)} must be in {'[' if closed else '('}{lo:g}, {hi:g}], got {v!r}")
+        if resuming:  # the env settings are the checkpoint's: checked with them, after resume_config
+            return
         check_task_kwargs(self.env_kwargs())
         from ..scenarios.family import load_any
 
@@ -759,7 +765,7 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
     from ..frontends.sb3 import make_vec_env
     from .policy import load_model, load_vecnormalize, save_policy, sidecars
 
-    cfg.validate(given)
+    cfg.validate(given, resuming=bool(cfg.resume))
     saved_env: dict[str, Any] = {}
     if cfg.resume:
         cfg, saved_env = resume_config(cfg, given)
@@ -798,7 +804,7 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
         venv = load_vecnormalize(norm_path, base)
         venv.training = True
         ppo = {k: getattr(cfg, k) for k in PPO_FIELDS if k in given}  # the flags given win over the saved values
-        model = load_model(model_path, env=venv, tensorboard_log=str(out / "tb"), **ppo)
+        model = load_model(model_path, meta_path, meta, env=venv, tensorboard_log=str(out / "tb"), **ppo)
         reset = False
     else:
         venv = VecNormalize(base, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=cfg.gamma)
