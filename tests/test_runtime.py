@@ -187,7 +187,7 @@ def test_prune_is_explicit_and_keeps_the_current_version(monkeypatch, tmp_path):
         runtime.prune(keep=0)
 
 
-def test_works_when_nothing_persistent_is_writable():
+def test_works_when_nothing_persistent_is_writable(tmp_path):
     """No writable HOME and a cache directory that cannot be created: the package imports, compiles into a
     private temporary directory and runs (today's numba alone: ``RuntimeError: cannot cache function``)."""
     ro = _shared_tmp()
@@ -202,14 +202,15 @@ def test_works_when_nothing_persistent_is_writable():
             from nullspace_formation.physics.geometry import wrap_angle
             assert abs(wrap_angle(7.0) - (7.0 - 2 * np.pi)) < 1e-12
             kd = runtime.kernel_dir()
-            print(kd.shared, kd.preferred.parent, wrap_angle.stats.cache_misses)
+            print(kd.kind, kd.preferred.parent, kd.path.parent, wrap_angle.stats.cache_misses)
             """,
-            env={"HOME": str(ro / "home"), "NSF_CACHE_DIR": str(ro / "cache"), "XDG_CACHE_HOME": str(ro / "x")},
+            env={"HOME": str(ro / "home"), "NSF_CACHE_DIR": str(ro / "cache"), "XDG_CACHE_HOME": str(ro / "x"),
+                 "TMPDIR": str(tmp_path)},
             read_only=True,
         )
         assert out.returncode == 0, out.stderr[-3000:]
-        shared, parent, _ = out.stdout.split(maxsplit=2)
-        assert (shared, parent) == ("False", str(ro / "cache"))
+        kind, parent, where, _ = out.stdout.split(maxsplit=3)
+        assert (kind, parent, where) == ("fallback", str(ro / "cache"), str(tmp_path))
         assert not (ro / "cache").exists()
     finally:
         for d in (ro, ro / "home"):
@@ -217,7 +218,7 @@ def test_works_when_nothing_persistent_is_writable():
         shutil.rmtree(ro)
 
 
-def test_a_filled_read_only_cache_is_loaded_not_recompiled():
+def test_a_filled_read_only_cache_is_loaded_not_recompiled(tmp_path):
     """A cache filled beforehand (``nsf compile`` in an image) and then read-only: every kernel of
     ``gym.make`` + reset + step loads from it; nothing compiles."""
     import gymnasium as gym
@@ -246,14 +247,14 @@ def test_a_filled_read_only_cache_is_loaded_not_recompiled():
                     for d in vars(m).values() if isinstance(d, numba.core.registry.CPUDispatcher)]
             hits = sum(sum(d.stats.cache_hits.values()) for d in disp)
             misses = sum(sum(d.stats.cache_misses.values()) for d in disp)
-            print(runtime.kernel_dir().shared, hits, misses)
+            print(runtime.kernel_dir().kind, hits, misses)
             """,
-            env={"HOME": str(ro), "NSF_CACHE_DIR": str(ro)},
+            env={"HOME": str(ro), "NSF_CACHE_DIR": str(ro), "TMPDIR": str(tmp_path)},
             read_only=True,
         )
         assert out.returncode == 0, out.stderr[-3000:]
-        shared, hits, misses = out.stdout.split()
-        assert shared == "False" and int(hits) > 0 and int(misses) == 0, out.stdout
+        kind, hits, misses = out.stdout.split()
+        assert kind == "fallback" and int(hits) > 0 and int(misses) == 0, out.stdout
     finally:
         for p in [ro, *ro.rglob("*")]:
             p.chmod(0o755)
@@ -263,46 +264,327 @@ def test_a_filled_read_only_cache_is_loaded_not_recompiled():
 # --------------------------------------------------------------------------------------------------------
 # processes that start together
 # --------------------------------------------------------------------------------------------------------
-def test_processes_starting_together_compile_once(tmp_path):
-    """Three processes on an empty cache, released together: one compiles (its kernels miss the cache), the
-    other two wait at the file lock and then load what it compiled (no miss)."""
-    go = tmp_path / "go"
-    code = f"""
-        import json, os, sys, time
-        from nullspace_formation.rl.warmup import ensure_compiled
-        from nullspace_formation.physics import geometry as g
-        import numpy as np
-        kernels = (g.wrap_angle, g.wrap_angles, g.posture_1)
-        pos = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-        def run():
-            g.wrap_angle(1.0); g.wrap_angles(np.zeros(3)); g.posture_1(pos, 3, np.zeros(3))
-        open(os.path.join({str(tmp_path)!r}, f"ready-{{os.getpid()}}"), "w").close()
-        while not os.path.exists({str(go)!r}):
-            time.sleep(0.01)
-        compiled = ensure_compiled("test-geometry", run, "a few geometry kernels")
-        run()
-        print(json.dumps({{"compiled": compiled,
-                           "misses": sum(sum(k.stats.cache_misses.values()) for k in kernels),
-                           "hits": sum(sum(k.stats.cache_hits.values()) for k in kernels)}}))
-        """
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("NSF_", "NUMBA_CACHE"))}
-    env["PYTHONPATH"] = SRC + os.pathsep + env.get("PYTHONPATH", "")
-    env["NSF_CACHE_DIR"] = str(tmp_path / "cache")
-    procs = [subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(3)]  # fmt: skip
+def _start_together(tmp_path: Path, code: str, env: dict[str, str], n: int = 3, read_only: bool = False):
+    """Start ``n`` interpreters running ``code``, released together once all have imported (each touches
+    ``ready-PID``, then waits for ``go``); returns their (stdout, stderr) and the processes."""
+    full = {k: v for k, v in os.environ.items() if not k.startswith(("NSF_", "NUMBA_CACHE"))}
+    full["PYTHONPATH"] = SRC + os.pathsep + full.get("PYTHONPATH", "")
+    full.update(env)
+    pre = _obey_permissions if read_only and os.geteuid() == 0 else None
+    procs = [subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], env=full, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, preexec_fn=pre) for _ in range(n)]  # fmt: skip
     deadline = time.monotonic() + 600
-    while len(list(tmp_path.glob("ready-*"))) < 3 and time.monotonic() < deadline:
+    while len(list(tmp_path.glob("ready-*"))) < n and time.monotonic() < deadline:
         if any(p.poll() is not None for p in procs):
             break
         time.sleep(0.05)
-    go.touch()
-    outs = [p.communicate(timeout=1800) for p in procs]
+    (tmp_path / "go").touch()
+    return [p.communicate(timeout=1800) for p in procs], procs
+
+
+_GEOMETRY_WORKER = """
+    import json, os, sys, time
+    from nullspace_formation.rl.warmup import ensure_compiled
+    from nullspace_formation.physics import geometry as g
+    from nullspace_formation.sim import runtime
+    import numpy as np
+    kernels = (g.wrap_angle, g.wrap_angles, g.posture_1)
+    pos = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    def run():
+        g.wrap_angle(1.0); g.wrap_angles(np.zeros(3)); g.posture_1(pos, 3, np.zeros(3))
+    open(os.path.join(TMP, f"ready-{os.getpid()}"), "w").close()
+    while not os.path.exists(os.path.join(TMP, "go")):
+        time.sleep(0.01)
+    compiled = ensure_compiled("test-geometry", run, "a few geometry kernels",
+                               progress=lambda m: print(m, file=sys.stderr))
+    run()
+    print(json.dumps({"compiled": compiled, "dir": str(runtime.kernel_dir().path),
+                      "misses": sum(sum(k.stats.cache_misses.values()) for k in kernels),
+                      "hits": sum(sum(k.stats.cache_hits.values()) for k in kernels)}))
+    """
+
+
+def _compiled_once(outs, procs):
     assert all(p.returncode == 0 for p in procs), [o[1][-2000:] for o in outs]
-    got = sorted((json.loads(o[0].splitlines()[-1]) for o in outs), key=lambda r: not r["compiled"])
-    assert [r["compiled"] for r in got] == [True, False, False], got
-    assert got[0]["misses"] == 3 and got[0]["hits"] == 0, got
-    assert all(r["misses"] == 0 and r["hits"] == 3 for r in got[1:]), got
-    assert (tmp_path / "cache" / f"kernels-{runtime.source_hash()}" / "test-geometry.compiled").exists()
+    got = sorted(((json.loads(o[0].splitlines()[-1]), o[1]) for o in outs), key=lambda r: not r[0]["compiled"])
+    rows = [r for r, _ in got]
+    assert [r["compiled"] for r in rows] == [True, False, False], rows
+    assert rows[0]["misses"] == 3 and rows[0]["hits"] == 0, rows
+    assert all(r["misses"] == 0 and r["hits"] == 3 for r in rows[1:]), rows
+    assert len({r["dir"] for r in rows}) == 1, rows
+    return Path(rows[0]["dir"]), got[0][1]
+
+
+def test_processes_starting_together_compile_once(tmp_path):
+    """Three processes on an empty cache, released together: one compiles (its kernels miss the cache), the
+    other two wait at the file lock and then load what it compiled (no miss)."""
+    code = f"TMP = {str(tmp_path)!r}\n" + textwrap.dedent(_GEOMETRY_WORKER)
+    outs, procs = _start_together(tmp_path, code, {"NSF_CACHE_DIR": str(tmp_path / "cache")})
+    where, _ = _compiled_once(outs, procs)
+    assert where == tmp_path / "cache" / f"kernels-{runtime.source_hash()}"
+    assert (where / "test-geometry.compiled").exists()
+
+
+def test_read_only_cache_workers_share_one_fallback_and_compile_once(tmp_path):
+    """A cache directory that cannot be written and three workers: they share one fallback directory under
+    the temporary directory (per user and source version), one compiles under its lock, the others load; the
+    message names the read-only directory, the fallback and NSF_CACHE_DIR. Before: each compiled into its own
+    private directory, without a lock."""
+    ro = _shared_tmp()
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    try:
+        ro.chmod(0o555)
+        code = f"TMP = {str(tmp_path)!r}\n" + textwrap.dedent(_GEOMETRY_WORKER)
+        outs, procs = _start_together(tmp_path, code, {"NSF_CACHE_DIR": str(ro / "cache"), "TMPDIR": str(tmp)},
+                                      read_only=True)  # fmt: skip
+        where, message = _compiled_once(outs, procs)
+        assert where == runtime.fallback_dir(str(tmp)) and (where / "test-geometry.compiled").exists()
+        assert oct(where.stat().st_mode & 0o777) == "0o700"
+        assert str(ro / "cache") in message and str(where) in message and "NSF_CACHE_DIR" in message, message
+        assert not (ro / "cache").exists()
+    finally:
+        ro.chmod(0o755)
+        shutil.rmtree(ro)
+
+
+def test_private_kernel_dirs_are_removed_on_exit_on_sigterm_and_after_a_kill(tmp_path):
+    """When the shared fallback is unusable too (here its name is taken by a file), each process compiles
+    into a private directory: removed at a normal exit and on SIGTERM; one left by SIGKILL is removed by the
+    next process. Before: every private directory stayed until the system cleaned its temporary directory."""
+    ro = _shared_tmp()
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    runtime.fallback_dir(str(tmp)).write_text("someone else's")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("NSF_", "NUMBA_CACHE"))}
+    env.update(PYTHONPATH=SRC + os.pathsep + env.get("PYTHONPATH", ""), NSF_CACHE_DIR=str(ro / "c"), TMPDIR=str(tmp))
+    code = """
+        import sys, time
+        from nullspace_formation.sim import runtime
+        kd = runtime.kernel_dir()
+        print(kd.kind, kd.path, flush=True)
+        if sys.argv[1] == "wait":
+            time.sleep(600)
+        """
+    pre = _obey_permissions if os.geteuid() == 0 else None
+
+    def start(mode):
+        p = subprocess.Popen([sys.executable, "-c", textwrap.dedent(code), mode], env=env, stdout=subprocess.PIPE,
+                             text=True, preexec_fn=pre)  # fmt: skip
+        kind, path = p.stdout.readline().split()
+        assert kind == "private" and Path(path).parent == tmp
+        assert mode == "exit" or Path(path).is_dir()
+        return p, Path(path)
+
+    try:
+        ro.chmod(0o555)
+        p, path = start("exit")
+        p.wait(timeout=120)
+        assert not path.exists()
+        p, path = start("wait")
+        p.terminate()
+        p.wait(timeout=120)
+        assert p.returncode == -15 and not path.exists()
+        p, killed = start("wait")
+        p.kill()
+        p.wait(timeout=120)
+        assert killed.exists()
+        p, path = start("exit")
+        p.wait(timeout=120)
+        assert not killed.exists() and not path.exists()
+    finally:
+        ro.chmod(0o755)
+        shutil.rmtree(ro)
+
+
+# --------------------------------------------------------------------------------------------------------
+# damaged cache files
+# --------------------------------------------------------------------------------------------------------
+def test_numba_internals_the_checked_cache_relies_on():
+    """The checked cache file replaces numba's ``IndexDataCacheFile`` by its module-level name, which
+    ``Cache.__init__`` looks up, and overrides its private methods; this fails if numba changes them. The
+    package's functions get the checked class and write sealed files; another library's get numba's class."""
+    import inspect
+
+    from numba.core import caching
+
+    from nullspace_formation.physics.geometry import wrap_angle
+
+    cls = runtime._cache_file_class()
+    base = cls._numba_class
+    assert caching.IndexDataCacheFile is cls and "IndexDataCacheFile(" in inspect.getsource(caching.Cache.__init__)
+    for name in ("load", "save", "_load_index", "_save_index", "_load_data", "_save_data", "_dump",
+                 "_open_for_write", "_data_path"):  # fmt: skip
+        assert callable(getattr(base, name)), name
+    assert list(inspect.signature(base.__init__).parameters) == ["self", "cache_path", "filename_base",
+                                                                "source_stamp"]  # fmt: skip
+    wrap_angle(1.0)
+    cf = wrap_angle._cache._cache_file
+    assert type(cf) is cls
+    for attr in ("_index_path", "_cache_path", "_version", "_source_stamp"):
+        assert hasattr(cf, attr), attr
+    assert Path(cf._index_path).read_bytes().startswith(runtime._MAGIC)
+
+    @numba.njit(cache=True)
+    def foreign(x):
+        return x + 1
+
+    assert type(foreign._cache._cache_file) is base
+
+
+def test_a_damaged_kernel_file_is_a_miss_set_aside_with_a_warning(tmp_path):
+    """A data file truncated under a running cache: the next process warns naming the file and the kernel,
+    moves it to ``*.damaged``, compiles that kernel again (one miss) and gets the same value; the one after
+    loads it. Before: ``_pickle.UnpicklingError: pickle data was truncated`` from inside numba."""
+    code = """
+        import warnings
+        warnings.simplefilter("always")
+        from nullspace_formation.physics.geometry import wrap_angle
+        print(repr(wrap_angle(7.0)), sum(wrap_angle.stats.cache_misses.values()))
+        """
+    env = {"NSF_CACHE_DIR": str(tmp_path)}
+    first = _run(code, env)
+    assert first.returncode == 0, first.stderr[-3000:]
+    (data,) = tmp_path.rglob("geometry.wrap_angle-*.nbc")
+    data.write_bytes(data.read_bytes()[:300])
+    again = _run(code, env)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.stdout.split() == [first.stdout.split()[0], "1"]
+    assert "damaged kernel cache file" in again.stderr and str(data) in again.stderr, again.stderr
+    assert "physics/geometry.py: wrap_angle" in again.stderr and "truncated" in again.stderr
+    assert data.with_name(data.name + ".damaged").exists()
+    third = _run(code, env)
+    assert third.stdout.split() == [first.stdout.split()[0], "0"] and "damaged" not in third.stderr
+
+
+_ENV_RUN = """
+    import hashlib, json, sys, warnings
+    import numpy as np, gymnasium as gym, numba
+    import nullspace_formation
+    warnings.simplefilter("always")
+    env = gym.make("NullSpaceFormation-v0")
+    obs, _ = env.reset(seed=3)
+    h = hashlib.sha256(obs.tobytes())
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        obs, r, term, trunc, _ = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        h.update(obs.tobytes()); h.update(np.float64(r).tobytes())
+    disp = list({id(d): d for name, m in list(sys.modules.items()) if name.startswith("nullspace_formation.")
+                 for d in vars(m).values() if isinstance(d, numba.core.registry.CPUDispatcher)}.values())
+    loaded = sorted({d._cache._cache_file._index_path for d in disp if sum(d.stats.cache_hits.values())})
+    print(json.dumps({"digest": h.hexdigest(), "loaded": loaded,
+                      "misses": sum(sum(d.stats.cache_misses.values()) for d in disp)}))
+    """
+
+
+def _env_numbers():
+    """The digest of an episode's observations and rewards in this process (which fills its cache)."""
+    import hashlib
+
+    import gymnasium as gym
+    import numpy as np
+
+    import nullspace_formation  # noqa: F401
+
+    env = gym.make("NullSpaceFormation-v0")
+    obs, _ = env.reset(seed=3)
+    h = hashlib.sha256(obs.tobytes())
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        obs, r, *_ = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        h.update(obs.tobytes())
+        h.update(np.float64(r).tobytes())
+    return h.hexdigest()
+
+
+def _damage(kdir: Path, indexes: list[str]) -> tuple[dict[str, Path], int]:
+    """Damage three kernels that ``gym.make`` loads (their index files ``indexes``): truncate one's data file,
+    flip bytes in the middle of another's (same size), overwrite the third's index with garbage. Returns the
+    files and how many compiled functions that damages at most."""
+    import pickle
+
+    def data_of(index: str) -> Path:
+        body = runtime._unseal(Path(index).read_bytes())
+        f = __import__("io").BytesIO(body)
+        pickle.load(f)
+        _, overloads = pickle.loads(f.read())
+        return Path(index).parent / sorted(overloads.values())[0]
+
+    small = sorted(indexes, key=lambda i: data_of(i).stat().st_size)[:3]
+    truncated, corrupted, index = data_of(small[0]), data_of(small[1]), Path(small[2])
+    body = runtime._unseal(index.read_bytes())
+    f = __import__("io").BytesIO(body)
+    pickle.load(f)
+    overloads = len(pickle.loads(f.read())[1])
+    truncated.write_bytes(truncated.read_bytes()[: truncated.stat().st_size // 2])
+    raw = bytearray(corrupted.read_bytes())
+    mid = len(raw) // 2
+    raw[mid : mid + 16] = bytes(b ^ 0xFF for b in raw[mid : mid + 16])
+    corrupted.write_bytes(bytes(raw))
+    index.write_bytes(b"\x80\x05garbage" * 10)
+    return {"truncated": truncated, "corrupted": corrupted, "index": index}, overloads + 2
+
+
+def _cli(args: list[str], env: dict[str, str]):
+    return _run(f"import sys; from nullspace_formation.tools.cli import main; sys.exit(main({args!r}))", env)
+
+
+def test_damaged_cache_files_are_reported_set_aside_and_recompiled_with_the_same_numbers(tmp_path):
+    """A copy of a filled cache with three kernels of the single env damaged (a data file truncated, one
+    corrupted in the middle, an index overwritten): ``nsf cache`` names each file and kernel and exits 1;
+    ``gym.make`` warns about each, sets them aside, recompiles them under the compile lock and gives the same
+    episode, bit for bit; then ``nsf cache`` is clean. Before: ``UnpicklingError`` from ``gym.make`` and
+    ``nsf compile --force``, and ``nsf cache`` reported the directory as compiled."""
+    reference = _env_numbers()
+    src = runtime.kernel_dir().path
+    kdir = tmp_path / src.name
+    shutil.copytree(src, kdir, ignore=shutil.ignore_patterns("compile.lock", "*.damaged"))
+    env = {"NSF_CACHE_DIR": str(tmp_path)}
+    clean = _run(_ENV_RUN, env)
+    assert clean.returncode == 0, clean.stderr[-3000:]
+    got = json.loads(clean.stdout.splitlines()[-1])
+    assert got["digest"] == reference and got["misses"] == 0, got
+    hit, most = _damage(kdir, got["loaded"])
+
+    report = _cli(["cache"], env)
+    assert report.returncode == 1, report.stdout + report.stderr
+    for f in hit.values():
+        assert str(f.relative_to(kdir)) in report.stdout, report.stdout
+        assert runtime.kernel_of(f, kdir) in report.stdout, report.stdout
+    out = _run(_ENV_RUN, env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    got = json.loads(out.stdout.splitlines()[-1])
+    assert got["digest"] == reference, got
+    assert 1 <= got["misses"] <= most, (got, most)  # only what was damaged compiles again
+    for f in hit.values():
+        assert str(f) in out.stderr and f.with_name(f.name + ".damaged").exists(), out.stderr
+    assert "compiling the kernels of the single env" in out.stderr  # under the lock, as a first compile
+    assert (kdir / "single.compiled").exists()
+    after = _cli(["cache"], env)
+    assert after.returncode == 0 and "DAMAGED" not in after.stdout, after.stdout
+    again = _run(_ENV_RUN, env)
+    assert json.loads(again.stdout.splitlines()[-1])["misses"] == 0 and "damaged" not in again.stderr
+
+
+@pytest.mark.parametrize("command", [["cache", "--repair"], ["compile", "--force", "single"]])
+def test_nsf_cache_repair_and_nsf_compile_force_recover_a_damaged_cache(tmp_path, command):
+    """``nsf cache --repair`` and ``nsf compile --force`` on a damaged cache: set aside, compiled again, and
+    the next ``gym.make`` loads everything (no miss, no warning) with the same numbers."""
+    reference = _env_numbers()
+    src = runtime.kernel_dir().path
+    kdir = tmp_path / src.name
+    shutil.copytree(src, kdir, ignore=shutil.ignore_patterns("compile.lock", "*.damaged"))
+    env = {"NSF_CACHE_DIR": str(tmp_path)}
+    clean = _run(_ENV_RUN, env)
+    hit, _ = _damage(kdir, json.loads(clean.stdout.splitlines()[-1])["loaded"])
+    fixed = _cli(command, env)
+    assert fixed.returncode == 0, fixed.stderr[-3000:]
+    for f in hit.values():
+        assert str(f) in fixed.stdout + fixed.stderr
+    assert _cli(["cache"], env).returncode == 0
+    out = _run(_ENV_RUN, env)
+    got = json.loads(out.stdout.splitlines()[-1])
+    assert got["digest"] == reference and got["misses"] == 0 and "damaged" not in out.stderr, (got, out.stderr)
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -8,6 +8,11 @@ runs a small task of that path through reset, steps with and without restarts, a
 every kernel those calls reach and caches it), and leaves the marker. Processes that start together wait at
 the lock and then load the cached kernels instead of compiling them again. ``nsf compile`` does the same for
 both paths ahead of time.
+
+A marker is checked, not trusted: the first call of a process also checks the cache's files
+(:func:`~nullspace_formation.sim.runtime.check`). When one is damaged, it is set aside under the lock and the
+path warmed up again, which recompiles what was set aside and loads the rest: one process repairs, the others
+wait and load, as on a first compile.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ TYPICAL_S = {"single": 100, "vector": 30}
 
 _DONE: set[str] = set()
 _BUSY: list[str] = []
+_CHECKED: list[bool] = []  # the cache's files were found intact by this process
 
 
 def path_of(num_envs: int) -> str:
@@ -69,15 +75,17 @@ def ensure_compiled(name: str, run: Callable[[], None], what: str,
     if name in _DONE or _BUSY:
         return False
     mark = runtime.marker(name)
-    if mark.exists():
+    if mark.exists() and _intact():
         _DONE.add(name)
         return False
     with runtime.compile_lock(what):
-        if mark.exists():  # another process compiled them while this one waited
+        # another process may have compiled or repaired them while this one waited
+        if mark.exists() and _intact(again=True):
             _DONE.add(name)
             return False
+        runtime.repair()  # damaged files: set aside (with a warning) and markers deleted; compiled again below
         if progress is not None:
-            progress(f"compiling {what} ({runtime.kernel_dir().path})")
+            progress(f"compiling {what} into {runtime.where_message()}")
         t0 = time.perf_counter()
         _BUSY.append(name)
         try:
@@ -85,14 +93,24 @@ def ensure_compiled(name: str, run: Callable[[], None], what: str,
         finally:
             _BUSY.remove(name)
         mark.write_text(f"{time.perf_counter() - t0:.1f} s\n")
+        _CHECKED[:] = [True]
     _DONE.add(name)
     return True
+
+
+def _intact(again: bool = False) -> bool:
+    """Whether the kernel directory's files all load (checked once per process; ``again``: check anew)."""
+    if _CHECKED and not again:
+        return True
+    ok = not runtime.check()
+    _CHECKED[:] = [True] if ok else []
+    return ok
 
 
 def describe(path: str) -> str:
     """``path``'s kernels and roughly how long they take to compile, for messages."""
     return (f"the kernels of the {PATHS[path].format(min_batch=core.PARALLEL_MIN_BATCH)}: about "
-            f"{TYPICAL_S[path]} s on a quiet 2-core machine, once per installed version")  # fmt: skip
+            f"{TYPICAL_S[path]} s on a quiet 2-core machine, then loaded from the kernel cache")  # fmt: skip
 
 
 def ensure_path_compiled(path: str, task_class: Callable[..., Any],

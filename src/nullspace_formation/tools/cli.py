@@ -3,13 +3,14 @@
 ``nsf reproduce {exp1,exp2,fig12,all} --out DIR``: the paper's experiments (see
 :mod:`nullspace_formation.tools.reproduce`): a progress bar over the simulation steps, the figures and
 ``DIR/summary.json``, then a summary table. ``nsf compile`` compiles the kernels ahead of time; ``nsf cache``
-shows (``--prune``: cleans) the kernel cache. Further subcommands (``score``, ``train``, ``distill``) register in
+shows and checks (``--repair``: repairs, ``--prune``: cleans) the kernel cache. Further subcommands (``score``, ``train``, ``distill``) register in
 :func:`build_parser` the same way: a subparser with ``set_defaults(func=...)`` returning an exit code.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -156,21 +157,21 @@ def _cmd_distill(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_compile(args: argparse.Namespace) -> int:
+def _compile_paths(paths, force: bool) -> None:
+    """Compile (or load) the kernels of ``paths`` into the kernel cache, with progress on stderr; ``force``:
+    also where the markers say they are compiled (damaged files are set aside and compiled again)."""
     import time
 
     from ..rl.task import FormationTask
-    from ..rl.warmup import PATHS, describe, ensure_path_compiled, warm_up
+    from ..rl.warmup import describe, ensure_path_compiled, warm_up
     from ..sim import runtime
 
-    kd = runtime.kernel_dir()
-    where = str(kd.path) if kd.shared else f"{kd.path} (private: {kd.preferred} cannot be written)"
-    print(f"nsf compile: kernel cache {where}", file=sys.stderr, flush=True)
-    for path in list(PATHS) if args.path == "all" else [args.path]:
+    for path in paths:
         t0 = time.perf_counter()
-        if args.force:  # what the cache has is loaded, the rest compiled
+        if force:  # what the cache has is loaded, the rest compiled
             print(f"compiling {describe(path)} ...", file=sys.stderr, flush=True)
             with runtime.compile_lock(describe(path)):
+                runtime.repair()
                 warm_up(path, FormationTask)
                 runtime.marker(path).write_text(f"{time.perf_counter() - t0:.1f} s\n")
             done = True
@@ -179,6 +180,14 @@ def _cmd_compile(args: argparse.Namespace) -> int:
                                         progress=lambda m: print(m + " ...", file=sys.stderr, flush=True))
         state = f"ready in {time.perf_counter() - t0:.1f} s" if done else "already compiled"
         print(f"  {path}: {state}", file=sys.stderr, flush=True)
+
+
+def _cmd_compile(args: argparse.Namespace) -> int:
+    from ..rl.warmup import PATHS
+    from ..sim import runtime
+
+    print(f"nsf compile: kernel cache {runtime.where_message()}", file=sys.stderr, flush=True)
+    _compile_paths(list(PATHS) if args.path == "all" else [args.path], args.force)
     return 0
 
 
@@ -195,16 +204,59 @@ def _cmd_cache(args: argparse.Namespace) -> int:
             print(f"deleted {d}")
         print(f"deleted {len(gone)} kernel directories of other versions")
         return 0
+    if args.repair:
+        return _repair_cache()
     cur = runtime.cache_root() / f"{runtime.KERNELS_PREFIX}{runtime.source_hash()}"
     print(f"cache root: {runtime.cache_root()}  (NSF_CACHE_DIR overrides it)")
     print(f"this version: {cur.name}")
+    kd = runtime.kernel_dir()
+    if kd.kind != "persistent":
+        print(f"this process caches in {runtime.where_message(kd)}")
     dirs = runtime.kernel_dirs()
+    if kd.kind != "persistent" and kd.path.is_dir():
+        dirs = [kd.path, *dirs]
     if not dirs:
         print("no kernel directories yet (the first use compiles; `nsf compile` does it ahead of time)")
+    damaged = []
     for d in dirs:
         marks = ", ".join(sorted(m.stem for m in d.glob("*.compiled"))) or "-"
-        mine = "  <- this version" if d == cur else ""
+        mine = "  <- this version" if d in (cur, kd.path) else ""
         print(f"  {d.name}  {runtime.dir_size(d) / 2**20:7.1f} MiB  compiled: {marks}{mine}")
+        if d in (cur, kd.path):
+            bad = runtime.check(d)
+            aside = sorted(d.rglob("*.damaged"))
+            for b in bad:
+                print(f"    DAMAGED {b.path.relative_to(d)} ({b.kernel}): {b.reason}")
+            if aside:
+                print(f"    {len(aside)} damaged files set aside earlier (*.damaged); `nsf cache --repair` deletes them")
+            damaged += bad
+    if damaged:
+        print(f"{len(damaged)} damaged cache files: `nsf cache --repair` sets them aside and compiles them again")
+        return 1
+    return 0
+
+
+def _repair_cache() -> int:
+    """Set the current kernel directory's damaged files aside, compile again the paths it had compiled, and
+    delete the files set aside (now or earlier)."""
+    from ..sim import runtime
+
+    kd = runtime.kernel_dir()
+    print(f"nsf cache --repair: kernel cache {runtime.where_message(kd)}", file=sys.stderr, flush=True)
+    paths = sorted(m.stem for m in kd.path.glob("*.compiled") if m.stem in ("single", "vector"))
+    with runtime.compile_lock("a repair of the kernel cache"):
+        bad = runtime.repair(kd.path)
+    for b in bad:
+        print(f"set aside {b.path} ({b.kernel}): {b.reason}")
+    if bad and paths:
+        _compile_paths(paths, force=False)
+    gone = 0
+    for f in kd.path.rglob("*.damaged"):
+        with contextlib.suppress(OSError):
+            f.unlink()
+            gone += 1
+    print(f"{len(bad)} damaged cache files set aside" + (f", {', '.join(paths)} compiled again" if bad and paths else "")
+          + f"; {gone} damaged files deleted")  # fmt: skip
     return 0
 
 
@@ -252,15 +304,19 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     cp.add_argument("path", nargs="?", default="all", choices=("all", "single", "vector"),
                     help="which kernels: the single env, the large vector env, or both (default)")  # fmt: skip
-    cp.add_argument("--force", action="store_true", help="run even if the cache says they are compiled")
+    cp.add_argument("--force", action="store_true", help="run even if the cache says they are compiled "
+                    "(damaged cache files are set aside and compiled again)")  # fmt: skip
     cp.set_defaults(func=_cmd_compile)
     cap = sub.add_parser(
-        "cache", help="show the kernel cache; --prune deletes other versions' kernels",
+        "cache", help="show and check the kernel cache; --repair, --prune",
         description="Show the kernel cache directories (one per version of the package's sources) and their "
-                    "sizes. The root is $NSF_CACHE_DIR, else $NUMBA_CACHE_DIR/nullspace_formation, else the "
-                    "platform's user cache directory.",
+                    "sizes, and check the current one's files (exit 1 if some are damaged). The root is "
+                    "$NSF_CACHE_DIR, else $NUMBA_CACHE_DIR/nullspace_formation, else the platform's user cache "
+                    "directory.",
     )  # fmt: skip
     cap.add_argument("--prune", action="store_true", help="delete the directories of other source versions")
+    cap.add_argument("--repair", action="store_true",
+                     help="set the current version's damaged files aside and compile them again")  # fmt: skip
     cap.add_argument("--keep", type=int, default=1, metavar="N",
                      help="with --prune: keep this version's and the N-1 most recent others (default 1)")  # fmt: skip
     cap.set_defaults(func=_cmd_cache)
