@@ -471,7 +471,8 @@ _ENV_RUN = """
         h.update(obs.tobytes()); h.update(np.float64(r).tobytes())
     disp = list({id(d): d for name, m in list(sys.modules.items()) if name.startswith("nullspace_formation.")
                  for d in vars(m).values() if isinstance(d, numba.core.registry.CPUDispatcher)}.values())
-    loaded = sorted({d._cache._cache_file._index_path for d in disp if sum(d.stats.cache_hits.values())})
+    loaded = {d._cache._cache_file._index_path: sorted(d._cache._cache_file._load_index().values())
+              for d in disp if sum(d.stats.cache_hits.values())}
     print(json.dumps({"digest": h.hexdigest(), "loaded": loaded,
                       "misses": sum(sum(d.stats.cache_misses.values()) for d in disp)}))
     """
@@ -497,32 +498,20 @@ def _env_numbers():
     return h.hexdigest()
 
 
-def _damage(kdir: Path, indexes: list[str]) -> tuple[dict[str, Path], int]:
-    """Damage three kernels that ``gym.make`` loads (their index files ``indexes``): truncate one's data file,
-    flip bytes in the middle of another's (same size), overwrite the third's index with garbage. Returns the
-    files and how many compiled functions that damages at most."""
-    import pickle
-
-    def data_of(index: str) -> Path:
-        body = runtime._unseal(Path(index).read_bytes())
-        f = __import__("io").BytesIO(body)
-        pickle.load(f)
-        _, overloads = pickle.loads(f.read())
-        return Path(index).parent / sorted(overloads.values())[0]
-
-    small = sorted(indexes, key=lambda i: data_of(i).stat().st_size)[:3]
-    truncated, corrupted, index = data_of(small[0]), data_of(small[1]), Path(small[2])
-    body = runtime._unseal(index.read_bytes())
-    f = __import__("io").BytesIO(body)
-    pickle.load(f)
-    overloads = len(pickle.loads(f.read())[1])
+def _damage(loaded: dict[str, list[str]]) -> tuple[dict[str, Path], int]:
+    """Damage three kernels that ``gym.make`` loads (``loaded``: their index files and data files): truncate
+    one's data file, flip bytes in the middle of another's (same size), overwrite the third's index with
+    garbage. Returns the files and how many compiled functions that damages at most."""
+    small = sorted(loaded, key=lambda i: (Path(i).parent / loaded[i][0]).stat().st_size)[:3]
+    truncated, corrupted = (Path(i).parent / loaded[i][0] for i in small[:2])
+    index = Path(small[2])
     truncated.write_bytes(truncated.read_bytes()[: truncated.stat().st_size // 2])
     raw = bytearray(corrupted.read_bytes())
     mid = len(raw) // 2
     raw[mid : mid + 16] = bytes(b ^ 0xFF for b in raw[mid : mid + 16])
     corrupted.write_bytes(bytes(raw))
     index.write_bytes(b"\x80\x05garbage" * 10)
-    return {"truncated": truncated, "corrupted": corrupted, "index": index}, overloads + 2
+    return {"truncated": truncated, "corrupted": corrupted, "index": index}, len(loaded[small[2]]) + 2
 
 
 def _cli(args: list[str], env: dict[str, str]):
@@ -544,7 +533,7 @@ def test_damaged_cache_files_are_reported_set_aside_and_recompiled_with_the_same
     assert clean.returncode == 0, clean.stderr[-3000:]
     got = json.loads(clean.stdout.splitlines()[-1])
     assert got["digest"] == reference and got["misses"] == 0, got
-    hit, most = _damage(kdir, got["loaded"])
+    hit, most = _damage(got["loaded"])
 
     report = _cli(["cache"], env)
     assert report.returncode == 1, report.stdout + report.stderr
@@ -576,7 +565,7 @@ def test_nsf_cache_repair_and_nsf_compile_force_recover_a_damaged_cache(tmp_path
     shutil.copytree(src, kdir, ignore=shutil.ignore_patterns("compile.lock", "*.damaged"))
     env = {"NSF_CACHE_DIR": str(tmp_path)}
     clean = _run(_ENV_RUN, env)
-    hit, _ = _damage(kdir, json.loads(clean.stdout.splitlines()[-1])["loaded"])
+    hit, _ = _damage(json.loads(clean.stdout.splitlines()[-1])["loaded"])
     fixed = _cli(command, env)
     assert fixed.returncode == 0, fixed.stderr[-3000:]
     for f in hit.values():

@@ -297,7 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     sp.set_defaults(func=_cmd_score)
     cp = sub.add_parser(
-        "compile", help="compile the kernels ahead of time (once per installed version)",
+        "compile", help="compile the kernels into the kernel cache ahead of time",
         description="Compile (or load from the cache) every kernel that the single env and the large vector "
                     "env need, into the kernel cache (`nsf cache` shows where), under its file lock: run it "
                     "once after installing, e.g. in a container image or before starting many workers.",
