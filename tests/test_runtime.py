@@ -517,12 +517,7 @@ def test_damaged_cache_files_are_reported_set_aside_and_recompiled_with_the_same
     ``gym.make`` warns about each, sets them aside, recompiles them under the compile lock and gives the same
     episode, bit for bit; then ``nsf cache`` is clean. Before: ``UnpicklingError`` from ``gym.make`` and
     ``nsf compile --force``, and ``nsf cache`` reported the directory as compiled."""
-    reference = _env_numbers()
-    src = runtime.kernel_dir().path
-    kdir = tmp_path / src.name
-    shutil.copytree(src, kdir, ignore=shutil.ignore_patterns("compile.lock", "*.damaged"))
-    env = {"NSF_CACHE_DIR": str(tmp_path)}
-    clean = _run(_ENV_RUN, env)
+    reference, kdir, env, clean = _copied_cache(tmp_path)
     assert clean.returncode == 0, clean.stderr[-3000:]
     got = json.loads(clean.stdout.splitlines()[-1])
     assert got["digest"] == reference and got["misses"] == 0, got
@@ -548,16 +543,22 @@ def test_damaged_cache_files_are_reported_set_aside_and_recompiled_with_the_same
     assert json.loads(again.stdout.splitlines()[-1])["misses"] == 0 and "damaged" not in again.stderr
 
 
-@pytest.mark.parametrize("command", [["cache", "--repair"], ["compile", "--force", "single"]])
-def test_nsf_cache_repair_and_nsf_compile_force_recover_a_damaged_cache(tmp_path, command):
-    """``nsf cache --repair`` and ``nsf compile --force`` on a damaged cache: set aside, compiled again, and
-    the next ``gym.make`` loads everything (no miss, no warning) with the same numbers."""
+def _copied_cache(tmp_path):
+    """This process's filled kernel cache copied under ``tmp_path``: the env's reference numbers, the copy's
+    folder, the environment variables that point a process at it, and a first run there."""
     reference = _env_numbers()
     src = runtime.kernel_dir().path
     kdir = tmp_path / src.name
     shutil.copytree(src, kdir, ignore=shutil.ignore_patterns("compile.lock", "*.damaged"))
     env = {"NSF_CACHE_DIR": str(tmp_path)}
-    clean = _run(_ENV_RUN, env)
+    return reference, kdir, env, _run(_ENV_RUN, env)
+
+
+@pytest.mark.parametrize("command", [["cache", "--repair"], ["compile", "--force", "single"]])
+def test_nsf_cache_repair_and_nsf_compile_force_recover_a_damaged_cache(tmp_path, command):
+    """``nsf cache --repair`` and ``nsf compile --force`` on a damaged cache: set aside, compiled again, and
+    the next ``gym.make`` loads everything (no miss, no warning) with the same numbers."""
+    reference, kdir, env, clean = _copied_cache(tmp_path)
     hit, _ = _damage(json.loads(clean.stdout.splitlines()[-1])["loaded"])
     fixed = _cli(command, env)
     assert fixed.returncode == 0, fixed.stderr[-3000:]
