@@ -106,8 +106,8 @@ def collect(env_kwargs: dict, seeds: list[int], gamma: float, student: Callable[
     obs_sum, obs_sq, obs_count = np.zeros(task.observation_size), np.zeros(task.observation_size), 0
     for k in range(steps):
         obs = task.obs.copy()
-        decide = task.decisions() & alive
-        masks = task.action_masks()
+        masks = task.action_masks()  # (B, C): the gate's reading, once per step
+        decide = masks[:, 1:].any(axis=1) & alive
         if student is None:
             ranked = np.repeat(np.arange(c)[None], b, axis=0)
         else:
@@ -263,7 +263,7 @@ def run_teacher_start(cfg, model, vecnorm, env_kwargs: dict, folder, validate, c
                       save: Callable[[object, str], None]) -> list[dict]:  # fmt: skip
     """Behaviour cloning on the teacher's episodes, then ``cfg.dagger_rounds`` rounds in which the student drives
     and the teacher (or, with ``cfg.teacher_search`` M, the search of the student's M best-ranked picks) labels
-    what it visits; a fit on all pairs after each round. ``validate(label)`` scores the student after each fit
+    what it visits; a fit on all pairs after each round. ``validate()`` scores the student after each fit
     (alone and searching); ``save(model, name)`` keeps each round's student (``folder/round_K.zip``).
 
     Resumes: a round whose student and pairs are in ``folder`` from a run of the same settings is loaded, not
@@ -344,7 +344,7 @@ def run_teacher_start(cfg, model, vecnorm, env_kwargs: dict, folder, validate, c
             save(model, f"round_{r}")
             entry = {"round": r, "driver": who, "episodes": stats["episodes"],
                      "driver_collision_rate": stats["collided"] / max(1, stats["episodes"]),
-                     "decisions": int(len(allp.obs)), **losses, **validate(f"teacher round {r}")}  # fmt: skip
+                     "decisions": int(len(allp.obs)), **losses, **validate()}  # fmt: skip
             log.append(entry)
             _write(log_path, {"settings": settings, "rounds": log})
     return log

@@ -830,7 +830,7 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
         t_teacher = time.time()
         evalcb.init_callback(model)  # the validations of the teacher rounds use the callback's episodes
 
-        def validate(label: str) -> dict[str, Any]:
+        def validate() -> dict[str, Any]:
             rec = evalcb.evaluate()
             return {k: rec[k] for k in rec if k != "timesteps"}
 
