@@ -26,7 +26,7 @@ PUBLISHED = """
     rl rl.choice rl.frames rl.observation rl.reward rl.snapshot rl.streams rl.task rl.transition rl.validation rl.warmup
     scenarios scenarios.batching scenarios.family scenarios.scenario
     sim sim.core sim.runtime
-    tools tools.choice_policy tools.choice_search tools.cli tools.distill tools.metrics tools.options
+    tools tools.choice_policy tools.choice_search tools.cli tools.curve tools.distill tools.metrics tools.options
     tools.planner tools.policy tools.reproduce tools.scoring tools.semi_mdp tools.teacher tools.training
     batching cli config controller core elementary env family geometry kinematics metrics observation parallel
     policy potential reproduce render sb3 sb3_agents scenario scoring sensing streams task training trajectory

@@ -309,3 +309,82 @@ def test_vector_render():
     venv.render_env = 1
     assert not np.array_equal(venv.render(), frame)
     assert make_vec(num_envs=2).render() is None
+
+
+# ---- stagger_episodes: desynchronised first episodes (docs/env.md, "Autoreset") ----------------------------
+def _episode_lengths(env, steps: int, b: int) -> list[list[int]]:
+    """The lengths of the episodes each of ``b`` sub-environments ends within ``steps`` vector steps (NEXT_STEP:
+    the step after an end is the reset step, not counted)."""
+    lengths: list[list[int]] = [[] for _ in range(b)]
+    count = np.zeros(b, dtype=int)
+    pending = np.zeros(b, dtype=bool)
+    zero = np.zeros(env.action_space.shape, dtype=np.float32)
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(zero)
+        count[~pending] += 1
+        for i in np.flatnonzero((term | trunc) & ~pending):
+            lengths[i].append(int(count[i]))
+            count[i] = 0
+        pending = term | trunc
+    return lengths
+
+
+def test_stagger_episodes_cuts_each_first_episode_at_a_seeded_length_and_leaves_the_rest_whole():
+    horizon, b = 40, 8
+    kw = dict(max_episode_steps=horizon, terminate_on_collision=False)
+    venv = make_vec(b, stagger_episodes=True, **kw)
+    venv.reset(seed=11)
+    lengths = _episode_lengths(venv, 3 * horizon, b)
+    firsts = [ep[0] for ep in lengths]
+    assert all(1 <= n <= horizon for n in firsts) and len(set(firsts)) > b // 2  # ends spread over the horizon
+    assert all(n == horizon for ep in lengths for n in ep[1:])  # the later episodes run the whole horizon
+    # seeded: the same lengths again; another seed, others; the default env does not stagger
+    venv.reset(seed=11)
+    assert [ep[0] for ep in _episode_lengths(venv, horizon + 1, b)] == firsts
+    venv.reset(seed=12)
+    assert [ep[0] for ep in _episode_lengths(venv, horizon + 1, b)] != firsts
+    plain = make_vec(b, **kw)
+    plain.reset(seed=11)
+    assert [ep[0] for ep in _episode_lengths(plain, horizon + 1, b)] == [horizon] * b
+
+
+def test_a_staggered_first_episode_is_the_same_episode_cut_short():
+    """Sub-environment i of a staggered env seeded s plays the single env seeded s + i (staggered alike), whose
+    first episode is the unstaggered one's first L steps, truncated at L. (The scenario's own horizon: a single
+    env's ``max_episode_steps`` is gymnasium's TimeLimit, outside the env.)"""
+    horizon, b, seed = 500, 4, 5
+    kw = dict(terminate_on_collision=False)
+    venv = make_vec(b, stagger_episodes=True, **kw)
+    vobs, _ = venv.reset(seed=seed)
+    zero_v = np.zeros(venv.action_space.shape, dtype=np.float32)
+    steps = [venv.step(zero_v) for _ in range(horizon)]
+    for i in range(b):
+        single = gym.make(ENV_ID, stagger_episodes=True, **kw)
+        plain = gym.make(ENV_ID, **kw)
+        obs, _ = single.reset(seed=seed + i)
+        ref, _ = plain.reset(seed=seed + i)
+        assert np.array_equal(obs, vobs[i]) and np.array_equal(obs, ref)
+        zero = np.zeros(single.action_space.shape, dtype=np.float32)
+        for k in range(horizon):
+            obs, rew, term, trunc, _ = single.step(zero)
+            ref, rew_ref, _, trunc_ref, _ = plain.step(zero)
+            assert np.array_equal(obs, steps[k][0][i]) and rew == steps[k][1][i] and trunc == steps[k][3][i]
+            assert np.array_equal(obs, ref) and rew == rew_ref  # the same episode...
+            if trunc:  # ... cut short
+                assert not trunc_ref or k == horizon - 1
+                break
+        # an unseeded reset after it starts a whole episode
+        single.reset()
+        n = 0
+        while True:
+            n += 1
+            if single.step(zero)[3]:
+                break
+        assert n == horizon
+
+
+def test_stagger_episodes_must_be_a_bool():
+    with pytest.raises(TypeError, match="stagger_episodes must be True or False"):
+        make_vec(2, stagger_episodes="yes")
+    with pytest.raises(TypeError, match="stagger_episodes must be True or False"):
+        gym.make(ENV_ID, stagger_episodes=1)

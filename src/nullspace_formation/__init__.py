@@ -61,6 +61,8 @@ API: dict[str, str] = {
     "score": ".tools.scoring",
     "TrainConfig": ".tools.training",
     "train": ".tools.training",
+    "LearningCurve": ".tools.curve",
+    "RecordLearningCurve": ".tools.curve",
 }
 
 

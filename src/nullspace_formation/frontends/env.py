@@ -13,6 +13,7 @@ from gymnasium.utils import seeding
 
 from ..rl.snapshot import SNAPSHOT_VERSION, EnvSnapshot, check_snapshot
 from ..rl.task import FormationTask
+from ..rl.validation import check_bool
 
 #: The keys ``reset(options=...)`` accepts: none (gymnasium passes ``options={}`` or None).
 RESET_OPTIONS: tuple[str, ...] = ()
@@ -144,10 +145,13 @@ class NullSpaceFormationEnv(gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
 
-    def __init__(self, scenario: Any = None, render_mode: str | None = None, **kwargs: Any) -> None:
+    def __init__(self, scenario: Any = None, render_mode: str | None = None, stagger_episodes: bool = False,
+                 **kwargs: Any) -> None:  # fmt: skip
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.stagger_episodes = check_bool("stagger_episodes", stagger_episodes)
         self.task = FormationTask(1, scenario, **kwargs)
+        self._first_reset = True
         self.render_mode = render_mode
         self.observation_space = self.task.single_observation_space()
         self.action_space = self.task.single_action_space()
@@ -161,8 +165,12 @@ class NullSpaceFormationEnv(gym.Env):
         if self._closed:
             raise RuntimeError("NullSpaceFormationEnv: reset() called on a closed environment")
         check_reset_options(options, RESET_OPTIONS, "NullSpaceFormationEnv")
-        super().reset(seed=check_seed(seed))
+        seed = check_seed(seed)
+        super().reset(seed=seed)
         self.task.reset_envs(np.zeros(1, dtype=np.int64), [self.np_random])
+        if self.stagger_episodes and (seed is not None or self._first_reset):
+            stagger_first_episodes(self.task, np.zeros(1, dtype=np.int64), [seed])
+        self._first_reset = False
         self._needs_reset = False
         if self.render_mode == "human":
             self.render()
@@ -243,6 +251,25 @@ class NullSpaceFormationEnv(gym.Env):
         return {**self.__dict__, "_renderer": None, "_viewer": None}
 
 
+#: Mixed into a reset's seed for the length of a staggered first episode: a stream apart from the episode's
+#: own draws, so that staggering shortens the first episode and changes nothing in it.
+STAGGER_KEY = 0x57A6_6E12
+
+
+def stagger_first_episodes(task: FormationTask, idx: np.ndarray, seeds: list[int | None]) -> None:
+    """``stagger_episodes=True``: the episodes just started in environments ``idx`` end after L steps, L drawn
+    uniformly from 1 to the horizon (environment ``idx[q]``'s from ``seeds[q]``, fresh entropy for None).
+
+    The episode is the one the reset drew, cut short by truncation (as a time limit would); the step counter
+    starts at ``horizon - L``, so the episodes after it run the full horizon. A vector env whose episodes all
+    start together then has them end at different steps from the first iterations on, as they do after a
+    long run (docs/env.md, "Autoreset")."""
+    for i, s in zip(idx, seeds):
+        rng = np.random.default_rng(None if s is None else [STAGGER_KEY, s])
+        horizon = int(task.horizon[i])
+        task.elapsed[i] = horizon - int(rng.integers(1, horizon, endpoint=True))
+
+
 def check_seed(seed: Any, name: str = "seed") -> int | None:
     """None or an integer >= 0 (Python or numpy: gymnasium's seeding takes Python ints only), as an int."""
     if seed is None:
@@ -275,6 +302,12 @@ def check_reset_options(options: Any, allowed: tuple[str, ...], owner: str, refu
 def seeded_generators(seed: Any, num_envs: int) -> list[np.random.Generator]:
     """Generators of ``num_envs`` sub-environments as gymnasium seeds them: ``seed + i`` for an int,
     one seed each for a list (or tuple, or array), fresh entropy for None."""
+    return [seeding.np_random(s)[0] for s in sub_env_seeds(seed, num_envs)]
+
+
+def sub_env_seeds(seed: Any, num_envs: int) -> list[int | None]:
+    """The seeds of ``num_envs`` sub-environments as gymnasium gives them: ``seed + i`` for an int, one seed
+    each for a list (or tuple, or array), None each for None (fresh entropy)."""
     if seed is None or (isinstance(seed, numbers.Integral) and not isinstance(seed, bool)):
         first = check_seed(seed)
         seeds: list[int | None] = [None if first is None else first + i for i in range(num_envs)]
@@ -286,4 +319,4 @@ def seeded_generators(seed: Any, num_envs: int) -> list[np.random.Generator]:
     else:
         raise TypeError(f"seed must be None, an integer >= 0 or a list of {num_envs} of them (one per "
                         f"sub-environment), got {seed!r} ({type(seed).__name__})")  # fmt: skip
-    return [seeding.np_random(s)[0] for s in seeds]
+    return seeds

@@ -5,11 +5,16 @@ steps all environments in one batched core call and follows SB3's conventions: s
 finished environment with its last observation in ``infos[i]["terminal_observation"]`` and
 ``infos[i]["TimeLimit.truncated"]``; ``seed``, ``render``, ``get_attr``, ``set_attr``, ``env_method`` and
 ``env_is_wrapped``. It works under ``VecNormalize`` and ``VecMonitor``. Requires the ``train`` extra.
+
+SB3's infos hold only what SB3 reads (the terminal observation and the truncation flag); the rest of each
+step is in the batched task (``venv.task``). :meth:`NullSpaceFormationSB3VecEnv.add_step_observer` calls a
+function with the task after every step, before the environments that ended restart, for statistics of the
+episodes as they end (:class:`~nullspace_formation.tools.curve.LearningCurve` prints a learning curve so).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -17,8 +22,11 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from ..rl.streams import Streams
 from ..rl.task import FormationTask
-from ..rl.validation import check_setting
-from .env import RESET_OPTIONS, check_reset_options, check_seed, seeded_generators
+from ..rl.validation import check_bool, check_setting
+from .env import RESET_OPTIONS, check_reset_options, check_seed, seeded_generators, stagger_first_episodes
+
+#: ``observer(task, ended)`` after a step: the task's arrays hold the step's results, ``ended`` (B,) bool.
+StepObserver = Callable[[FormationTask, np.ndarray], None]
 
 #: Attributes every sub-environment shares (they belong to the one batched task).
 SHARED_ATTRS = ("action_mode", "residual_scale", "weights", "terminate_on_collision", "k_obs", "dt", "n",
@@ -71,14 +79,21 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         seed: seeds the environments with ``seed + i`` at the first reset (as ``VecEnv.seed`` does).
         render_mode: ``"rgb_array"`` or None.
         max_episode_steps: truncation length; default the scenario's horizon.
+        stagger_episodes: the first episode of each environment (and the first after a seeded reset) ends
+            after a number of steps drawn from its seed, 1 to the horizon
+            (:func:`~nullspace_formation.frontends.env.stagger_first_episodes`).
         **env_kwargs: as :class:`~nullspace_formation.frontends.env.NullSpaceFormationEnv`.
     """
 
     def __init__(self, num_envs: int, seed: int | None = None, render_mode: str | None = None,
-                 max_episode_steps: int | None = None, **env_kwargs: Any) -> None:  # fmt: skip
+                 max_episode_steps: int | None = None, stagger_episodes: bool = False,
+                 **env_kwargs: Any) -> None:  # fmt: skip
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
         steps = check_setting("max_episode_steps", max_episode_steps)
+        self.stagger_episodes = check_bool("stagger_episodes", stagger_episodes)
+        self._first_reset = True
+        self._observers: list[StepObserver] = []
         self.task = FormationTask(num_envs, **env_kwargs)
         if steps is not None:
             self.task.horizon[:] = steps
@@ -102,9 +117,14 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         for i, s in enumerate(self._seeds):
             if s is not None:
                 self._streams.set(i, seeded_generators([s], 1)[0])
+        seeds = list(self._seeds)
         self._reset_seeds()
         self._reset_options()
         self.task.reset_envs(np.arange(self.num_envs), self._streams)
+        if self.stagger_episodes:
+            idx = np.array([i for i, s in enumerate(seeds) if s is not None or self._first_reset], dtype=np.int64)
+            stagger_first_episodes(self.task, idx, [seeds[i] for i in idx])
+        self._first_reset = False
         self._masks = None
         return self.task.obs.copy()
 
@@ -114,6 +134,14 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         if self._masks is None:
             self._masks = self.task.action_masks()
         return self._masks
+
+    def add_step_observer(self, observer: StepObserver) -> None:
+        """Call ``observer(task, ended)`` after every step, before the environments that ended restart: the
+        task's arrays (``reward``, ``ev``, ``terminated``, ...) hold the step's results, ``ended`` (B,) bool
+        marks the episodes that ended in it."""
+        if not callable(observer):
+            raise TypeError(f"observer must be callable, got {observer!r}")
+        self._observers.append(observer)
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         return super().seed(check_seed(seed))
@@ -130,6 +158,8 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         obs = t.obs.copy()
         rew = t.reward.astype(np.float32)
         dones = t.terminated | t.truncated
+        for observer in self._observers:
+            observer(t, dones)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         done = np.flatnonzero(dones)
         if done.size:

@@ -29,9 +29,9 @@ from gymnasium.vector.utils import batch_space
 from ..rl.snapshot import SNAPSHOT_VERSION, VectorEnvSnapshot, check_snapshot
 from ..rl.streams import Streams
 from ..rl.task import FormationTask, with_masks
-from ..rl.validation import check_setting
+from ..rl.validation import check_bool, check_setting
 from ..sim.core import check_indices
-from .env import check_reset_options, seeded_generators
+from .env import check_reset_options, seeded_generators, stagger_first_episodes, sub_env_seeds
 
 #: The keys ``reset(options=...)`` accepts (docs/env.md, "Autoreset").
 RESET_OPTIONS = ("reset_mask",)
@@ -47,6 +47,10 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         render_mode: ``"rgb_array"`` renders sub-environment 0 (``render_env`` picks another).
         autoreset_mode: an ``AutoresetMode`` or its value (``"NextStep"``, ``"SameStep"``, ``"Disabled"``);
             the env's ``autoreset_mode`` and ``metadata["autoreset_mode"]``.
+        stagger_episodes: the first episode after a seeded reset (and after the first reset) of each
+            sub-environment ends after a number of steps drawn from its seed, 1 to the horizon, so that the
+            sub-environments' episodes end at different steps from the start
+            (:func:`~nullspace_formation.frontends.env.stagger_first_episodes`).
         **kwargs: as :class:`~nullspace_formation.frontends.env.NullSpaceFormationEnv`.
     """
 
@@ -54,8 +58,9 @@ class NullSpaceFormationVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, render_mode: str | None = None,
                  scenario: Any = None, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 **kwargs: Any) -> None:  # fmt: skip
+                 stagger_episodes: bool = False, **kwargs: Any) -> None:  # fmt: skip
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
+        self.stagger_episodes = check_bool("stagger_episodes", stagger_episodes)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         steps = check_setting("max_episode_steps", max_episode_steps)
@@ -74,6 +79,7 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         self._streams = Streams(seeded_generators(None, self.num_envs))  # one generator per sub-environment
         self._autoreset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: to restart; DISABLED: to be reset
         self._needs_reset = True
+        self._first_reset = True
         self._renderer = None
         self.closed = False
 
@@ -90,8 +96,9 @@ class NullSpaceFormationVectorEnv(VectorEnv):
             idx = np.flatnonzero(mask)
         else:
             idx = np.arange(self.num_envs)
+        seeds = sub_env_seeds(seed, self.num_envs)
         if seed is not None:
-            gens = seeded_generators(seed, self.num_envs)
+            gens = seeded_generators(seeds, self.num_envs)
             if mask is None:
                 self._streams = Streams(gens)
             else:  # as SyncVectorEnv: only the masked sub-environments take their seeds
@@ -99,6 +106,9 @@ class NullSpaceFormationVectorEnv(VectorEnv):
                     self._streams.set(int(i), gens[i])
         self.task.detach()  # leave the arrays returned by earlier calls as they were
         self.task.reset_envs(idx, self._streams)
+        if self.stagger_episodes and (seed is not None or self._first_reset):
+            stagger_first_episodes(self.task, idx, [seeds[i] for i in idx])
+        self._first_reset = False
         self._autoreset[idx] = False
         self._needs_reset = False
         # the info of the sub-environments reset (gymnasium's masks); the other rows hold their current values

@@ -1,0 +1,196 @@
+"""A learning curve from the training episodes themselves: return, collision and success rates as they end.
+
+Any RL library's training loop shows whether the policy improves when the env reports its episodes as they
+end. :class:`LearningCurve` keeps, for every environment of a batch, the running return and the last 10 s of
+its errors, and at each episode's end records the three numbers the scorer ranks policies by
+(:mod:`~nullspace_formation.tools.scoring`):
+
+- ``return``: the sum of the env's rewards (the raw ones: reward wrappers inside the env do not change it);
+- ``collided``: 1 if any step of the episode was in collision;
+- ``success``: no collision and, over the episode's last 10 s, RMS centroid error and RMS shape distance
+  error both below 0.1 m (the scorer's definition; over the whole episode when it is shorter).
+
+Every ``every`` env steps it closes a row (the means over the episodes that ended since the row before) and
+prints it; :meth:`LearningCurve.table` is the rows as a Markdown table. Two ways in, both thin:
+
+- a gymnasium vector env (the native one in any autoreset mode, or gymnasium's ``SyncVectorEnv`` of
+  ``gym.make`` envs): wrap it in :class:`RecordLearningCurve`, which reads each step's ``info``;
+- the SB3 adapter: ``venv.add_step_observer(curve.observe)``, which reads the batched task.
+
+Training episodes are not the scorer's episodes: they come from the training seeds and are played with the
+policy's exploration, and with ``stagger_episodes=True`` the first episode of each environment is cut short
+(docs/env.md, "Autoreset"). The curve shows the trend; ``nsf score`` measures a policy.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorWrapper
+
+from ..rl.task import REWARD_INFO_KEYS, FormationTask
+from .scoring import SUCCESS_TOL_M, SUCCESS_WINDOW_S
+
+#: The columns of a row, in order: env steps so far, episodes in the row, then the row's means.
+COLUMNS = ("env_steps", "episodes", "return", "collision_rate", "success_rate")
+
+
+class LearningCurve:
+    """Episode statistics of a batch of ``num_envs`` environments, a row every ``every`` env steps.
+
+    Args:
+        every: env steps (counted over all environments) per row.
+        dt: the env's step (s), for the 10 s success window; 0.1 s for every shipped scenario.
+        out: where each row is printed as it closes (None: not printed).
+    """
+
+    def __init__(self, every: int, dt: float = 0.1, out: Callable[[str], Any] | None = print) -> None:
+        if not isinstance(every, int) or isinstance(every, bool) or every < 1:
+            raise ValueError(f"every must be an integer >= 1 (env steps per row), got {every!r}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a number > 0 (s), got {dt!r}")
+        self.every = every
+        self.window = max(1, int(round(SUCCESS_WINDOW_S / dt)))
+        self.out = out
+        self.rows: list[dict[str, float]] = []
+        self.steps = 0
+        self._episodes: list[tuple[float, float, float]] = []  # (return, collided, success) since the last row
+        self._b = 0
+
+    def _ensure(self, b: int) -> None:
+        if self._b == b:
+            return
+        if self._b:
+            raise ValueError(f"this curve records {self._b} environments, got a step of {b}")
+        self._b = b
+        self._ret = np.zeros(b)
+        self._collided = np.zeros(b, dtype=bool)
+        self._count = np.zeros(b, dtype=np.int64)
+        self._cen2 = np.zeros((b, self.window))
+        self._sh2 = np.zeros((b, self.window))
+
+    def record(self, reward: np.ndarray, collision: np.ndarray, shape_error: np.ndarray,
+               posture_error: np.ndarray, ended: np.ndarray, live: np.ndarray | None = None) -> None:  # fmt: skip
+        """One step of the batch: ``reward`` (B,), ``collision`` (B,) bool, ``shape_error`` (B, 2N-3) and
+        ``posture_error`` (B, 3) at the new state, ``ended`` (B,) bool the episodes that ended in this step;
+        ``live`` (B,) bool the environments whose step belongs to an episode (False for an autoreset step)."""
+        reward = np.asarray(reward, dtype=np.float64).reshape(-1)
+        b = reward.shape[0]
+        self._ensure(b)
+        live = np.ones(b, dtype=bool) if live is None else np.asarray(live, dtype=bool)
+        qf = np.asarray(shape_error, dtype=np.float64).reshape(b, -1)
+        qp = np.asarray(posture_error, dtype=np.float64).reshape(b, -1)
+        n_dist = (qf.shape[1] + 1) // 2  # the N - 1 distance components lead the 2N - 3 shape errors
+        idx = np.flatnonzero(live)
+        slot = self._count[idx] % self.window
+        self._cen2[idx, slot] = qp[idx, 0] ** 2 + qp[idx, 1] ** 2
+        self._sh2[idx, slot] = (qf[idx, :n_dist] ** 2).mean(axis=1)
+        self._ret[idx] += reward[idx]
+        self._collided[idx] |= np.asarray(collision, dtype=bool).reshape(-1)[idx]
+        self._count[idx] += 1
+        for i in np.flatnonzero(np.asarray(ended, dtype=bool) & live):
+            k = min(int(self._count[i]), self.window)
+            tail_ok = (math.sqrt(self._cen2[i, :k].mean()) < SUCCESS_TOL_M
+                       and math.sqrt(self._sh2[i, :k].mean()) < SUCCESS_TOL_M)  # fmt: skip
+            collided = bool(self._collided[i])
+            self._episodes.append((float(self._ret[i]), float(collided), float(tail_ok and not collided)))
+            self.discard(np.array([i]))
+        before = self.steps // self.every
+        self.steps += int(idx.size)
+        if self.steps // self.every > before:
+            self._close_row()
+
+    def discard(self, idx: np.ndarray) -> None:
+        """Forget the unfinished episodes of environments ``idx`` (a reset that cuts them short)."""
+        if self._b:
+            self._ret[idx] = 0.0
+            self._collided[idx] = False
+            self._count[idx] = 0
+
+    def observe(self, task: FormationTask, ended: np.ndarray) -> None:
+        """The SB3 adapter's step observer (``venv.add_step_observer(curve.observe)``): one step of ``task``."""
+        ev = task.ev
+        self.record(task.reward, ev.collision, ev.qf_err, ev.qp_err, ended)
+
+    def _close_row(self) -> None:
+        eps = np.array(self._episodes).reshape(-1, 3)
+        mean = eps.mean(axis=0) if len(eps) else np.full(3, np.nan)
+        row = dict(zip(COLUMNS, (self.steps, len(eps), *mean.tolist())))
+        self.rows.append(row)
+        self._episodes = []
+        if self.out is not None:
+            self.out(format_row(row))
+
+    def table(self) -> str:
+        """The rows as a Markdown table, and a last line comparing the first row with episodes to the last."""
+        lines = ["| env steps | episodes | return | collision rate | success rate |", "|---|---|---|---|---|"]
+        for r in self.rows:
+            lines.append(f"| {r['env_steps']:,} | {r['episodes']} | " + " | ".join(
+                _fmt(r[k], d) for k, d in (("return", 1), ("collision_rate", 3), ("success_rate", 3))) + " |")
+        done = [r for r in self.rows if r["episodes"]]
+        if len(done) >= 2:
+            a, z = done[0], done[-1]
+            lines.append(f"\nfirst -> last row: return {a['return']:.1f} -> {z['return']:.1f}, collision rate "
+                         f"{a['collision_rate']:.3f} -> {z['collision_rate']:.3f}, success rate "
+                         f"{a['success_rate']:.3f} -> {z['success_rate']:.3f}")  # fmt: skip
+        return "\n".join(lines)
+
+
+def _fmt(v: float, digits: int) -> str:
+    return "-" if math.isnan(v) else f"{v:.{digits}f}"
+
+
+def format_row(row: dict[str, float]) -> str:
+    """One row on one line, as :class:`LearningCurve` prints it."""
+    if not row["episodes"]:
+        return f"env steps {row['env_steps']:>10,} | no episode ended"
+    return (f"env steps {row['env_steps']:>10,} | episodes {row['episodes']:>5} | return {row['return']:9.1f} | "
+            f"collision rate {row['collision_rate']:.3f} | success rate {row['success_rate']:.3f}")  # fmt: skip
+
+
+def _rows(value: Any, b: int) -> np.ndarray:
+    return np.asarray(value).reshape(b, -1)
+
+
+class RecordLearningCurve(VectorWrapper):
+    """A gymnasium vector env that feeds :class:`LearningCurve` ``curve`` from each step's ``info``.
+
+    Works in the three autoreset modes (the env's ``metadata["autoreset_mode"]``): the reset steps of
+    ``NEXT_STEP`` are not counted, the ending step of ``SAME_STEP`` is read from ``info["final_info"]``, and
+    a masked reset (``DISABLED``) forgets what it cuts short. The return sums the info's reward terms, so
+    that reward wrappers inside a ``SyncVectorEnv``'s envs (normalisation, clipping) leave it the env's."""
+
+    def __init__(self, env: gym.vector.VectorEnv, curve: LearningCurve) -> None:
+        super().__init__(env)
+        self.curve = curve
+        self.mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
+        self._pending = np.zeros(env.num_envs, dtype=bool)
+
+    def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None):
+        mask = None if options is None else options.get("reset_mask")
+        idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        self.curve.discard(idx)
+        self._pending[idx] = False
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, actions: Any):
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        b = self.num_envs
+        ended = np.asarray(terminated) | np.asarray(truncated)
+        live = ~self._pending if self.mode is AutoresetMode.NEXT_STEP else np.ones(b, dtype=bool)
+        values = {k: _rows(info[k], b) for k in ("collision", "shape_error", "posture_error", *REWARD_INFO_KEYS)}
+        if self.mode is AutoresetMode.SAME_STEP and ended.any():
+            final, idx = info["final_info"], np.flatnonzero(ended)
+            for k, v in values.items():
+                v = v.astype(np.float64)
+                v[idx] = _rows(final[k], b)[idx]
+                values[k] = v
+        rew = sum(values[k][:, 0] for k in REWARD_INFO_KEYS)
+        self.curve.record(rew, values["collision"][:, 0], values["shape_error"], values["posture_error"], ended, live)
+        if self.mode is AutoresetMode.NEXT_STEP:
+            self._pending = ended.copy()
+        return obs, reward, terminated, truncated, info

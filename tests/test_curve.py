@@ -1,0 +1,109 @@
+"""The learning curve of training episodes (tools/curve.py): every way in records the scorer's numbers.
+
+The key test: played by the analytical controller (zero residuals) on the scorer's seeds, the episodes a
+:class:`LearningCurve` records through each front end (the native vector env in its three autoreset modes,
+gymnasium's ``SyncVectorEnv``, the SB3 adapter's step observer) have the scorer's return, collision and success
+rates for those seeds.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from envtools import ENV_ID
+from gymnasium.vector import AutoresetMode
+
+from nullspace_formation.tools.curve import COLUMNS, LearningCurve, RecordLearningCurve
+from nullspace_formation.tools.policy import make_policy
+from nullspace_formation.tools.scoring import VALIDATION_SEED_START, SuiteEntry, run_episodes
+
+B, HORIZON = 4, 500  # the random family's 500 steps: the scorer's episodes run the scenario's horizon
+SEED = VALIDATION_SEED_START + 40  # seeds with collisions and successes among the four episodes
+
+
+@pytest.fixture(scope="module")
+def scored() -> dict[str, float]:
+    rows = run_episodes(SuiteEntry("random"), [SEED + i for i in range(B)], make_policy("baseline"))
+    means = {k: float(np.mean([r[k] for r in rows])) for k in ("return", "collided", "success")}
+    assert 0 < means["collided"] < 1 or 0 < means["success"] < 1  # the comparison tells outcomes apart
+    return means
+
+
+def _play(env, steps: int, reset_mask_mode: bool = False) -> None:
+    env.reset(seed=SEED)
+    zero = np.zeros(env.action_space.shape, dtype=np.float32)
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(zero)
+        if reset_mask_mode and (term | trunc).any():
+            env.reset(options={"reset_mask": term | trunc})
+
+
+def _check(curve: LearningCurve, scored: dict[str, float]) -> None:
+    row = curve.rows[0]
+    assert row["env_steps"] == B * HORIZON and row["episodes"] == B
+    assert row["return"] == pytest.approx(scored["return"], rel=1e-12)  # the terms' sum, not the kernel's
+    assert row["collision_rate"] == scored["collided"] and row["success_rate"] == scored["success"]
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])
+def test_the_native_vector_env_records_the_scorers_numbers(mode, scored):
+    venv = gym.make_vec(ENV_ID, num_envs=B, vectorization_mode="vector_entry_point", autoreset_mode=mode,
+                        terminate_on_collision=False)  # fmt: skip
+    lines: list[str] = []
+    curve = LearningCurve(every=B * HORIZON, out=lines.append)
+    # two episodes each: the autoreset steps (NEXT_STEP) and the masked resets (DISABLED) are not counted
+    _play(RecordLearningCurve(venv, curve), 2 * HORIZON + 1, reset_mask_mode=mode is AutoresetMode.DISABLED)
+    _check(curve, scored)
+    assert len(curve.rows) == 2 and curve.rows[1]["episodes"] == B and len(lines) == 2
+    assert lines[0].startswith(f"env steps {B * HORIZON:>10,} | episodes     {B}")
+
+
+def test_a_sync_vector_env_of_single_envs_with_reward_wrappers_records_the_env_rewards(scored):
+    def make():
+        return gym.wrappers.TransformReward(gym.make(ENV_ID, terminate_on_collision=False), lambda r: 1e3 * r)
+
+    venv = gym.vector.SyncVectorEnv([make] * B, autoreset_mode=AutoresetMode.SAME_STEP)
+    curve = LearningCurve(every=B * HORIZON, out=None)
+    _play(RecordLearningCurve(venv, curve), HORIZON)
+    _check(curve, scored)
+
+
+def test_the_sb3_adapters_step_observer_records_the_scorers_numbers(scored):
+    pytest.importorskip("stable_baselines3")
+    from nullspace_formation.frontends.sb3 import make_vec_env
+
+    venv = make_vec_env(B, seed=SEED, terminate_on_collision=False)
+    curve = LearningCurve(every=B * HORIZON, out=None)
+    venv.add_step_observer(curve.observe)
+    venv.reset()
+    for _ in range(HORIZON):
+        venv.step(np.zeros((B, 6), dtype=np.float32))
+    _check(curve, scored)
+    with pytest.raises(TypeError, match="observer must be callable"):
+        venv.add_step_observer("curve")
+
+
+def test_the_table_compares_the_first_row_with_the_last():
+    curve = LearningCurve(every=2, out=None)
+    ones, no = np.ones(2), np.zeros(2, dtype=bool)
+    zeros_qf, zeros_qp = np.zeros((2, 3)), np.zeros((2, 3))
+    curve.record(-ones, no, zeros_qf, zeros_qp, ended=np.array([True, False]))  # a success, return -1
+    curve.record(-ones, no, zeros_qf, zeros_qp, ended=no)  # no episode ends in this row
+    curve.record(-ones, ~no, zeros_qf, zeros_qp, ended=np.array([False, True]))  # a collision, return -3
+    assert [r["episodes"] for r in curve.rows] == [1, 0, 1]
+    assert list(curve.rows[0]) == list(COLUMNS)
+    table = curve.table()
+    assert "| 4 | 0 | - | - | - |" in table
+    assert "first -> last row: return -1.0 -> -3.0, collision rate 0.000 -> 1.000, success rate 1.000 -> 0.000" in table
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="every must be an integer >= 1"):
+        LearningCurve(every=0)
+    with pytest.raises(ValueError, match="dt must be a number > 0"):
+        LearningCurve(every=10, dt=0)
+    curve = LearningCurve(every=10, out=None)
+    curve.record(np.zeros(2), np.zeros(2, dtype=bool), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2, dtype=bool))
+    with pytest.raises(ValueError, match="records 2 environments, got a step of 3"):
+        curve.record(np.zeros(3), np.zeros(3, dtype=bool), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3, dtype=bool))
