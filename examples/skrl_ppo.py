@@ -8,6 +8,10 @@ gymnasium wrapper stores every step it is given as a transition and, for a vecto
 env: under gymnasium's default ``NEXT_STEP`` it would store each reset step (from an episode's last
 observation to the next one's first, reward 0) as a transition of the finished episode. ``--timesteps``
 counts vector steps (skrl's unit), each of ``--num-envs`` environments.
+
+The environments' first episodes are staggered (``stagger_episodes=True``, docs/env.md), so that episodes end
+from the first updates on, and :class:`~nullspace_formation.tools.curve.RecordLearningCurve` prints the return,
+collision rate and success rate of the training episodes at eight points, then a table of them.
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ from skrl.models.torch import DeterministicMixin, GaussianMixin, Model
 from skrl.resources.preprocessors.torch import RunningStandardScaler
 from skrl.trainers.torch import SequentialTrainer
 from skrl.utils import set_seed
+
+from nullspace_formation.tools.curve import LearningCurve, RecordLearningCurve
 
 ENV_ID = "nullspace_formation:NullSpaceFormation-v0"
 
@@ -57,11 +63,14 @@ class Value(DeterministicMixin, Model):
 
 
 def train(num_envs: int = 64, timesteps: int = 2000, rollouts: int = 64, seed: int = 0, out: str = "runs/skrl",
-          **env_kwargs):  # fmt: skip
-    """Train PPO for ``timesteps`` vector steps; returns the agent (its memory holds the last rollout)."""
+          curve: LearningCurve | None = None, **env_kwargs):  # fmt: skip
+    """Train PPO for ``timesteps`` vector steps; returns the agent (its memory holds the last rollout).
+    ``curve`` records the training episodes."""
     set_seed(seed)
     venv = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point",
                         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, **env_kwargs)  # fmt: skip
+    if curve is not None:
+        venv = RecordLearningCurve(venv, curve)
     env = wrap_env(venv, wrapper="gymnasium")
     device = env.device
     memory = RandomMemory(memory_size=rollouts, num_envs=env.num_envs, device=device)
@@ -99,10 +108,12 @@ def main() -> None:
     ap.add_argument("--out", default="runs/skrl")
     args = ap.parse_args()
     t0 = time.time()
-    train(args.num_envs, args.timesteps, args.rollouts, args.seed, args.out, scenario=args.scenario,
-          terminate_on_collision=False)  # fmt: skip
-    dt = time.time() - t0
     steps = args.timesteps * args.num_envs
+    curve = LearningCurve(every=max(1, steps // 8))
+    train(args.num_envs, args.timesteps, args.rollouts, args.seed, args.out, curve=curve, scenario=args.scenario,
+          terminate_on_collision=False, stagger_episodes=True)  # fmt: skip
+    dt = time.time() - t0
+    print(curve.table())
     print(f"{steps} env steps in {dt:.0f} s ({steps / dt:.0f} env steps/s with updates) -> {args.out}")
 
 

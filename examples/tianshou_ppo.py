@@ -7,6 +7,10 @@ Tianshou's ``Collector`` takes the native vector env through the adapter
 :class:`~nullspace_formation.frontends.tianshou.TianshouVectorEnv` (its vector envs step a subset of
 environments by id and reset the finished ones by id). The test collector plays whole episodes on the same
 adapter. Residual actions: a zero action is the analytical controller, so the actor's mean starts near zero.
+
+The training environments' first episodes are staggered (``stagger_episodes=True``, docs/env.md), so that
+episodes end from the first collections on, and :class:`~nullspace_formation.tools.curve.RecordLearningCurve`
+prints the return, collision rate and success rate of the training episodes at eight points, then a table.
 """
 
 from __future__ import annotations
@@ -28,13 +32,14 @@ from tianshou.utils.net.continuous import ContinuousActorProbabilistic, Continuo
 from torch.distributions import Independent, Normal
 
 from nullspace_formation.frontends.tianshou import TianshouVectorEnv
+from nullspace_formation.tools.curve import LearningCurve, RecordLearningCurve
 
 ENV_ID = "nullspace_formation:NullSpaceFormation-v0"
 
 
-def make_env(num_envs: int, seed: int, **env_kwargs) -> TianshouVectorEnv:
+def make_env(num_envs: int, seed: int, curve: LearningCurve | None = None, **env_kwargs) -> TianshouVectorEnv:
     venv = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs)
-    env = TianshouVectorEnv(venv)
+    env = TianshouVectorEnv(venv if curve is None else RecordLearningCurve(venv, curve))
     env.seed(seed)
     return env
 
@@ -53,7 +58,8 @@ def main() -> None:
 
     torch.manual_seed(args.seed)
     env_kwargs = {"scenario": args.scenario, "terminate_on_collision": False}
-    train_envs = make_env(args.num_envs, args.seed, **env_kwargs)
+    curve = LearningCurve(every=max(1, args.epochs * args.epoch_steps // 8))
+    train_envs = make_env(args.num_envs, args.seed, curve, stagger_episodes=True, **env_kwargs)
     test_envs = make_env(min(args.num_envs, args.test_episodes), args.seed + 10_000, **env_kwargs)
     obs_shape, act_shape = train_envs.observation_space.shape, train_envs.action_space.shape
 
@@ -94,6 +100,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     torch.save(algorithm.state_dict(), out / "policy.pth")
     steps = train_collector.collect_step
+    print(curve.table())
     print(f"{steps} env steps in {dt:.0f} s ({steps / dt:.0f} env steps/s with updates); "
           f"best test return {np.round(result.best_reward, 2)} -> {out / 'policy.pth'}")  # fmt: skip
 

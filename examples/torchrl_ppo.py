@@ -14,6 +14,12 @@
   policy shared by the robots, each acting on its own ``(u, omega)`` residual; each robot gets the team reward.
 
 Residual actions: a zero action is the analytical controller, so the policy's mean starts near zero.
+
+In the vector form the environments' first episodes are staggered (``stagger_episodes=True``, docs/env.md), so
+that episodes end from the first batches on, and
+:class:`~nullspace_formation.tools.curve.RecordLearningCurve` prints the return, collision rate and success rate
+of the training episodes at eight points, then a table of them. The other forms print TorchRL's mean episode
+return of each batch.
 """
 
 from __future__ import annotations
@@ -33,19 +39,21 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 import nullspace_formation
+from nullspace_formation.tools.curve import LearningCurve, RecordLearningCurve
 
 ENV_ID = "nullspace_formation:NullSpaceFormation-v0"
 FORMS = ("single", "vector", "pettingzoo")
 
 
-def make_env(form: str, num_envs: int = 16, seed: int = 0, **env_kwargs):
-    """The TorchRL env of one form (see the module docstring), with float32 rewards and episode returns."""
+def make_env(form: str, num_envs: int = 16, seed: int = 0, curve: LearningCurve | None = None, **env_kwargs):
+    """The TorchRL env of one form (see the module docstring), with float32 rewards and episode returns;
+    ``curve`` records the vector form's episodes."""
     if form == "single":
         env = GymEnv(ENV_ID, **env_kwargs)
     elif form == "vector":
         venv = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point",
                             autoreset_mode=gym.vector.AutoresetMode.DISABLED, **env_kwargs)  # fmt: skip
-        env = GymWrapper(venv)
+        env = GymWrapper(venv if curve is None else RecordLearningCurve(venv, curve))
     elif form == "pettingzoo":
         env = PettingZooWrapper(nullspace_formation.parallel_env(**env_kwargs))
     else:
@@ -80,11 +88,12 @@ def make_actor_critic(env, form: str, hidden: int = 64):
 
 
 def train(form: str = "vector", frames: int = 100_000, frames_per_batch: int = 2048, num_envs: int = 16,
-          epochs: int = 4, minibatch: int = 256, seed: int = 0, **env_kwargs) -> dict:  # fmt: skip
+          epochs: int = 4, minibatch: int = 256, seed: int = 0, curve: LearningCurve | None = None,
+          **env_kwargs) -> dict:  # fmt: skip
     """PPO for ``frames`` env steps; returns the mean episode return of each batch, the speed and the last
-    batch (a TensorDict)."""
+    batch (a TensorDict). ``curve`` records the vector form's episodes."""
     torch.manual_seed(seed)
-    env = make_env(form, num_envs, seed, **env_kwargs)
+    env = make_env(form, num_envs, seed, curve, **env_kwargs)
     actor, value = make_actor_critic(env, form)
     group = ("robot",) if form == "pettingzoo" else ()
     collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=frames)
@@ -134,11 +143,20 @@ def main() -> None:
     ap.add_argument("--num-envs", type=int, default=16, help="vector form only")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    out = train(args.form, args.frames, args.frames_per_batch, args.num_envs, seed=args.seed,
-                scenario=args.scenario, terminate_on_collision=False)  # fmt: skip
-    last = f"{out['returns'][-1]:.1f}" if out["returns"] else "n/a (no episode ended)"
+    env_kwargs = {"scenario": args.scenario, "terminate_on_collision": False}
+    curve = None
+    if args.form == "vector":
+        curve = LearningCurve(every=max(1, args.frames // 8))
+        env_kwargs["stagger_episodes"] = True
+    out = train(args.form, args.frames, args.frames_per_batch, args.num_envs, seed=args.seed, curve=curve,
+                **env_kwargs)  # fmt: skip
+    if curve is not None:
+        print(curve.table())
+    else:
+        points = out["returns"][:: max(1, len(out["returns"]) // 8)]
+        print("mean episode return of every few batches:", " ".join(f"{r:.1f}" for r in points) or "none ended")
     print(f"{args.form}: {out['frames']} env steps in {out['seconds']:.0f} s "
-          f"({out['frames'] / out['seconds']:.0f} env steps/s with updates); last mean episode return {last}")  # fmt: skip
+          f"({out['frames'] / out['seconds']:.0f} env steps/s with updates)")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -51,7 +51,7 @@ def test_the_native_vector_env_records_the_scorers_numbers(mode, scored):
     venv = gym.make_vec(ENV_ID, num_envs=B, vectorization_mode="vector_entry_point", autoreset_mode=mode,
                         terminate_on_collision=False)  # fmt: skip
     lines: list[str] = []
-    curve = LearningCurve(every=B * HORIZON, out=lines.append)
+    curve = LearningCurve(every=B * HORIZON, out=lines.append, count_first_episodes=True)
     # two episodes each: the autoreset steps (NEXT_STEP) and the masked resets (DISABLED) are not counted
     _play(RecordLearningCurve(venv, curve), 2 * HORIZON + 1, reset_mask_mode=mode is AutoresetMode.DISABLED)
     _check(curve, scored)
@@ -64,7 +64,7 @@ def test_a_sync_vector_env_of_single_envs_with_reward_wrappers_records_the_env_r
         return gym.wrappers.TransformReward(gym.make(ENV_ID, terminate_on_collision=False), lambda r: 1e3 * r)
 
     venv = gym.vector.SyncVectorEnv([make] * B, autoreset_mode=AutoresetMode.SAME_STEP)
-    curve = LearningCurve(every=B * HORIZON, out=None)
+    curve = LearningCurve(every=B * HORIZON, out=None, count_first_episodes=True)
     _play(RecordLearningCurve(venv, curve), HORIZON)
     _check(curve, scored)
 
@@ -74,7 +74,7 @@ def test_the_sb3_adapters_step_observer_records_the_scorers_numbers(scored):
     from nullspace_formation.frontends.sb3 import make_vec_env
 
     venv = make_vec_env(B, seed=SEED, terminate_on_collision=False)
-    curve = LearningCurve(every=B * HORIZON, out=None)
+    curve = LearningCurve(every=B * HORIZON, out=None, count_first_episodes=True)
     venv.add_step_observer(curve.observe)
     venv.reset()
     for _ in range(HORIZON):
@@ -85,7 +85,7 @@ def test_the_sb3_adapters_step_observer_records_the_scorers_numbers(scored):
 
 
 def test_the_table_compares_the_first_row_with_the_last():
-    curve = LearningCurve(every=2, out=None)
+    curve = LearningCurve(every=2, out=None, count_first_episodes=True)
     ones, no = np.ones(2), np.zeros(2, dtype=bool)
     zeros_qf, zeros_qp = np.zeros((2, 3)), np.zeros((2, 3))
     curve.record(-ones, no, zeros_qf, zeros_qp, ended=np.array([True, False]))  # a success, return -1
@@ -96,6 +96,19 @@ def test_the_table_compares_the_first_row_with_the_last():
     table = curve.table()
     assert "| 4 | 0 | - | - | - |" in table
     assert "first -> last row: return -1.0 -> -3.0, collision rate 0.000 -> 1.000, success rate 1.000 -> 0.000" in table
+
+
+def test_the_first_episode_of_each_environment_is_left_out_unless_asked_for():
+    """By default the curve starts with each environment's second episode (the first is the staggered one), and
+    a seeded reset starts first episodes again."""
+    venv = gym.make_vec(ENV_ID, num_envs=B, vectorization_mode="vector_entry_point", max_episode_steps=10,
+                        stagger_episodes=True, terminate_on_collision=False)  # fmt: skip
+    curve = LearningCurve(every=B * 10, out=None)
+    env = RecordLearningCurve(venv, curve)
+    _play(env, 22)  # each environment ends its cut-short first episode and its second within 21 steps
+    assert sum(r["episodes"] for r in curve.rows) == B
+    _play(env, 11)  # reset(seed=...): first episodes again, then a 10-step one may not have ended
+    assert sum(r["episodes"] for r in curve.rows) == B
 
 
 def test_bad_arguments_are_named():

@@ -346,6 +346,18 @@ def test_stagger_episodes_cuts_each_first_episode_at_a_seeded_length_and_leaves_
     plain = make_vec(b, **kw)
     plain.reset(seed=11)
     assert [ep[0] for ep in _episode_lengths(plain, horizon + 1, b)] == [horizon] * b
+    # a reset of all without a seed (TorchRL's, after its seeded one) cuts again, from the seeded lengths' streams
+    def seeded_then_reset() -> list[int]:
+        venv.reset(seed=11)
+        venv.reset()
+        return [ep[0] for ep in _episode_lengths(venv, horizon + 1, b)]
+
+    again = seeded_then_reset()
+    assert again == seeded_then_reset() and again != firsts and len(set(again)) > b // 2
+    # a masked reset (of ended sub-environments) starts a whole episode
+    venv.reset(seed=11)
+    venv.reset(options={"reset_mask": np.arange(b) < 2})
+    assert [ep[0] for ep in _episode_lengths(venv, horizon + 1, b)][:2] == [horizon] * 2
 
 
 def test_a_staggered_first_episode_is_the_same_episode_cut_short():

@@ -32,7 +32,7 @@ def _envs(autoreset_mode: str | None = None) -> dict:
         assert "autoreset_mode=gym.vector.AutoresetMode.SAME_STEP" in code
         code = code.replace("AutoresetMode.SAME_STEP", f"AutoresetMode.{autoreset_mode}")
     args = SimpleNamespace(env_id="nullspace_formation:NullSpaceFormation-v0", num_envs=NUM_ENVS,
-                           capture_video=False, gamma=0.99, seed=1)  # fmt: skip
+                           capture_video=False, gamma=0.99, seed=1, total_timesteps=NUM_STEPS * NUM_ENVS)  # fmt: skip
     ns: dict = {"args": args, "run_name": "test"}
     exec(compile(code, "docs/integrations.md", "exec"), ns)
     assert isinstance(ns["envs"].single_action_space, gym.spaces.Box)  # the script's assertion
@@ -59,6 +59,11 @@ def test_cleanrl_loop_stores_each_episode_once():
             stored[i] = 0
             reported.append(int(infos["final_info"]["episode"]["l"][i]))
     envs.close()
+    # the first episodes are staggered: they end at different steps, and the curve counts the ones after them
+    assert len(set(stored_lengths[:NUM_ENVS])) == NUM_ENVS
+    curve = ns["curve"]
+    assert len(curve.rows) == 8  # its last row closes at the last step
+    assert sum(r["episodes"] for r in curve.rows) == len(stored_lengths) - NUM_ENVS
     assert len(stored_lengths) >= NUM_ENVS  # every environment finished an episode
     assert stored_lengths == reported  # no transition outside an episode
     assert len(log) == len(stored_lengths) and all(line.startswith("global_step=") for line in log)

@@ -12,9 +12,15 @@ pytest.importorskip("stable_baselines3", reason="the 'train' extra installs Stab
 def test_sb3_recipe_trains():
     ns: dict = {}
     exec(compile(recipe("sb3"), "docs/integrations.md", "exec"), ns)
-    model, venv = ns["model"], ns["venv"]
-    assert model.num_timesteps == 4096
+    model, venv, curve = ns["model"], ns["venv"], ns["curve"]
+    assert model.num_timesteps == 65_536
     assert venv.num_envs == 16 and venv.observation_space.shape == (55,)
+    # staggered first episodes: every row after the first has episodes (the first holds the cut-short ones,
+    # which the curve leaves out), and its rates are rates
+    assert [r["env_steps"] for r in curve.rows] == [16_384, 32_768, 49_152, 65_536]
+    for row in curve.rows[1:]:
+        assert row["episodes"] > 0 and np.isfinite(row["return"])
+        assert 0 <= row["collision_rate"] <= 1 and 0 <= row["success_rate"] <= 1
     obs = venv.reset()
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (16, 6) and np.all(np.isfinite(action))

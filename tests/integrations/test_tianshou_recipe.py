@@ -98,3 +98,4 @@ def test_tianshou_ppo_example_trains(tmp_path):
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
     assert "env steps" in out.stdout and (tmp_path / "policy.pth").exists()
+    assert "| env steps | episodes | return | collision rate | success rate |" in out.stdout  # the curve

@@ -30,3 +30,18 @@ def test_torchrl_ppo_trains_on_each_form(form):
     assert np.isfinite(reward.numpy()).all() and (reward <= 0).all()  # costs
     if form == "pettingzoo":  # the team reward: every robot gets the same one
         assert (reward == reward[..., :1, :]).all()
+
+
+def test_torchrl_vector_form_records_a_curve_of_staggered_episodes():
+    """The vector form's curve (``main`` makes it so): TorchRL's resets keep the episodes staggered, and the
+    curve has episodes in every row."""
+    from nullspace_formation.tools.curve import LearningCurve
+
+    example = load_example("torchrl_ppo")
+    curve = LearningCurve(every=256, out=None)
+    out = example.train("vector", frames=1024, frames_per_batch=256, num_envs=4, epochs=1, minibatch=64, seed=0,
+                        curve=curve, max_episode_steps=HORIZON, terminate_on_collision=False,
+                        stagger_episodes=True)  # fmt: skip
+    assert out["frames"] == 1024
+    assert [r["env_steps"] for r in curve.rows] == [256, 512, 768, 1024]
+    assert all(r["episodes"] > 0 and np.isfinite(r["return"]) for r in curve.rows)

@@ -127,12 +127,15 @@ class NullSpaceFormationEnv(gym.Env):
     import gymnasium as gym, nullspace_formation
     env = gym.make("NullSpaceFormation-v0", scenario=None, action_mode="residual", residual_scale=0.3,
                    residual_gate=None, n_candidates=None, decision_gate=None, decision_lookahead=2.0, n_robots=None, w_shape=1.0, w_posture=1.0, w_effort=0.01, w_collision=10.0,
-                   w_proximity=0.0, w_residual=0.0, terminate_on_collision=True, n_nearest_obstacles=4, render_mode=None)
+                   w_proximity=0.0, w_residual=0.0, terminate_on_collision=True, stagger_episodes=False,
+                   n_nearest_obstacles=4, render_mode=None)
     ```
 
     - ``scenario``: a name under ``envs/`` (``"random"``, ``"paper_exp1"``, ...), a path to a TOML file, or
       a :class:`~nullspace_formation.scenarios.scenario.Scenario` / :class:`~nullspace_formation.scenarios.family.Family`.
     - ``n_robots``: N for a family (3-6); a fixed scenario has its own N.
+    - ``stagger_episodes``: the first episode after a seeded (or the first) reset ends after a number of steps
+      drawn from the seed, 1 to the horizon (:class:`EpisodeStagger`); the episodes after it run the horizon.
     - ``render_mode``: ``"rgb_array"`` (uint8 H x W x 3) or ``"human"`` (a matplotlib window).
 
     ## Version History
@@ -151,6 +154,7 @@ class NullSpaceFormationEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.stagger_episodes = check_bool("stagger_episodes", stagger_episodes)
         self.task = FormationTask(1, scenario, **kwargs)
+        self._stagger = EpisodeStagger(1) if self.stagger_episodes else None
         self._first_reset = True
         self.render_mode = render_mode
         self.observation_space = self.task.single_observation_space()
@@ -168,8 +172,11 @@ class NullSpaceFormationEnv(gym.Env):
         seed = check_seed(seed)
         super().reset(seed=seed)
         self.task.reset_envs(np.zeros(1, dtype=np.int64), [self.np_random])
-        if self.stagger_episodes and (seed is not None or self._first_reset):
-            stagger_first_episodes(self.task, np.zeros(1, dtype=np.int64), [seed])
+        # a single env cannot tell its first reset from an autoreset of a SyncVectorEnv: it cuts the episode of
+        # a seeded reset, and of the first one
+        if self._stagger is not None and (seed is not None or self._first_reset):
+            self._stagger.seed(0, seed)
+            self._stagger.cut(self.task, np.zeros(1, dtype=np.int64))
         self._first_reset = False
         self._needs_reset = False
         if self.render_mode == "human":
@@ -251,23 +258,37 @@ class NullSpaceFormationEnv(gym.Env):
         return {**self.__dict__, "_renderer": None, "_viewer": None}
 
 
-#: Mixed into a reset's seed for the length of a staggered first episode: a stream apart from the episode's
-#: own draws, so that staggering shortens the first episode and changes nothing in it.
+#: Mixed into a reset's seed for the lengths of staggered first episodes: a stream apart from the episodes'
+#: own draws, so that staggering shortens a first episode and changes nothing in it.
 STAGGER_KEY = 0x57A6_6E12
 
 
-def stagger_first_episodes(task: FormationTask, idx: np.ndarray, seeds: list[int | None]) -> None:
-    """``stagger_episodes=True``: the episodes just started in environments ``idx`` end after L steps, L drawn
-    uniformly from 1 to the horizon (environment ``idx[q]``'s from ``seeds[q]``, fresh entropy for None).
+class EpisodeStagger:
+    """``stagger_episodes=True``: cuts the episode that a reset starts, in each of ``num_envs`` environments,
+    after L steps, L drawn uniformly from 1 to the horizon.
 
-    The episode is the one the reset drew, cut short by truncation (as a time limit would); the step counter
-    starts at ``horizon - L``, so the episodes after it run the full horizon. A vector env whose episodes all
-    start together then has them end at different steps from the first iterations on, as they do after a
-    long run (docs/env.md, "Autoreset")."""
-    for i, s in zip(idx, seeds):
-        rng = np.random.default_rng(None if s is None else [STAGGER_KEY, s])
-        horizon = int(task.horizon[i])
-        task.elapsed[i] = horizon - int(rng.integers(1, horizon, endpoint=True))
+    The episode is the one the reset drew, ended early by truncation (as a time limit ends one); the step
+    counter starts at ``horizon - L``, so the episodes after it run the whole horizon. Environment i draws its
+    lengths from a generator of its own, seeded by :meth:`seed` from its reset's seed (fresh entropy before
+    any seed): a vector env's sub-environment i reset with ``seed=s`` cuts the same first episode as the single
+    env reset with ``seed=s + i``. A vector env whose episodes all start together then has them end at
+    different steps from the first iterations on, as they do after a long run (docs/env.md, "Staggered first
+    episodes")."""
+
+    def __init__(self, num_envs: int) -> None:
+        self._rngs: list[np.random.Generator | None] = [None] * num_envs
+
+    def seed(self, i: int, seed: int | None) -> None:
+        """Environment ``i``'s lengths from ``seed`` on (None: fresh entropy)."""
+        self._rngs[i] = np.random.default_rng(None if seed is None else [STAGGER_KEY, seed])
+
+    def cut(self, task: FormationTask, idx: np.ndarray) -> None:
+        """Cut the episodes just started in environments ``idx`` of ``task``."""
+        for i in idx:
+            if self._rngs[i] is None:
+                self.seed(int(i), None)
+            horizon = int(task.horizon[i])
+            task.elapsed[i] = horizon - int(self._rngs[i].integers(1, horizon, endpoint=True))
 
 
 def check_seed(seed: Any, name: str = "seed") -> int | None:

@@ -23,7 +23,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 from ..rl.streams import Streams
 from ..rl.task import FormationTask
 from ..rl.validation import check_bool, check_setting
-from .env import RESET_OPTIONS, check_reset_options, check_seed, seeded_generators, stagger_first_episodes
+from .env import RESET_OPTIONS, EpisodeStagger, check_reset_options, check_seed, seeded_generators
 
 #: ``observer(task, ended)`` after a step: the task's arrays hold the step's results, ``ended`` (B,) bool.
 StepObserver = Callable[[FormationTask, np.ndarray], None]
@@ -79,9 +79,9 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         seed: seeds the environments with ``seed + i`` at the first reset (as ``VecEnv.seed`` does).
         render_mode: ``"rgb_array"`` or None.
         max_episode_steps: truncation length; default the scenario's horizon.
-        stagger_episodes: the first episode of each environment (and the first after a seeded reset) ends
-            after a number of steps drawn from its seed, 1 to the horizon
-            (:func:`~nullspace_formation.frontends.env.stagger_first_episodes`).
+        stagger_episodes: the episode that ``reset()`` starts in each environment ends after a number of
+            steps drawn from its seed, 1 to the horizon
+            (:class:`~nullspace_formation.frontends.env.EpisodeStagger`).
         **env_kwargs: as :class:`~nullspace_formation.frontends.env.NullSpaceFormationEnv`.
     """
 
@@ -92,9 +92,9 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
         steps = check_setting("max_episode_steps", max_episode_steps)
         self.stagger_episodes = check_bool("stagger_episodes", stagger_episodes)
-        self._first_reset = True
         self._observers: list[StepObserver] = []
         self.task = FormationTask(num_envs, **env_kwargs)
+        self._stagger = EpisodeStagger(self.task.num_envs) if self.stagger_episodes else None
         if steps is not None:
             self.task.horizon[:] = steps
         self.render_mode = render_mode
@@ -121,10 +121,11 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self.task.reset_envs(np.arange(self.num_envs), self._streams)
-        if self.stagger_episodes:
-            idx = np.array([i for i, s in enumerate(seeds) if s is not None or self._first_reset], dtype=np.int64)
-            stagger_first_episodes(self.task, idx, [seeds[i] for i in idx])
-        self._first_reset = False
+        if self._stagger is not None:
+            for i, s in enumerate(seeds):
+                if s is not None:
+                    self._stagger.seed(i, s)
+            self._stagger.cut(self.task, np.arange(self.num_envs))
         self._masks = None
         return self.task.obs.copy()
 

@@ -31,7 +31,7 @@ from ..rl.streams import Streams
 from ..rl.task import FormationTask, with_masks
 from ..rl.validation import check_bool, check_setting
 from ..sim.core import check_indices
-from .env import check_reset_options, seeded_generators, stagger_first_episodes, sub_env_seeds
+from .env import EpisodeStagger, check_reset_options, seeded_generators, sub_env_seeds
 
 #: The keys ``reset(options=...)`` accepts (docs/env.md, "Autoreset").
 RESET_OPTIONS = ("reset_mask",)
@@ -47,10 +47,10 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         render_mode: ``"rgb_array"`` renders sub-environment 0 (``render_env`` picks another).
         autoreset_mode: an ``AutoresetMode`` or its value (``"NextStep"``, ``"SameStep"``, ``"Disabled"``);
             the env's ``autoreset_mode`` and ``metadata["autoreset_mode"]``.
-        stagger_episodes: the first episode after a seeded reset (and after the first reset) of each
-            sub-environment ends after a number of steps drawn from its seed, 1 to the horizon, so that the
+        stagger_episodes: the episode that a reset of all sub-environments (or a seeded one) starts ends
+            after a number of steps drawn from the sub-environment's seed, 1 to the horizon, so that the
             sub-environments' episodes end at different steps from the start
-            (:func:`~nullspace_formation.frontends.env.stagger_first_episodes`).
+            (:class:`~nullspace_formation.frontends.env.EpisodeStagger`); masked resets are not cut.
         **kwargs: as :class:`~nullspace_formation.frontends.env.NullSpaceFormationEnv`.
     """
 
@@ -61,6 +61,7 @@ class NullSpaceFormationVectorEnv(VectorEnv):
                  stagger_episodes: bool = False, **kwargs: Any) -> None:  # fmt: skip
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         self.stagger_episodes = check_bool("stagger_episodes", stagger_episodes)
+        self._stagger = EpisodeStagger(num_envs) if self.stagger_episodes else None
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         steps = check_setting("max_episode_steps", max_episode_steps)
@@ -79,7 +80,6 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         self._streams = Streams(seeded_generators(None, self.num_envs))  # one generator per sub-environment
         self._autoreset = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: to restart; DISABLED: to be reset
         self._needs_reset = True
-        self._first_reset = True
         self._renderer = None
         self.closed = False
 
@@ -106,9 +106,12 @@ class NullSpaceFormationVectorEnv(VectorEnv):
                     self._streams.set(int(i), gens[i])
         self.task.detach()  # leave the arrays returned by earlier calls as they were
         self.task.reset_envs(idx, self._streams)
-        if self.stagger_episodes and (seed is not None or self._first_reset):
-            stagger_first_episodes(self.task, idx, [seeds[i] for i in idx])
-        self._first_reset = False
+        if self._stagger is not None and (seed is not None or mask is None):
+            # every sub-environment restarts at once: cut the episodes (a masked reset restarts ended ones)
+            if seed is not None:
+                for i in idx:
+                    self._stagger.seed(int(i), seeds[i])
+            self._stagger.cut(self.task, idx)
         self._autoreset[idx] = False
         self._needs_reset = False
         # the info of the sub-environments reset (gymnasium's masks); the other rows hold their current values

@@ -75,7 +75,7 @@ RANGES: dict[str, Range] = {
 }
 #: The settings of :data:`RANGES` whose None means a default: the scenario's N, no gate, the scenario's horizon.
 OPTIONAL = ("n_robots", "residual_gate", "n_candidates", "decision_gate", "max_episode_steps")
-#: The bool settings (``stagger_episodes`` is the front ends', :func:`~..frontends.env.stagger_first_episodes`).
+#: The bool settings (``stagger_episodes`` is the front ends': :class:`~..frontends.env.EpisodeStagger`).
 FLAGS = ("terminate_on_collision", "fresh_outputs", "stagger_episodes")
 
 

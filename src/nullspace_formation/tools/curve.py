@@ -10,6 +10,10 @@ its errors, and at each episode's end records the three numbers the scorer ranks
 - ``success``: no collision and, over the episode's last 10 s, RMS centroid error and RMS shape distance
   error both below 0.1 m (the scorer's definition; over the whole episode when it is shorter).
 
+The first episode of each environment after a reset is left out unless ``count_first_episodes=True``: with
+``stagger_episodes=True`` (docs/env.md, "Autoreset") it is cut short, so that its return and rates are not
+comparable with the later episodes'.
+
 Every ``every`` env steps it closes a row (the means over the episodes that ended since the row before) and
 prints it; :meth:`LearningCurve.table` is the rows as a Markdown table. Two ways in, both thin:
 
@@ -18,8 +22,7 @@ prints it; :meth:`LearningCurve.table` is the rows as a Markdown table. Two ways
 - the SB3 adapter: ``venv.add_step_observer(curve.observe)``, which reads the batched task.
 
 Training episodes are not the scorer's episodes: they come from the training seeds and are played with the
-policy's exploration, and with ``stagger_episodes=True`` the first episode of each environment is cut short
-(docs/env.md, "Autoreset"). The curve shows the trend; ``nsf score`` measures a policy.
+policy's exploration. The curve shows the trend; ``nsf score`` measures a policy.
 """
 
 from __future__ import annotations
@@ -46,9 +49,11 @@ class LearningCurve:
         every: env steps (counted over all environments) per row.
         dt: the env's step (s), for the 10 s success window; 0.1 s for every shipped scenario.
         out: where each row is printed as it closes (None: not printed).
+        count_first_episodes: count the first episode of each environment after a reset too.
     """
 
-    def __init__(self, every: int, dt: float = 0.1, out: Callable[[str], Any] | None = print) -> None:
+    def __init__(self, every: int, dt: float = 0.1, out: Callable[[str], Any] | None = print,
+                 count_first_episodes: bool = False) -> None:  # fmt: skip
         if not isinstance(every, int) or isinstance(every, bool) or every < 1:
             raise ValueError(f"every must be an integer >= 1 (env steps per row), got {every!r}")
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
@@ -56,6 +61,7 @@ class LearningCurve:
         self.every = every
         self.window = max(1, int(round(SUCCESS_WINDOW_S / dt)))
         self.out = out
+        self.count_first_episodes = bool(count_first_episodes)
         self.rows: list[dict[str, float]] = []
         self.steps = 0
         self._episodes: list[tuple[float, float, float]] = []  # (return, collided, success) since the last row
@@ -72,6 +78,7 @@ class LearningCurve:
         self._count = np.zeros(b, dtype=np.int64)
         self._cen2 = np.zeros((b, self.window))
         self._sh2 = np.zeros((b, self.window))
+        self._first = np.full(b, not self.count_first_episodes)  # the next episode to end is left out
 
     def record(self, reward: np.ndarray, collision: np.ndarray, shape_error: np.ndarray,
                posture_error: np.ndarray, ended: np.ndarray, live: np.ndarray | None = None) -> None:  # fmt: skip
@@ -97,8 +104,10 @@ class LearningCurve:
             tail_ok = (math.sqrt(self._cen2[i, :k].mean()) < SUCCESS_TOL_M
                        and math.sqrt(self._sh2[i, :k].mean()) < SUCCESS_TOL_M)  # fmt: skip
             collided = bool(self._collided[i])
-            self._episodes.append((float(self._ret[i]), float(collided), float(tail_ok and not collided)))
+            if not self._first[i]:
+                self._episodes.append((float(self._ret[i]), float(collided), float(tail_ok and not collided)))
             self.discard(np.array([i]))
+            self._first[i] = False
         before = self.steps // self.every
         self.steps += int(idx.size)
         if self.steps // self.every > before:
@@ -110,6 +119,14 @@ class LearningCurve:
             self._ret[idx] = 0.0
             self._collided[idx] = False
             self._count[idx] = 0
+
+    def reset(self, idx: np.ndarray | None = None) -> None:
+        """Environments ``idx`` (default all) were reset: their unfinished episodes are forgotten, and their next
+        episodes are first episodes."""
+        if self._b:
+            idx = np.arange(self._b) if idx is None else idx
+            self.discard(idx)
+            self._first[idx] = not self.count_first_episodes
 
     def observe(self, task: FormationTask, ended: np.ndarray) -> None:
         """The SB3 adapter's step observer (``venv.add_step_observer(curve.observe)``): one step of ``task``."""
@@ -162,18 +179,23 @@ class RecordLearningCurve(VectorWrapper):
     Works in the three autoreset modes (the env's ``metadata["autoreset_mode"]``): the reset steps of
     ``NEXT_STEP`` are not counted, the ending step of ``SAME_STEP`` is read from ``info["final_info"]``, and
     a masked reset (``DISABLED``) forgets what it cuts short. The return sums the info's reward terms, so
-    that reward wrappers inside a ``SyncVectorEnv``'s envs (normalisation, clipping) leave it the env's."""
+    that reward wrappers inside a ``SyncVectorEnv``'s envs (normalisation, clipping) leave it the env's.
+    ``autoreset_mode`` is the wrapped env's (TorchRL's ``GymWrapper`` reads it to choose how it resets)."""
 
     def __init__(self, env: gym.vector.VectorEnv, curve: LearningCurve) -> None:
         super().__init__(env)
         self.curve = curve
-        self.mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
+        self.autoreset_mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
         self._pending = np.zeros(env.num_envs, dtype=bool)
 
     def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None):
         mask = None if options is None else options.get("reset_mask")
         idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
-        self.curve.discard(idx)
+        # a seeded reset (or a full one) starts first episodes; a masked reset of ended ones (DISABLED) continues
+        if seed is not None or mask is None:
+            self.curve.reset(idx)
+        else:
+            self.curve.discard(idx)
         self._pending[idx] = False
         return self.env.reset(seed=seed, options=options)
 
@@ -181,9 +203,9 @@ class RecordLearningCurve(VectorWrapper):
         obs, reward, terminated, truncated, info = self.env.step(actions)
         b = self.num_envs
         ended = np.asarray(terminated) | np.asarray(truncated)
-        live = ~self._pending if self.mode is AutoresetMode.NEXT_STEP else np.ones(b, dtype=bool)
+        live = ~self._pending if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.ones(b, dtype=bool)
         values = {k: _rows(info[k], b) for k in ("collision", "shape_error", "posture_error", *REWARD_INFO_KEYS)}
-        if self.mode is AutoresetMode.SAME_STEP and ended.any():
+        if self.autoreset_mode is AutoresetMode.SAME_STEP and ended.any():
             final, idx = info["final_info"], np.flatnonzero(ended)
             for k, v in values.items():
                 v = v.astype(np.float64)
@@ -191,6 +213,6 @@ class RecordLearningCurve(VectorWrapper):
                 values[k] = v
         rew = sum(values[k][:, 0] for k in REWARD_INFO_KEYS)
         self.curve.record(rew, values["collision"][:, 0], values["shape_error"], values["posture_error"], ended, live)
-        if self.mode is AutoresetMode.NEXT_STEP:
+        if self.autoreset_mode is AutoresetMode.NEXT_STEP:
             self._pending = ended.copy()
         return obs, reward, terminated, truncated, info
