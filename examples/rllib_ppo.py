@@ -43,27 +43,11 @@ from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core import DEFAULT_MODULE_ID
 
-from nullspace_formation.tools.curve import LearningCurve
-from nullspace_formation.tools.scoring import SUCCESS_TOL_M, SUCCESS_WINDOW_S
+from nullspace_formation.tools.curve import curve_table, episode_outcome
 
 ENV_ID = "nullspace_formation:NullSpaceFormation-v0"
 CURVE = "nsf_curve"  # the callback's metrics: result["env_runners"][CURVE][population][one of SUMS]
 SUMS = ("episodes", "return", "collided", "success")
-
-
-def episode_outcome(collision: np.ndarray, shape_error: np.ndarray, posture_error: np.ndarray,
-                    dt: float = 0.1) -> tuple[bool, bool]:  # fmt: skip
-    """``(collided, success)`` of one finished episode from its steps' info: ``collision`` (T,),
-    ``shape_error`` (T, 2N-3), ``posture_error`` (T, 3). Success: no collision and, over the last 10 s (the
-    whole episode when shorter), RMS centroid error and RMS shape distance error both below 0.1 m (the
-    scorer's definition, as ``LearningCurve.record`` computes it)."""
-    collided = bool(np.any(collision))
-    k = max(1, int(round(SUCCESS_WINDOW_S / dt)))
-    qf, qp = np.asarray(shape_error, dtype=np.float64)[-k:], np.asarray(posture_error, dtype=np.float64)[-k:]
-    n_dist = (qf.shape[1] + 1) // 2  # the N - 1 distance components lead the 2N - 3 shape errors
-    cen = math.sqrt(float((qp[:, 0] ** 2 + qp[:, 1] ** 2).mean()))
-    sh = math.sqrt(float((qf[:, :n_dist] ** 2).mean()))
-    return collided, (not collided and cen < SUCCESS_TOL_M and sh < SUCCESS_TOL_M)
 
 
 class LearningCurveCallback(RLlibCallback):
@@ -240,13 +224,12 @@ def main() -> None:
         if args.json:  # after every iteration, so that an interrupted run leaves its curve so far
             write_json(args.json, args, rows, [], time.perf_counter() - t_start)
     wall = time.perf_counter() - t_start
-    curve = LearningCurve(every=1, out=None)  # only for its table
-    curve.rows = table_rows(rows, args.points)
+    table = table_rows(rows, args.points)
     print(f"\n{total:,} env steps in {wall:.0f} s; episodes ended per row "
           f"({'first episodes counted' if args.count_first_episodes else 'first episodes left out'}):\n")
-    print(curve.table(), flush=True)
+    print(curve_table(table), flush=True)
     if args.json:
-        write_json(args.json, args, rows, curve.rows, wall)
+        write_json(args.json, args, rows, table, wall)
     algo.stop()
     ray.shutdown()
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """PPO with Tianshou 2 on the native vector env (all environments in one batched core call).
 
-    python examples/tianshou_ppo.py --num-envs 16 --epochs 10 --epoch-steps 20000 --out runs/tianshou
+    python examples/tianshou_ppo.py --num-envs 16 --epochs 4 --epoch-steps 25000 --out runs/tianshou
 
 Tianshou's ``Collector`` takes the native vector env through the adapter
 :class:`~nullspace_formation.frontends.tianshou.TianshouVectorEnv` (its vector envs step a subset of
@@ -48,8 +48,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="random")
     ap.add_argument("--num-envs", type=int, default=16)
-    ap.add_argument("--epochs", type=int, default=10)
-    ap.add_argument("--epoch-steps", type=int, default=20_000, help="env steps per epoch")
+    ap.add_argument("--epochs", type=int, default=4)
+    ap.add_argument("--epoch-steps", type=int, default=25_000, help="env steps per epoch")
     ap.add_argument("--collect-steps", type=int, default=2048, help="env steps per policy update")
     ap.add_argument("--test-episodes", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)

@@ -14,7 +14,7 @@ import pytest
 from envtools import ENV_ID
 from gymnasium.vector import AutoresetMode
 
-from nullspace_formation.tools.curve import COLUMNS, LearningCurve, RecordLearningCurve
+from nullspace_formation.tools.curve import COLUMNS, LearningCurve, RecordLearningCurve, episode_outcome
 from nullspace_formation.tools.policy import make_policy
 from nullspace_formation.tools.scoring import VALIDATION_SEED_START, SuiteEntry, run_episodes
 
@@ -23,9 +23,13 @@ SEED = VALIDATION_SEED_START + 40  # seeds with collisions and successes among t
 
 
 @pytest.fixture(scope="module")
-def scored() -> dict[str, float]:
-    rows = run_episodes(SuiteEntry("random"), [SEED + i for i in range(B)], make_policy("baseline"))
-    means = {k: float(np.mean([r[k] for r in rows])) for k in ("return", "collided", "success")}
+def scored_rows() -> list[dict[str, float]]:
+    return run_episodes(SuiteEntry("random"), [SEED + i for i in range(B)], make_policy("baseline"))
+
+
+@pytest.fixture(scope="module")
+def scored(scored_rows) -> dict[str, float]:
+    means = {k: float(np.mean([r[k] for r in scored_rows])) for k in ("return", "collided", "success")}
     assert 0 < means["collided"] < 1 or 0 < means["success"] < 1  # the comparison tells outcomes apart
     return means
 
@@ -82,6 +86,19 @@ def test_the_sb3_adapters_step_observer_records_the_scorers_numbers(scored):
     _check(curve, scored)
     with pytest.raises(TypeError, match="observer must be callable"):
         venv.add_step_observer("curve")
+
+
+def test_the_outcome_of_a_whole_episode_is_the_scorers(scored_rows):
+    """``episode_outcome`` (for libraries that hand over whole episodes, RLlib's callback) from the infos."""
+    venv = gym.make_vec(ENV_ID, num_envs=B, vectorization_mode="vector_entry_point", terminate_on_collision=False)
+    venv.reset(seed=SEED)
+    zero = np.zeros(venv.action_space.shape, dtype=np.float32)
+    infos = [venv.step(zero)[4] for _ in range(HORIZON)]
+    for i, row in enumerate(scored_rows):
+        collided, success = episode_outcome(np.array([f["collision"][i] for f in infos]),
+                                            np.array([f["shape_error"][i] for f in infos]),
+                                            np.array([f["posture_error"][i] for f in infos]))  # fmt: skip
+        assert (float(collided), float(success)) == (row["collided"], row["success"])
 
 
 def test_the_table_compares_the_first_row_with_the_last():

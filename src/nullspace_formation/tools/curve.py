@@ -101,8 +101,7 @@ class LearningCurve:
         self._count[idx] += 1
         for i in np.flatnonzero(np.asarray(ended, dtype=bool) & live):
             k = min(int(self._count[i]), self.window)
-            tail_ok = (math.sqrt(self._cen2[i, :k].mean()) < SUCCESS_TOL_M
-                       and math.sqrt(self._sh2[i, :k].mean()) < SUCCESS_TOL_M)  # fmt: skip
+            tail_ok = tail_success(float(self._cen2[i, :k].mean()), float(self._sh2[i, :k].mean()))
             collided = bool(self._collided[i])
             if not self._first[i]:
                 self._episodes.append((float(self._ret[i]), float(collided), float(tail_ok and not collided)))
@@ -136,25 +135,52 @@ class LearningCurve:
     def _close_row(self) -> None:
         eps = np.array(self._episodes).reshape(-1, 3)
         mean = eps.mean(axis=0) if len(eps) else np.full(3, np.nan)
-        row = dict(zip(COLUMNS, (self.steps, len(eps), *mean.tolist())))
+        row = dict(zip(COLUMNS, (self.steps, len(eps), *mean.tolist()), strict=True))
         self.rows.append(row)
         self._episodes = []
         if self.out is not None:
             self.out(format_row(row))
 
     def table(self) -> str:
-        """The rows as a Markdown table, and a last line comparing the first row with episodes to the last."""
-        lines = ["| env steps | episodes | return | collision rate | success rate |", "|---|---|---|---|---|"]
-        for r in self.rows:
-            lines.append(f"| {r['env_steps']:,} | {r['episodes']} | " + " | ".join(
-                _fmt(r[k], d) for k, d in (("return", 1), ("collision_rate", 3), ("success_rate", 3))) + " |")
-        done = [r for r in self.rows if r["episodes"]]
-        if len(done) >= 2:
-            a, z = done[0], done[-1]
-            lines.append(f"\nfirst -> last row: return {a['return']:.1f} -> {z['return']:.1f}, collision rate "
-                         f"{a['collision_rate']:.3f} -> {z['collision_rate']:.3f}, success rate "
-                         f"{a['success_rate']:.3f} -> {z['success_rate']:.3f}")  # fmt: skip
-        return "\n".join(lines)
+        """The rows as a Markdown table (:func:`curve_table`)."""
+        return curve_table(self.rows)
+
+
+def curve_table(rows: list[dict[str, float]]) -> str:
+    """Rows of :data:`COLUMNS` as a Markdown table, and a last line comparing the first row with episodes to
+    the last."""
+    lines = ["| env steps | episodes | return | collision rate | success rate |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['env_steps']:,} | {r['episodes']} | " + " | ".join(
+            _fmt(r[k], d) for k, d in (("return", 1), ("collision_rate", 3), ("success_rate", 3))) + " |")
+    done = [r for r in rows if r["episodes"]]
+    if len(done) >= 2:
+        a, z = done[0], done[-1]
+        lines.append(f"\nfirst -> last row: return {a['return']:.1f} -> {z['return']:.1f}, collision rate "
+                     f"{a['collision_rate']:.3f} -> {z['collision_rate']:.3f}, success rate "
+                     f"{a['success_rate']:.3f} -> {z['success_rate']:.3f}")  # fmt: skip
+    return "\n".join(lines)
+
+
+def tail_success(mean_cen2: float, mean_sh2: float) -> bool:
+    """The scorer's tracking test on an episode's last 10 s: RMS centroid error and RMS shape distance error,
+    from their mean squares, both below ``SUCCESS_TOL_M``."""
+    return math.sqrt(mean_cen2) < SUCCESS_TOL_M and math.sqrt(mean_sh2) < SUCCESS_TOL_M
+
+
+def episode_outcome(collision: np.ndarray, shape_error: np.ndarray, posture_error: np.ndarray,
+                    dt: float = 0.1) -> tuple[bool, bool]:  # fmt: skip
+    """``(collided, success)`` of one finished episode from its steps' info values, stacked over its T steps:
+    ``collision`` (T,), ``shape_error`` (T, 2N-3), ``posture_error`` (T, 3); for a library that hands over
+    whole episodes (RLlib's ``on_episode_end``). The definition of :meth:`LearningCurve.record`."""
+    t = len(collision)
+    k = max(1, int(round(SUCCESS_WINDOW_S / dt)))
+    qf = np.asarray(shape_error, dtype=np.float64).reshape(t, -1)[-k:]
+    qp = np.asarray(posture_error, dtype=np.float64).reshape(t, -1)[-k:]
+    n_dist = (qf.shape[1] + 1) // 2  # the N - 1 distance components lead the 2N - 3 shape errors
+    collided = bool(np.any(collision))
+    ok = tail_success(float((qp[:, 0] ** 2 + qp[:, 1] ** 2).mean()), float((qf[:, :n_dist] ** 2).mean()))
+    return collided, ok and not collided
 
 
 def _fmt(v: float, digits: int) -> str:
