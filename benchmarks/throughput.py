@@ -13,7 +13,12 @@ beforehand (a pool cycled through), ``terminate_on_collision=True``.
 
 Front ends:
 
-- ``gym.make`` single env with its default wrappers (TimeLimit, OrderEnforcing, PassiveEnvChecker);
+- ``gym.make`` single env with its default wrappers (OrderEnforcing, PassiveEnvChecker);
+- beside gymnasium's ``CartPole-v1`` (issue 29): ``gym.make("NullSpaceFormation-v0")`` with every default (the
+  ``random`` family) and zero actions, and ``gym.make("CartPole-v1")`` with random actions (a constant push
+  ends its episodes within about 10 steps), both reset when an episode ends; the two alternate in
+  ``--pair-rounds`` rounds of one subprocess each (the machine's speed drifts), and the table reports the
+  best and the median repeat over all rounds;
 - the native vector env ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` at each B;
 - gymnasium's ``SyncVectorEnv`` over B ``gym.make`` envs (``vectorization_mode="sync"``) at B = 64;
 - the native vector env again on numba's ``omp`` threading layer (GNU OpenMP, the fallback when TBB cannot be
@@ -52,7 +57,7 @@ BEGIN = (
 )
 END = "<!-- throughput:end -->"
 HEADING = "## Gymnasium env throughput"
-TARGETS = {"native-4096": 2_000_000, "single": 30_000}
+TARGETS = {"native-4096": 2_000_000, "single": 30_000, "vs-cartpole": 0.55}
 POOL = 16  # random actions drawn beforehand and cycled through
 
 
@@ -112,7 +117,22 @@ def run_point(cfg: dict) -> dict:
 
         kw = {"scenario": cfg["scenario"], "action_mode": "residual"}
         rng = np.random.default_rng(0)
-        if kind == "single":
+        if kind in ("single-default", "cartpole"):
+            env = gym.make(ENV_ID) if kind == "single-default" else gym.make("CartPole-v1")
+            env.reset(seed=0)
+            if kind == "single-default":
+                pool = [np.zeros(env.action_space.shape, dtype=np.float32)] * POOL
+            else:
+                pool = [int(a) for a in rng.integers(0, 2, POOL)]
+            it = [0]
+
+            def step():
+                _, _, te, tr, _ = env.step(pool[it[0] % POOL])
+                it[0] += 1
+                if te or tr:
+                    env.reset()
+
+        elif kind == "single":
             env = gym.make(ENV_ID, **kw)
             env.reset(seed=0)
             pool = rng.uniform(-1, 1, (POOL,) + env.action_space.shape).astype(np.float32)
@@ -140,7 +160,7 @@ def run_point(cfg: dict) -> dict:
             task = env.task
             extra["active_obstacles"] = float((task.batch.obs_kind != 0).sum(axis=1).mean())
     rates = _time(step, bsz, seconds, repeats)
-    if kind in ("native", "sync", "single") and "numba_threads" in extra:
+    if kind in ("native", "sync", "single", "single-default") and "numba_threads" in extra:
         import numba
 
         try:
@@ -184,6 +204,8 @@ def fmt_rate(x: float) -> str:
 
 LABELS = {
     "single": "`gym.make` single env (default wrappers)",
+    "single-default": "`gym.make(\"NullSpaceFormation-v0\")`, every default (`random` family), zero actions",
+    "cartpole": "`gym.make(\"CartPole-v1\")`, random actions",
     "native": "native vector env (`vector_entry_point`)",
     "sync": "gymnasium `SyncVectorEnv` of `gym.make` envs",
     "vmas-simple_spread": "VMAS `simple_spread`, 3 agents, CPU",
@@ -245,6 +267,14 @@ def markdown(
     if checks:
         lines.append("Targets (issue 3, best repeat): " + "; ".join(checks) + ".")
         lines.append("")
+    if ("single-default", 1) in best and ("cartpole", 1) in best:
+        med = {k: float(np.median(r["rates"])) for k in ("single-default", "cartpole")
+               for c, r in results if (c["kind"], c["B"]) == (k, 1)}  # fmt: skip
+        ratio, ratio_med = best[("single-default", 1)] / best[("cartpole", 1)], med["single-default"] / med["cartpole"]
+        lines.append(f"Single env beside CartPole (issue 29): `gym.make(\"NullSpaceFormation-v0\")` does {ratio:.2f}x "
+                     f"CartPole-v1's steps/s (best repeats; medians {ratio_med:.2f}x) against a target of "
+                     f"{TARGETS['vs-cartpole']:.2f}x: **{'met' if ratio >= TARGETS['vs-cartpole'] else 'not met'}**.")  # fmt: skip
+        lines.append("")
     if args.no_vmas:
         lines.append("VMAS skipped (`--no-vmas`).")
     elif vmas_version is None:
@@ -299,6 +329,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--scenario", default="bench_3obs", help="scenario or family under envs/")
     ap.add_argument("--no-vmas", action="store_true", help="skip VMAS even when it is importable")
+    ap.add_argument("--pair-rounds", type=int, default=3,
+                    help="rounds of the single env (defaults) and CartPole-v1, alternating (0: skip them)")
     ap.add_argument("--threads", type=int, default=None, help="numba (and torch) threads (default: theirs)")
     ap.add_argument("--no-omp-rows", "--no-spin-rows", dest="spin_rows", action="store_false",
                     help="skip the native env rows on GNU OpenMP (PASSIVE and ACTIVE)")  # fmt: skip
@@ -317,6 +349,8 @@ def main(argv: list[str] | None = None) -> int:
     # the package's default and, interleaved with it at each B (the machine's speed drifts), the same env on
     # GNU OpenMP, the fallback layer, with sleeping and with spinning workers
     plan = [{"kind": "single", "B": 1}]
+    for _ in range(args.pair_rounds):
+        plan += [{"kind": "single-default", "B": 1}, {"kind": "cartpole", "B": 1}]
     for b in args.batch_sizes:
         plan.append({"kind": "native", "B": b})
         if args.spin_rows and b >= PARALLEL_MIN_BATCH:
@@ -335,9 +369,14 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for cfg in plan:
         res = spawn({**cfg, **common}, args.threads)
-        results.append((cfg, res))
         print(f"{label(cfg):<70} B={cfg['B']:<5} best {fmt_rate(max(res['rates'])):>12} env-steps/s   "
               f"peak RSS {res['rss_mib']:.0f} MiB", flush=True)  # fmt: skip
+        same = next((r for c, r in results if c == cfg), None)
+        if same is not None:  # another round of an alternating pair: one row of all its repeats
+            same["rates"] += res["rates"]
+            same["rss_mib"] = max(same["rss_mib"], res["rss_mib"])
+        else:
+            results.append((cfg, res))
     loads.append(load_average())
     command = "python benchmarks/throughput.py" + (" " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "")
     block = markdown(args, command, results, vmas_version, tuple(loads))

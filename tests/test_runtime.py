@@ -423,6 +423,98 @@ def test_numba_internals_the_checked_cache_relies_on():
         return x + 1
 
     assert type(foreign._cache._cache_file) is base
+    # the prebuilt kernels' lookup (runtime.portable_key): numba's index key is (signature, the codegen's
+    # magic tuple (target triple, CPU name, CPU features), bytecode hashes); the base name of a function's files
+    assert cf._index_name.endswith(".nbi") and cf._index_path.endswith(cf._index_name)
+    codegen = wrap_angle.targetctx.codegen()
+    sig = wrap_angle.signatures[0]
+    key = wrap_angle._cache._index_key(sig, codegen)
+    magic = codegen.magic_tuple()
+    assert len(key) == 3 and key[0] == sig and key[1] == magic and len(magic) == 3
+    assert magic[1] == (numba.core.config.CPU_NAME or __import__("llvmlite.binding").binding.get_host_cpu_name())
+    assert runtime.portable_key(key) == (sig, (magic[0], runtime.PORTABLE_CPU, ""), key[2])
+
+
+_PREBUILT_RUN = """
+    import json, sys
+    from pathlib import Path
+    from nullspace_formation.sim import runtime
+    if len(sys.argv) > 1:
+        runtime.PREBUILT_ROOT = Path(sys.argv[1])
+    from nullspace_formation.physics.geometry import wrap_angle
+    print(json.dumps({"value": repr(wrap_angle(7.0)), "sources": runtime.SOURCES,
+                      "misses": sum(wrap_angle.stats.cache_misses.values())}))
+    """
+
+
+def _prebuilt_run(env: dict, root: Path | None = None) -> dict:
+    code = _PREBUILT_RUN if root is None else _PREBUILT_RUN.replace("len(sys.argv) > 1", "True").replace(
+        "Path(sys.argv[1])", f"Path({str(root)!r})")
+    out = _run(code, env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _build_prebuilt(tmp_path: Path, cpu: str) -> Path:
+    """A prebuilt root as setup.py makes it (the kernels compiled with ``NUMBA_CPU_NAME=cpu``), holding the
+    kernel of ``wrap_angle``."""
+    root = tmp_path / f"prebuilt-{cpu}"
+    made = _prebuilt_run({"NSF_CACHE_DIR": str(root), "NUMBA_CPU_NAME": cpu, "NUMBA_CPU_FEATURES": "",
+                          "NSF_PREBUILT": "0"})  # fmt: skip
+    assert made["sources"]["compiled"] >= 1 and made["misses"] == 1
+    return root
+
+
+def test_prebuilt_portable_kernels_load_instead_of_compiling_with_the_same_value(tmp_path):
+    """Kernels compiled for numba's portable CPU model in the prebuilt folder (what a wheel ships) load into a
+    process with an empty cache and the host's CPU model: nothing compiles, the same value; the next process
+    loads them again (they are not copied into the cache). ``NSF_PREBUILT=0`` compiles instead."""
+    root = _build_prebuilt(tmp_path, runtime.PORTABLE_CPU)
+    empty = {"NSF_CACHE_DIR": str(tmp_path / "user")}
+    first = _prebuilt_run(empty, root)
+    assert first["sources"] == {"cache": 0, "prebuilt": 1, "compiled": 0} and first["misses"] == 0
+    again = _prebuilt_run(empty, root)
+    assert again["sources"]["prebuilt"] == 1 and again["sources"]["compiled"] == 0
+    off = _prebuilt_run({**empty, "NSF_PREBUILT": "0", "NSF_CACHE_DIR": str(tmp_path / "user-off")}, root)
+    assert off["sources"] == {"cache": 0, "prebuilt": 0, "compiled": 1}
+    assert first["value"] == again["value"] == off["value"]
+    # the host's own kernels, once compiled into the cache, are loaded first
+    host = _prebuilt_run({"NSF_CACHE_DIR": str(tmp_path / "user-off")}, root)
+    assert host["sources"] == {"cache": 1, "prebuilt": 0, "compiled": 0} and host["value"] == first["value"]
+
+
+def test_prebuilt_kernels_of_another_cpu_model_or_damaged_fall_back_to_compiling(tmp_path):
+    """Prebuilt kernels compiled for another CPU model than the portable one are never loaded (numba's key
+    names the model): the kernel compiles for the host. A damaged prebuilt file is a miss with a warning."""
+    other = _build_prebuilt(tmp_path, "nehalem")
+    got = _prebuilt_run({"NSF_CACHE_DIR": str(tmp_path / "user")}, other)
+    assert got["sources"] == {"cache": 0, "prebuilt": 0, "compiled": 1}
+    root = _build_prebuilt(tmp_path, runtime.PORTABLE_CPU)
+    (data,) = root.rglob("geometry.wrap_angle-*.nbc")
+    data.write_bytes(data.read_bytes()[:300])
+    code = _PREBUILT_RUN.replace("len(sys.argv) > 1", "True").replace("Path(sys.argv[1])", f"Path({str(root)!r})")
+    out = _run(code, {"NSF_CACHE_DIR": str(tmp_path / "user2")})
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert json.loads(out.stdout.strip().splitlines()[-1])["sources"]["compiled"] == 1
+    assert "damaged kernel cache file" in out.stderr and "truncated" in out.stderr
+
+
+def test_a_prebuilt_marker_stands_only_while_the_prebuilt_kernels_are_looked_up(tmp_path, monkeypatch):
+    from nullspace_formation.rl import warmup
+
+    mark = tmp_path / "single.compiled"
+    before = dict(runtime.SOURCES)
+    monkeypatch.setitem(runtime.SOURCES, "prebuilt", before["prebuilt"] + 3)
+    warmup.write_marker(mark, 1.0, before)
+    assert mark.read_text().startswith("prebuilt")
+    monkeypatch.setattr(runtime, "prebuilt_dir", lambda: tmp_path)
+    assert warmup._marked(mark)
+    monkeypatch.setattr(runtime, "prebuilt_dir", lambda: None)
+    assert not warmup._marked(mark)
+    monkeypatch.setitem(runtime.SOURCES, "compiled", before["compiled"] + 1)
+    warmup.write_marker(mark, 1.0, before)
+    assert warmup._marked(mark) and not mark.read_text().startswith("prebuilt")
+    assert not warmup._marked(tmp_path / "absent.compiled")
 
 
 def test_a_damaged_kernel_file_is_a_miss_set_aside_with_a_warning(tmp_path):

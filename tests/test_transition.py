@@ -334,3 +334,46 @@ def test_parallel_transition_writes_every_output_field(name, monkeypatch):
         _assert_fields_equal(t.ev, ref.ev, "evaluation")
         for o in outs + ("elapsed",):
             assert np.array_equal(getattr(t, o), getattr(ref, o)), o
+
+
+@pytest.mark.parametrize("scenario", ["realistic", "paper_exp2"])
+def test_the_bound_serial_step_and_its_infos_match_fresh_outputs_through_setting_changes(scenario):
+    """A task of its own buffers steps its bound arguments (``transition.bind_step``) and gathers each info
+    into new arrays; a ``fresh_outputs`` task binds afresh every step and copies its infos. Both give the same
+    bits, also after a new ``residual_scale``, a ``set_state`` and a ``detach``, with infos of the same keys,
+    dtypes and shapes as the batched ones; an info handed out earlier is not changed by later steps."""
+    own, fresh = FormationTask(3, scenario), FormationTask(3, scenario, fresh_outputs=True)
+    for t in (own, fresh):
+        t.reset_envs(np.arange(3), seeded_generators(5, 3))
+    rng = np.random.default_rng(1)
+    kept = []
+    for k in range(12):
+        if k == 3:
+            own.residual_scale = fresh.residual_scale = 0.5
+        if k == 5:
+            own.set_state(own.get_state())
+            fresh.set_state(fresh.get_state())
+        if k == 7:
+            own.detach()
+        a = rng.uniform(-1, 1, (3, own.action_size))
+        own.step(a)
+        fresh.step(a)
+        for name in ("obs", "reward", "terms", "terminated", "truncated", "inputs"):
+            assert np.array_equal(getattr(own, name), getattr(fresh, name)), (k, name)
+        batched = own.infos()
+        for i in range(3):
+            info, ref = own.infos(i), fresh.infos(i)
+            assert info.keys() == ref.keys() == batched.keys()
+            for key, v in info.items():
+                assert np.array_equal(v, ref[key]) and np.array_equal(v, batched[key][i]), (k, i, key)
+                assert np.asarray(v).dtype == np.asarray(ref[key]).dtype and np.shape(v) == np.shape(ref[key])
+                assert type(v) is type(ref[key]), (key, type(v), type(ref[key]))
+                # as before the gather: the time a numpy float, every other value an array (0-d for the numbers)
+                assert type(v) is (np.float64 if key == "time" else np.ndarray), (key, type(v))
+        kept.append((own.infos(1), {key: np.copy(v) for key, v in own.infos(1).items()}))
+    for info, copy in kept:
+        for key, v in info.items():
+            assert np.array_equal(v, copy[key]), key
+    assert own.infos(-1).keys() == own.infos(2).keys()
+    with pytest.raises(IndexError, match="out of range"):
+        own.infos(3)

@@ -17,19 +17,21 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 
 from ..physics import config as C
 from ..scenarios.batching import batch_from_scenarios
 from ..scenarios.family import N_UNIFORMS, Family, load_any
 from ..scenarios.scenario import Scenario, controller_with
-from ..sim.core import Evaluation, check_indices
+from ..sim import core
+from ..sim.core import BatchArrays, Evaluation, EvaluationArrays, StateArrays, check_indices
 from . import choice
 from .frames import to_reference_frame
 from .observation import OBS_CLIP, nearest_source_distance, obs_size
 from .reward import REWARD_TERMS, reward_weights
 from .snapshot import SNAPSHOT_VERSION, TaskSnapshot, check_snapshot, scenario_key
 from .streams import Streams
-from .transition import Restarts, clip_actions, restart, transition
+from .transition import Restarts, bind_step, clip_actions, restart, step_bound, transition
 from .validation import ACTION_MODES, WEIGHTS, check_setting, check_task_kwargs  # noqa: F401 (ACTION_MODES is re-exported)
 from .warmup import ensure_path_compiled, path_of
 
@@ -162,6 +164,10 @@ class FormationTask:
         self.terms = np.zeros((self.num_envs, len(REWARD_TERMS)))
         self.terminated = np.zeros(self.num_envs, dtype=bool)
         self.truncated = np.zeros(self.num_envs, dtype=bool)
+        # the serial step's arguments bound once per pair of state buffers (transition.bind_step): the checked
+        # actions go to ``_acts``; each entry keeps the objects of its key alive, so no id is reused
+        self._acts = np.zeros((self.num_envs, self.action_size))
+        self._bound: dict[tuple, tuple] = {}
         # the first task of a path compiles its kernels, under the cache's lock (see rl/warmup.py)
         ensure_path_compiled(path_of(self.num_envs), FormationTask, progress=_to_stderr)
 
@@ -245,9 +251,10 @@ class FormationTask:
         if self.observation_frame == "reference":
             to_reference_frame(self.obs, self.n, self.k_obs, idx)
 
-    def check_actions(self, actions: Any) -> np.ndarray:
+    def check_actions(self, actions: Any, out: np.ndarray | None = None) -> np.ndarray:
         """Validate ``actions`` (B, 2N): ValueError naming the expected shape, or the index of a NaN / inf;
-        finite values outside ``[-1, 1]`` are clipped."""
+        finite values outside ``[-1, 1]`` are clipped. Written into ``out`` (B, 2N) float64 when given (whose
+        contents are then undefined if the actions are refused), else into a new array."""
         a = np.asarray(actions)
         want = (self.num_envs, self.action_size)
         if a.shape != want:
@@ -264,17 +271,18 @@ class FormationTask:
         # read-only or unaligned arrays are types of their own
         if not a.flags.carray:
             a = np.array(a, order="C")
-        out = np.empty(want)
-        bad = clip_actions(a, out)  # one compiled pass: the numbers of np.clip(a as float64, -1, 1)
+        checked = np.empty(want) if out is None else out
+        bad = clip_actions(a, checked)  # one compiled pass: the numbers of np.clip(a as float64, -1, 1)
         if bad >= 0:
             first = divmod(bad, self.action_size)
             where = first[1] if self.num_envs == 1 else first
             raise ValueError(f"action has a non-finite value ({a[first]}) at index {where}")
-        return out
+        return checked
 
     def detach(self) -> None:
         """Continue on copies of the task's arrays, so that the arrays handed out so far are left as they are
         (``fresh_outputs`` mode, before a :meth:`reset_envs` that is not part of a step)."""
+        self._bound.clear()
         self.state = self.state.copy()
         self.ev = Evaluation(*(np.copy(getattr(self.ev, f)) for f in self.ev.__dataclass_fields__))
         for name in ("obs", "inputs", "reward", "terms", "terminated", "truncated"):
@@ -291,7 +299,10 @@ class FormationTask:
         ``restart`` (B,) bool: these environments start a new episode instead, drawn from their streams in
         ``rngs``, in the same pass (their actions are checked, then ignored): the same numbers as stepping
         them and then calling :meth:`reset_envs` on them."""
-        a = self.check_actions(self.residuals_of(actions) if self.candidates is not None else actions)
+        # a step of the task's own buffers on the calling thread runs its bound arguments (transition.bind_step)
+        bound = restart is None and not self.fresh_outputs and self.num_envs < core.PARALLEL_MIN_BATCH
+        a = self.check_actions(self.residuals_of(actions) if self.candidates is not None else actions,
+                               self._acts if bound else None)  # fmt: skip
         if self.residual_gate is not None:
             a *= np.repeat(self.action_gate(), 2, axis=1)
         restarts = None
@@ -306,6 +317,12 @@ class FormationTask:
                                      f"(rngs), got {type(rngs).__name__}")  # fmt: skip
                 u, seeds = rngs.episode_draws(idx)
                 restarts = Restarts(mask, u, seeds, *self._start)
+        if bound:
+            step_bound(self._bound_step())
+            if self.observation_frame == "reference":
+                to_reference_frame(self.obs, self.n, self.k_obs)
+            self.state, self._next = self._next, self.state
+            return
         if self.fresh_outputs:
             nxt, ev = self.state.empty_like(), Evaluation.empty(self.batch)
             obs, inputs = np.empty_like(self.obs), np.empty_like(self.inputs)
@@ -326,12 +343,32 @@ class FormationTask:
         self.obs, self.inputs, self.reward, self.terms, self.terminated, self.truncated = (
             obs, inputs, rew, terms, term, trunc)  # fmt: skip
 
+    def _bound_step(self):
+        """The bound arguments of a step from ``state`` into ``_next`` (made at the first such step)."""
+        key = (id(self.state), id(self._next), id(self.ev), id(self._scale))
+        entry = self._bound.get(key)
+        if entry is None:
+            if len(self._bound) >= 2:  # the state buffers alternate: two entries; more means stale ones
+                self._bound.clear()
+            call = bind_step(self.state, self.ev, self._acts, self._scale, self.action_mode != "direct", self.batch,
+                             self.k_obs, self.weights, self.horizon, self.terminate_on_collision, self.elapsed,
+                             self._next, self.ev, self.inputs, self.obs, self.terms, self.reward, self.terminated,
+                             self.truncated)  # fmt: skip
+            entry = self._bound[key] = (call, (self.state, self._next, self.ev, self._scale))
+        return entry[0]
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the bound arguments are numba objects (not picklable) and refer to this task's own arrays: made anew
+        return {**self.__dict__, "_bound": {}}
+
     # ---------------------------------------------------------------------------------------------------
     def infos(self, i: int | None = None) -> dict[str, Any]:
         """The true state and diagnostics: batched over B, or of environment ``i`` alone.
 
         Copies, except the batched arrays in ``fresh_outputs`` mode: read-only views of arrays that no later
         step writes (some of them are the state the next step starts from)."""
+        if i is not None:
+            return self._info_of(int(i))
         n = self.n
         st, ev = self.state, self.ev
         s = slice(None) if i is None else int(i)
@@ -358,6 +395,55 @@ class FormationTask:
         if self.batch.n_free:
             out["free_robot_positions"] = own(st.pos[s, n:])
         return out
+
+    def _info_of(self, i: int) -> dict[str, Any]:
+        """:meth:`infos` of environment ``i``: the same keys, values and types, as views of two new arrays
+        that one compiled call fills (every info owns its arrays: no later step writes them)."""
+        if not -self.num_envs <= i < self.num_envs:
+            raise IndexError(f"environment index {i} is out of range for a task of {self.num_envs}")
+        i %= self.num_envs
+        n = self.n
+        if not self.fresh_outputs and self.num_envs < core.PARALLEL_MIN_BATCH:
+            # the bound arguments of the next step hold the current state, evaluation and reward terms
+            f, bits = _gather_bound(self._bound_step(), i, n, self.dt)
+        else:
+            st, ev = self.state, self.ev
+            f, bits = _gather_info(i, n, self.dt, st.k, st.pos, st.psi, ev.obs_pos, ev.obs_vel, ev.u_base,
+                                   ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision, self.batch.obs_kind,
+                                   self.terms)  # fmt: skip
+        lay = self._info_layout
+        out = {
+            "time": f[lay[0]],
+            "positions": f[lay[1]].reshape(n, 2),
+            "headings": f[lay[2]],
+            "obstacle_positions": f[lay[3]].reshape(-1, 2),
+            "obstacle_velocities": f[lay[4]].reshape(-1, 2),
+            "obstacle_active": bits[lay[5]],
+            "baseline_action": f[lay[6]],
+            "shape_error": f[lay[7]],
+            "posture_error": f[lay[8]],
+            "phi": f[lay[9]],
+            "clearance": f[lay[10]],
+            "collision": bits[lay[11]],
+        }
+        for key, at in zip(REWARD_INFO_KEYS, lay[12], strict=True):
+            out[key] = f[at]
+        if self.candidates is not None:  # the convention of masked learners: the picks valid at this observation
+            out["action_mask"] = self.action_masks()[i]
+        if self.batch.n_free:
+            out["free_robot_positions"] = self.state.pos[i, n:].copy()
+        return out
+
+    @cached_property
+    def _info_layout(self) -> tuple:
+        """Where :func:`_gather_1` puts each info value: the index of ``time`` (a scalar), slices of the arrays,
+        ``(k, ...)`` for the 0-d arrays (clearance, collision, the reward terms), in :meth:`_info_of`'s order."""
+        n, o, m, t = self.n, self.batch.n_obstacles, 2 * self.n - 3, self.terms.shape[1]
+        ends = np.cumsum([0, 2 * n, n, 2 * o, 2 * o, 2 * n, m, 3, n, 1, t, 1])
+        sl = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:], strict=True)]
+        clearance, terms, time = int(ends[8]), int(ends[9]), int(ends[10])
+        return (time, sl[0], sl[1], sl[2], sl[3], slice(0, o), sl[4], sl[5], sl[6], sl[7], (clearance, ...),
+                (o, ...), tuple((terms + j, ...) for j in range(t)))  # fmt: skip
 
     # ---------------------------------------------------------------------------------------------------
     # snapshots (rl/snapshot.py): the core objects through their take / assign methods only
@@ -453,6 +539,73 @@ def episode_draws(rngs: list[np.random.Generator]) -> tuple[np.ndarray, np.ndarr
         u[row] = rng.random(N_UNIFORMS)
         seeds[row] = rng.integers(0, 2**62)  # the episode's sensor-noise seed
     return u, seeds
+
+
+@njit(cache=True, inline="always")
+def _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision, obs_kind,
+              terms):  # fmt: skip
+    """The numbers of environment ``b``'s info in two new flat arrays: floats (positions, headings, obstacle
+    positions and velocities, baseline, shape and posture errors, phi, clearance, reward terms, time) and bools
+    (obstacle_active, collision), as :attr:`FormationTask._info_layout` reads them."""
+    o = obs_pos.shape[1]
+    f = np.empty(6 * n + 4 * o + qf_err.shape[1] + 3 + 1 + terms.shape[1] + 1)
+    j = 0
+    for i in range(n):
+        f[j] = pos[b, i, 0]
+        f[j + 1] = pos[b, i, 1]
+        j += 2
+    for i in range(n):
+        f[j] = psi[b, i]
+        j += 1
+    for s in range(o):
+        f[j] = obs_pos[b, s, 0]
+        f[j + 1] = obs_pos[b, s, 1]
+        j += 2
+    for s in range(o):
+        f[j] = obs_vel[b, s, 0]
+        f[j + 1] = obs_vel[b, s, 1]
+        j += 2
+    for i in range(n):
+        f[j] = u_base[b, i, 0]
+        f[j + 1] = u_base[b, i, 1]
+        j += 2
+    for s in range(qf_err.shape[1]):
+        f[j] = qf_err[b, s]
+        j += 1
+    for s in range(3):
+        f[j] = qp_err[b, s]
+        j += 1
+    for i in range(n):
+        f[j] = phi[b, i]
+        j += 1
+    f[j] = clearance[b]
+    j += 1
+    for s in range(terms.shape[1]):
+        f[j] = terms[b, s]
+        j += 1
+    f[j] = k[b] * dt  # as numpy computes ``k * dt``: the int converted to float64, then multiplied
+    bits = np.empty(o + 1, dtype=np.bool_)
+    for s in range(o):
+        bits[s] = obs_kind[b, s] != 0
+    bits[o] = collision[b]
+    return f, bits
+
+
+@njit(cache=True)
+def _gather_info(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
+                 obs_kind, terms):  # fmt: skip
+    return _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
+                     obs_kind, terms)  # fmt: skip
+
+
+@njit(cache=True)
+def _gather_bound(call, b, n, dt):
+    """:func:`_gather_1` of the state, evaluation and reward terms that a bound step (``transition.StepCall``)
+    starts from: one argument instead of thirteen arrays."""
+    st = StateArrays(*call.state)
+    ev = EvaluationArrays(*call.ev)
+    return _gather_1(b, n, dt, st.k, st.pos, st.psi, ev.obs_pos, ev.obs_vel, ev.u_base, ev.qf_err, ev.qp_err, ev.phi,
+                     ev.clearance, ev.collision, BatchArrays(*call.batch).obs_kind, call.out[2])  # fmt: skip
 
 
 def _read_only(x: np.ndarray) -> np.ndarray:

@@ -15,6 +15,8 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
+from numba.core import types
+from numba.experimental import structref
 
 from ..scenarios.family import N_UNIFORMS, _sample_kernel
 from ..sim import core
@@ -215,17 +217,46 @@ def _restart_rows(idx, u, seeds, start, st, bt, ev, kslots, out, ws):
     _restart_range(idx, seeds, st, bt, ev, kslots, out, ws)
 
 
+# The serial step takes its arguments bound in one object (:class:`StepCall`, a numba structref) instead of the
+# 85 arrays of :func:`transition`'s tuples: numba's dispatcher types and unboxes every array of a call, about
+# 7 us for 85 of them, more than the step of a single environment itself (about 4.5 us). A task that keeps
+# its buffers binds them once per pair of state buffers (``FormationTask.step``) and a call then passes one
+# object; :func:`transition` binds its arguments afresh each call, the same numbers either way.
+@structref.register
+class StepCallType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class StepCall(structref.StructRefProxy):
+    """The arguments of one serial step, bound (:func:`bind_step`); :func:`step_bound` runs it."""
+
+
+#: The fields of :class:`StepCall`: :func:`transition`'s tuples, in the order the kernels take them.
+STEP_CALL_FIELDS = ("state", "ev_in", "acts", "batch", "task", "next_state", "ev", "out", "draws", "start")
+structref.define_constructor(StepCall, StepCallType, list(STEP_CALL_FIELDS))
+structref.define_boxing(StepCallType, StepCall)
+
+
 @njit(cache=True)
-def _transition_ser(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, draws_t, start_t):
-    st = StateArrays(*st_t)
-    ev_in = EvaluationArrays(*ev_in_t)
-    bt = BatchArrays(*bt_t)
-    task = TaskConstants(*task_t)
-    nxt = StateArrays(*nxt_t)
-    ev = EvaluationArrays(*ev_t)
-    out = StepOutputs(*out_t)
-    draws = RestartDraws(*draws_t)
-    start = EpisodeStart(*start_t)
+def _bind(state, ev_in, acts, batch, task, next_state, ev, out, draws, start):
+    return StepCall(state, ev_in, acts, batch, task, next_state, ev, out, draws, start)
+
+
+@njit(cache=True)
+def _transition_ser(call):
+    st = StateArrays(*call.state)
+    ev_in = EvaluationArrays(*call.ev_in)
+    acts = call.acts
+    bt = BatchArrays(*call.batch)
+    task = TaskConstants(*call.task)
+    nxt = StateArrays(*call.next_state)
+    ev = EvaluationArrays(*call.ev)
+    out = StepOutputs(*call.out)
+    draws = RestartDraws(*call.draws)
+    start = EpisodeStart(*call.start)
+    for b in range(st.noise_seed.shape[0]):
+        nxt.noise_seed[b] = st.noise_seed[b]
     r_all = st.pos.shape[1]
     n_obs = bt.obs_kind.shape[1]
     step_idx, rs_idx = _split(draws.mask)
@@ -321,11 +352,51 @@ def transition(
     out = (inputs, obs, terms, rew, terminated, truncated, elapsed)
     args = (state.arrays(), ev.arrays(), actions, batch.arrays(), task, out_state.arrays(), out_ev.arrays(), out,
             draws, start)  # fmt: skip
-    out_state.noise_seed[:] = state.noise_seed
     if batch.size >= core.PARALLEL_MIN_BATCH:
+        out_state.noise_seed[:] = state.noise_seed
         run_parallel(_transition_par, *args, n_chunks(batch.size))
     else:
-        _transition_ser(*args)
+        _transition_ser(_bind(*args))
+
+
+def bind_step(
+    state: State,
+    ev: Evaluation,
+    actions: np.ndarray,
+    scale: np.ndarray,
+    residual: bool,
+    batch: Batch,
+    kslots: int,
+    weights: np.ndarray,
+    horizon: np.ndarray,
+    terminate_on_collision: bool,
+    elapsed: np.ndarray,
+    out_state: State,
+    out_ev: Evaluation,
+    inputs: np.ndarray,
+    obs: np.ndarray,
+    terms: np.ndarray,
+    rew: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+) -> StepCall:
+    """The arguments of a serial :func:`transition` without restarts (B below ``core.PARALLEL_MIN_BATCH``),
+    bound: :func:`step_bound` of the result then steps as ``transition`` of them does, reading the arrays'
+    contents at that call (``actions`` included). It holds the arrays themselves: bind again after replacing
+    one."""
+    if batch.size >= core.PARALLEL_MIN_BATCH:
+        raise ValueError(f"bind_step is the serial step: B = {batch.size} >= PARALLEL_MIN_BATCH "
+                         f"({core.PARALLEL_MIN_BATCH}); call transition")  # fmt: skip
+    draws, start = _no_restarts(batch.size, batch.n_robots)
+    task = (scale, bool(residual), int(kslots), weights, horizon, bool(terminate_on_collision))
+    out = (inputs, obs, terms, rew, terminated, truncated, elapsed)
+    return _bind(state.arrays(), ev.arrays(), actions, batch.arrays(), task, out_state.arrays(), out_ev.arrays(),
+                 out, draws, start)  # fmt: skip
+
+
+def step_bound(call: StepCall) -> None:
+    """Run the step bound by :func:`bind_step`."""
+    _transition_ser(call)
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -9,6 +9,10 @@ every kernel those calls reach and caches it), and leaves the marker. Processes 
 the lock and then load the cached kernels instead of compiling them again. ``nsf compile`` does the same for
 both paths ahead of time.
 
+A marker written when the warm-up loaded prebuilt kernels (shipped in the wheel,
+:func:`~nullspace_formation.sim.runtime.prebuilt_dir`) and compiled nothing says ``prebuilt``: it stands only
+while their lookup is on (``NSF_PREBUILT=0`` and ``nsf compile`` compile the host's kernels instead).
+
 A marker is checked, not trusted: the first call of a process also checks the cache's files
 (:func:`~nullspace_formation.sim.runtime.check`). When one is damaged, it is set aside under the lock and the
 path warmed up again, which recompiles what was set aside and loads the rest: one process repairs, the others
@@ -75,27 +79,46 @@ def ensure_compiled(name: str, run: Callable[[], None], what: str,
     if name in _DONE or _BUSY:
         return False
     mark = runtime.marker(name)
-    if mark.exists() and _intact():
+    if _marked(mark) and _intact():
         _DONE.add(name)
         return False
     with runtime.compile_lock(what):
         # another process may have compiled or repaired them while this one waited
-        if mark.exists() and _intact(again=True):
+        if _marked(mark) and _intact(again=True):
             _DONE.add(name)
             return False
         runtime.repair()  # damaged files: set aside (with a warning) and markers deleted; compiled again below
         if progress is not None:
             progress(f"compiling {what} into {runtime.where_message()}")
         t0 = time.perf_counter()
+        before = dict(runtime.SOURCES)
         _BUSY.append(name)
         try:
             run()
         finally:
             _BUSY.remove(name)
-        mark.write_text(f"{time.perf_counter() - t0:.1f} s\n")
+        write_marker(mark, time.perf_counter() - t0, before)
         _CHECKED[:] = [True]
     _DONE.add(name)
     return True
+
+
+def write_marker(mark, seconds: float, before: dict[str, int]) -> None:
+    """Record that a warm-up (begun when :data:`~nullspace_formation.sim.runtime.SOURCES` was ``before``) left
+    its kernels loadable: ``prebuilt`` when it compiled none and loaded prebuilt ones."""
+    now = runtime.SOURCES
+    prebuilt = now["compiled"] == before["compiled"] and now["prebuilt"] > before["prebuilt"]
+    mark.write_text(("prebuilt " if prebuilt else "") + f"{seconds:.1f} s\n")
+
+
+def _marked(mark) -> bool:
+    """Whether the marker ``mark`` says its kernels are there: a ``prebuilt`` one only while the prebuilt
+    kernels are looked up."""
+    try:
+        text = mark.read_text()
+    except OSError:
+        return False
+    return not text.startswith("prebuilt") or runtime.prebuilt_dir() is not None
 
 
 def _intact(again: bool = False) -> bool:

@@ -30,6 +30,15 @@ naming the file and the kernel, and the kernel compiles again. :func:`repair` do
 before a compile, under :func:`compile_lock` (``nsf cache`` lists damaged entries, ``nsf cache --repair`` and
 ``nsf compile --force`` recover from them).
 
+**Prebuilt kernels.** A wheel built by the project's ``setup.py`` carries the kernels compiled ahead of time
+for any x86-64 CPU (``NUMBA_CPU_NAME=generic``) in ``_prebuilt/kernels-HASH/`` inside the package (HASH: the
+same source hash, which covers the installed files' contents, not their install time). A kernel that the
+kernel directory does not hold is loaded from there when one was built for the same signature, bytecode,
+numba version, Python version and platform (numba's key with the portable CPU model in place of the host's);
+otherwise it compiles for the host CPU as without them. ``NSF_PREBUILT=0`` turns the lookup off; ``nsf
+compile`` turns it off too and compiles host-tuned kernels into the kernel directory, which later processes
+load first.
+
 **Processes starting together.** The first process to need the kernels compiles them under a file lock
 (:func:`compile_lock`, the ``filelock`` package) and leaves a marker; the others wait at the lock and then
 load what it compiled (see :mod:`nullspace_formation.rl.warmup` and ``nsf compile``).
@@ -266,6 +275,52 @@ def where_message(kd: KernelDir | None = None) -> str:
 
 
 # --------------------------------------------------------------------------------------------------------
+# prebuilt kernels (shipped in the wheel)
+# --------------------------------------------------------------------------------------------------------
+#: Where a wheel ships kernels compiled ahead of time: ``PREBUILT_ROOT / "kernels-HASH"``, laid out as a kernel
+#: directory (``setup.py`` fills it at build time).
+PREBUILT_ROOT = PACKAGE_DIR / "_prebuilt"
+#: numba's CPU model of the prebuilt kernels (``NUMBA_CPU_NAME``; its features are then none): code for any
+#: CPU of the platform.
+PORTABLE_CPU = "generic"
+#: This process's own switch (``nsf compile`` turns it off); ``NSF_PREBUILT=0`` turns it off too.
+_PREBUILT_ON = [True]
+#: How this process got the package's kernels: loaded from the kernel directory (``cache``), loaded from the
+#: prebuilt ones (``prebuilt``), or compiled (``compiled``, counted when numba saves one): one count per
+#: compiled function and signature.
+SOURCES = {"cache": 0, "prebuilt": 0, "compiled": 0}
+
+
+def use_prebuilt(on: bool) -> None:
+    """Turn this process's lookup of prebuilt kernels on or off (for the kernels it has not loaded yet)."""
+    _PREBUILT_ON[0] = bool(on)
+
+
+def prebuilt_dir() -> Path | None:
+    """The prebuilt kernel directory of this source version when it is shipped and its lookup is on, else
+    None."""
+    if not _PREBUILT_ON[0] or os.environ.get("NSF_PREBUILT", "1").strip() == "0":
+        return None
+    d = PREBUILT_ROOT / f"{KERNELS_PREFIX}{source_hash()}"
+    return d if d.is_dir() else None
+
+
+def portable_key(key: tuple) -> tuple:
+    """numba's index key of a function's overload (signature, ``codegen.magic_tuple()`` = (target triple, CPU
+    name, CPU features), bytecode hashes) with the portable CPU model in place of the host's."""
+    sig, magic, code = key
+    return sig, (magic[0], PORTABLE_CPU, ""), code
+
+
+@functools.cache
+def _prebuilt_reader(path: str, filename_base: str, source_stamp: str):
+    _OUR_CACHE_PATHS.add(path)
+    reader = _cache_file_class()(path, filename_base, source_stamp)
+    reader._prebuilt = True
+    return reader
+
+
+# --------------------------------------------------------------------------------------------------------
 # checked cache files
 # --------------------------------------------------------------------------------------------------------
 class KernelCacheWarning(RuntimeWarning):
@@ -383,6 +438,7 @@ def _cache_file_class():
 
     class CheckedCacheFile(base):
         _numba_class = base
+        _prebuilt = False  # a reader of the prebuilt kernels: no further lookup
 
         def __new__(cls, cache_path, filename_base, source_stamp):
             if os.fspath(cache_path) not in _OUR_CACHE_PATHS:
@@ -425,12 +481,37 @@ def _cache_file_class():
 
         def load(self, key):
             try:
-                return super().load(key)
+                data = super().load(key)
             except _Damaged as d:
                 _set_aside(d.path, d.reason, d.st)
+                data = None
+            if self._prebuilt:
+                return data
+            if data is not None:
+                SOURCES["cache"] += 1
+                return data
+            data = self._load_prebuilt(key)
+            if data is not None:
+                SOURCES["prebuilt"] += 1
+            return data
+
+        def _load_prebuilt(self, key):
+            """The overload of ``key`` compiled for the portable CPU in the prebuilt kernels, or None."""
+            root = prebuilt_dir()
+            if root is None:
                 return None
+            try:
+                rel = Path(self._cache_path).relative_to(kernel_dir().path)
+            except ValueError:
+                return None
+            path = root / rel
+            if path == Path(self._cache_path):  # building the prebuilt kernels themselves
+                return None
+            name = self._index_name[: -len(".nbi")]
+            return _prebuilt_reader(str(path), name, self._source_stamp).load(portable_key(key))
 
         def save(self, key, data):
+            SOURCES["compiled"] += 1
             try:
                 try:
                     super().save(key, data)

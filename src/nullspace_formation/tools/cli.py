@@ -167,17 +167,20 @@ def _compile_paths(paths, force: bool) -> None:
     import time
 
     from ..rl.task import FormationTask
-    from ..rl.warmup import describe, ensure_path_compiled, warm_up
+    from ..rl.warmup import describe, ensure_path_compiled, warm_up, write_marker
     from ..sim import runtime
 
+    # the host's own kernels: the prebuilt ones (for any CPU of the platform) are not loaded
+    runtime.use_prebuilt(False)
     for path in paths:
         t0 = time.perf_counter()
         if force:  # what the cache has is loaded, the rest compiled
             print(f"compiling {describe(path)} ...", file=sys.stderr, flush=True)
             with runtime.compile_lock(describe(path)):
                 runtime.repair()
+                before = dict(runtime.SOURCES)
                 warm_up(path, FormationTask)
-                runtime.marker(path).write_text(f"{time.perf_counter() - t0:.1f} s\n")
+                write_marker(runtime.marker(path), time.perf_counter() - t0, before)
             done = True
         else:
             done = ensure_path_compiled(path, FormationTask,
