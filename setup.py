@@ -58,7 +58,7 @@ class BuildPyWithKernels(build_py):
         super().run()
         if getattr(self, "editable_mode", False) or os.environ.get("NSF_BUILD_KERNELS", "1").strip() == "0":
             return
-        prebuild_kernels(Path(self.build_lib))
+        prebuild_kernels(Path(self.build_lib).resolve())
 
 
 setup(cmdclass={"build_py": BuildPyWithKernels})

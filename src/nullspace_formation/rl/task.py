@@ -17,21 +17,20 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from numba import njit
 
 from ..physics import config as C
 from ..scenarios.batching import batch_from_scenarios
 from ..scenarios.family import N_UNIFORMS, Family, load_any
 from ..scenarios.scenario import Scenario, controller_with
 from ..sim import core
-from ..sim.core import BatchArrays, Evaluation, EvaluationArrays, StateArrays, check_indices
+from ..sim.core import Evaluation, check_indices
 from . import choice
 from .frames import to_reference_frame
 from .observation import OBS_CLIP, nearest_source_distance, obs_size
 from .reward import REWARD_TERMS, reward_weights
 from .snapshot import SNAPSHOT_VERSION, TaskSnapshot, check_snapshot, scenario_key
 from .streams import Streams
-from .transition import Restarts, bind_step, clip_actions, restart, step_bound, transition
+from .transition import Restarts, bind_step, clip_actions, gather_info, restart, step_bound, transition
 from .validation import ACTION_MODES, WEIGHTS, check_setting, check_task_kwargs  # noqa: F401 (ACTION_MODES is re-exported)
 from .warmup import ensure_path_compiled, path_of
 
@@ -168,6 +167,7 @@ class FormationTask:
         # actions go to ``_acts``; each entry keeps the objects of its key alive, so no id is reused
         self._acts = np.zeros((self.num_envs, self.action_size))
         self._bound: dict[tuple, tuple] = {}
+        self._step_info: tuple | None = None  # the info arrays of environment 0 that the last step gathered
         # the first task of a path compiles its kernels, under the cache's lock (see rl/warmup.py)
         ensure_path_compiled(path_of(self.num_envs), FormationTask, progress=_to_stderr)
 
@@ -235,6 +235,7 @@ class FormationTask:
         idx = check_indices(idx, self.num_envs)
         if idx.size == 0:
             return
+        self._step_info = None
         if isinstance(rngs, Streams):
             if len(rngs) != self.num_envs:
                 raise ValueError(f"Streams of {len(rngs)} environments for a task of {self.num_envs}")
@@ -283,6 +284,7 @@ class FormationTask:
         """Continue on copies of the task's arrays, so that the arrays handed out so far are left as they are
         (``fresh_outputs`` mode, before a :meth:`reset_envs` that is not part of a step)."""
         self._bound.clear()
+        self._step_info = None
         self.state = self.state.copy()
         self.ev = Evaluation(*(np.copy(getattr(self.ev, f)) for f in self.ev.__dataclass_fields__))
         for name in ("obs", "inputs", "reward", "terms", "terminated", "truncated"):
@@ -317,8 +319,10 @@ class FormationTask:
                                      f"(rngs), got {type(rngs).__name__}")  # fmt: skip
                 u, seeds = rngs.episode_draws(idx)
                 restarts = Restarts(mask, u, seeds, *self._start)
+        self._step_info = None
         if bound:
-            step_bound(self._bound_step())
+            # a single environment's step also gathers its info (the next infos(0) hands it out)
+            self._step_info = step_bound(self._bound_step(), 0 if self.num_envs == 1 else -1)
             if self.observation_frame == "reference":
                 to_reference_frame(self.obs, self.n, self.k_obs)
             self.state, self._next = self._next, self.state
@@ -359,7 +363,7 @@ class FormationTask:
 
     def __getstate__(self) -> dict[str, Any]:
         # the bound arguments are numba objects (not picklable) and refer to this task's own arrays: made anew
-        return {**self.__dict__, "_bound": {}}
+        return {**self.__dict__, "_bound": {}, "_step_info": None}
 
     # ---------------------------------------------------------------------------------------------------
     def infos(self, i: int | None = None) -> dict[str, Any]:
@@ -397,27 +401,28 @@ class FormationTask:
         return out
 
     def _info_of(self, i: int) -> dict[str, Any]:
-        """:meth:`infos` of environment ``i``: the same keys, values and types, as views of two new arrays
-        that one compiled call fills (every info owns its arrays: no later step writes them)."""
+        """:meth:`infos` of environment ``i``: the same keys, values and types, as views of three new arrays
+        that one compiled call fills (:func:`~.transition.gather_info`; the bound step of a single environment
+        fills them itself): every info owns its arrays, no later step writes them."""
         if not -self.num_envs <= i < self.num_envs:
             raise IndexError(f"environment index {i} is out of range for a task of {self.num_envs}")
         i %= self.num_envs
         n = self.n
-        if not self.fresh_outputs and self.num_envs < core.PARALLEL_MIN_BATCH:
-            # the bound arguments of the next step hold the current state, evaluation and reward terms
-            f, bits = _gather_bound(self._bound_step(), i, n, self.dt)
+        if self._step_info is not None and i == 0:  # filled by the step itself; handed out once
+            pairs, f, bits = self._step_info
+            self._step_info = None
         else:
             st, ev = self.state, self.ev
-            f, bits = _gather_info(i, n, self.dt, st.k, st.pos, st.psi, ev.obs_pos, ev.obs_vel, ev.u_base,
-                                   ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision, self.batch.obs_kind,
-                                   self.terms)  # fmt: skip
+            pairs, f, bits = gather_info(i, n, self.dt, st.k, st.pos, st.psi, ev.obs_pos, ev.obs_vel, ev.u_base,
+                                         ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision,
+                                         self.batch.obs_kind, self.terms)  # fmt: skip
         lay = self._info_layout
         out = {
             "time": f[lay[0]],
-            "positions": f[lay[1]].reshape(n, 2),
+            "positions": pairs[lay[1]],
             "headings": f[lay[2]],
-            "obstacle_positions": f[lay[3]].reshape(-1, 2),
-            "obstacle_velocities": f[lay[4]].reshape(-1, 2),
+            "obstacle_positions": pairs[lay[3]],
+            "obstacle_velocities": pairs[lay[4]],
             "obstacle_active": bits[lay[5]],
             "baseline_action": f[lay[6]],
             "shape_error": f[lay[7]],
@@ -436,14 +441,15 @@ class FormationTask:
 
     @cached_property
     def _info_layout(self) -> tuple:
-        """Where :func:`_gather_1` puts each info value: the index of ``time`` (a scalar), slices of the arrays,
-        ``(k, ...)`` for the 0-d arrays (clearance, collision, the reward terms), in :meth:`_info_of`'s order."""
+        """Where :func:`~.transition.gather_info` puts each info value, in :meth:`_info_of`'s order: the index of
+        ``time`` (a scalar), slices of its arrays, ``(k, ...)`` for the 0-d arrays (clearance, collision, the
+        reward terms)."""
         n, o, m, t = self.n, self.batch.n_obstacles, 2 * self.n - 3, self.terms.shape[1]
-        ends = np.cumsum([0, 2 * n, n, 2 * o, 2 * o, 2 * n, m, 3, n, 1, t, 1])
+        ends = np.cumsum([0, 2 * n, n, m, 3, n, 1, t, 1])  # the floats' layout (gather_info)
         sl = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:], strict=True)]
-        clearance, terms, time = int(ends[8]), int(ends[9]), int(ends[10])
-        return (time, sl[0], sl[1], sl[2], sl[3], slice(0, o), sl[4], sl[5], sl[6], sl[7], (clearance, ...),
-                (o, ...), tuple((terms + j, ...) for j in range(t)))  # fmt: skip
+        clearance, terms, time = int(ends[5]), int(ends[6]), int(ends[7])
+        return (time, slice(0, n), sl[1], slice(n, n + o), slice(n + o, n + 2 * o), slice(0, o), sl[0], sl[2],
+                sl[3], sl[4], (clearance, ...), (o, ...), tuple((terms + j, ...) for j in range(t)))  # fmt: skip
 
     # ---------------------------------------------------------------------------------------------------
     # snapshots (rl/snapshot.py): the core objects through their take / assign methods only
@@ -492,6 +498,7 @@ class FormationTask:
             if np.unique(idx).size != idx.size:
                 raise ValueError(f"indices must not repeat, got {idx}")
         self._check_compatible(snapshot)
+        self._step_info = None
         if np.any(snapshot.horizon != self.horizon[idx]):
             raise ValueError(f"the snapshot's episode length (horizon {snapshot.horizon} steps) differs from "
                              f"this task's ({self.horizon[idx]})")  # fmt: skip
@@ -539,73 +546,6 @@ def episode_draws(rngs: list[np.random.Generator]) -> tuple[np.ndarray, np.ndarr
         u[row] = rng.random(N_UNIFORMS)
         seeds[row] = rng.integers(0, 2**62)  # the episode's sensor-noise seed
     return u, seeds
-
-
-@njit(cache=True, inline="always")
-def _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision, obs_kind,
-              terms):  # fmt: skip
-    """The numbers of environment ``b``'s info in two new flat arrays: floats (positions, headings, obstacle
-    positions and velocities, baseline, shape and posture errors, phi, clearance, reward terms, time) and bools
-    (obstacle_active, collision), as :attr:`FormationTask._info_layout` reads them."""
-    o = obs_pos.shape[1]
-    f = np.empty(6 * n + 4 * o + qf_err.shape[1] + 3 + 1 + terms.shape[1] + 1)
-    j = 0
-    for i in range(n):
-        f[j] = pos[b, i, 0]
-        f[j + 1] = pos[b, i, 1]
-        j += 2
-    for i in range(n):
-        f[j] = psi[b, i]
-        j += 1
-    for s in range(o):
-        f[j] = obs_pos[b, s, 0]
-        f[j + 1] = obs_pos[b, s, 1]
-        j += 2
-    for s in range(o):
-        f[j] = obs_vel[b, s, 0]
-        f[j + 1] = obs_vel[b, s, 1]
-        j += 2
-    for i in range(n):
-        f[j] = u_base[b, i, 0]
-        f[j + 1] = u_base[b, i, 1]
-        j += 2
-    for s in range(qf_err.shape[1]):
-        f[j] = qf_err[b, s]
-        j += 1
-    for s in range(3):
-        f[j] = qp_err[b, s]
-        j += 1
-    for i in range(n):
-        f[j] = phi[b, i]
-        j += 1
-    f[j] = clearance[b]
-    j += 1
-    for s in range(terms.shape[1]):
-        f[j] = terms[b, s]
-        j += 1
-    f[j] = k[b] * dt  # as numpy computes ``k * dt``: the int converted to float64, then multiplied
-    bits = np.empty(o + 1, dtype=np.bool_)
-    for s in range(o):
-        bits[s] = obs_kind[b, s] != 0
-    bits[o] = collision[b]
-    return f, bits
-
-
-@njit(cache=True)
-def _gather_info(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
-                 obs_kind, terms):  # fmt: skip
-    return _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
-                     obs_kind, terms)  # fmt: skip
-
-
-@njit(cache=True)
-def _gather_bound(call, b, n, dt):
-    """:func:`_gather_1` of the state, evaluation and reward terms that a bound step (``transition.StepCall``)
-    starts from: one argument instead of thirteen arrays."""
-    st = StateArrays(*call.state)
-    ev = EvaluationArrays(*call.ev)
-    return _gather_1(b, n, dt, st.k, st.pos, st.psi, ev.obs_pos, ev.obs_vel, ev.u_base, ev.qf_err, ev.qp_err, ev.phi,
-                     ev.clearance, ev.collision, BatchArrays(*call.batch).obs_kind, call.out[2])  # fmt: skip
 
 
 def _read_only(x: np.ndarray) -> np.ndarray:

@@ -18,6 +18,7 @@ from numba import njit, prange
 from numba.core import types
 from numba.experimental import structref
 
+from ..physics import config as C
 from ..scenarios.family import N_UNIFORMS, _sample_kernel
 from ..sim import core
 from ..sim.core import (
@@ -244,7 +245,9 @@ def _bind(state, ev_in, acts, batch, task, next_state, ev, out, draws, start):
 
 
 @njit(cache=True)
-def _transition_ser(call):
+def _transition_ser(call, info_of):
+    """The serial step bound in ``call``; returns :func:`_gather_1` of environment ``info_of`` after it (the
+    info of a single env's step, in the same call), or empty arrays when ``info_of`` is negative."""
     st = StateArrays(*call.state)
     ev_in = EvaluationArrays(*call.ev_in)
     acts = call.acts
@@ -267,6 +270,10 @@ def _transition_ser(call):
         ws_r = StepScratch(Scratch(ws.core.floats, ws.core.bools, np.empty((rs_idx.shape[0], r_all, 2))),
                            ws.obs_floats, ws.obs_ints)  # fmt: skip
         _restart_rows(rs_idx, draws.u, draws.seeds, start, nxt, bt, ev, task.kslots, out, ws_r)
+    if info_of < 0:
+        return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.bool_)
+    return _gather_1(info_of, bt.n, bt.cfg[info_of, C.DT], nxt.k, nxt.pos, nxt.psi, ev.obs_pos, ev.obs_vel,
+                     ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision, bt.obs_kind, out.terms)  # fmt: skip
 
 
 class Restarts(NamedTuple):
@@ -356,7 +363,7 @@ def transition(
         out_state.noise_seed[:] = state.noise_seed
         run_parallel(_transition_par, *args, n_chunks(batch.size))
     else:
-        _transition_ser(_bind(*args))
+        _transition_ser(_bind(*args), -1)
 
 
 def bind_step(
@@ -394,9 +401,70 @@ def bind_step(
                  out, draws, start)  # fmt: skip
 
 
-def step_bound(call: StepCall) -> None:
-    """Run the step bound by :func:`bind_step`."""
-    _transition_ser(call)
+def step_bound(call: StepCall, info_of: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Run the step bound by :func:`bind_step`; with ``info_of`` >= 0 return :func:`gather_info` of that
+    environment after the step (from the same compiled call)."""
+    got = _transition_ser(call, info_of)
+    return got if info_of >= 0 else None
+
+
+# --------------------------------------------------------------------------------------------------------
+# the info of one environment
+# --------------------------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision, obs_kind,
+              terms):  # fmt: skip
+    """The numbers of environment ``b``'s info in three new arrays: ``pairs`` (N + 2 O, 2) the positions, the
+    obstacle positions and velocities; ``f`` the baseline command, headings, shape and posture errors, phi,
+    clearance, reward terms and time; ``bits`` obstacle_active and collision (``FormationTask._info_layout``)."""
+    o = obs_pos.shape[1]
+    pairs = np.empty((n + 2 * o, 2))
+    for i in range(n):
+        pairs[i, 0] = pos[b, i, 0]
+        pairs[i, 1] = pos[b, i, 1]
+    for s in range(o):
+        pairs[n + s, 0] = obs_pos[b, s, 0]
+        pairs[n + s, 1] = obs_pos[b, s, 1]
+        pairs[n + o + s, 0] = obs_vel[b, s, 0]
+        pairs[n + o + s, 1] = obs_vel[b, s, 1]
+    f = np.empty(4 * n + qf_err.shape[1] + 3 + 1 + terms.shape[1] + 1)
+    j = 0
+    for i in range(n):
+        f[j] = u_base[b, i, 0]
+        f[j + 1] = u_base[b, i, 1]
+        j += 2
+    for i in range(n):
+        f[j] = psi[b, i]
+        j += 1
+    for s in range(qf_err.shape[1]):
+        f[j] = qf_err[b, s]
+        j += 1
+    for s in range(3):
+        f[j] = qp_err[b, s]
+        j += 1
+    for i in range(n):
+        f[j] = phi[b, i]
+        j += 1
+    f[j] = clearance[b]
+    j += 1
+    for s in range(terms.shape[1]):
+        f[j] = terms[b, s]
+        j += 1
+    f[j] = k[b] * dt  # as numpy computes ``k * dt``: the int converted to float64, then multiplied
+    bits = np.empty(o + 1, dtype=np.bool_)
+    for s in range(o):
+        bits[s] = obs_kind[b, s] != 0
+    bits[o] = collision[b]
+    return pairs, f, bits
+
+
+@njit(cache=True)
+def gather_info(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
+                obs_kind, terms):  # fmt: skip
+    """:func:`_gather_1`: environment ``b``'s info numbers in three new arrays, from the state's ``k``, ``pos``,
+    ``psi``, the evaluation's arrays, the batch's ``obs_kind`` and the reward ``terms``."""
+    return _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
+                     obs_kind, terms)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------------------
