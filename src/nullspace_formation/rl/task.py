@@ -34,6 +34,8 @@ from .transition import Restarts, bind_step, clip_actions, gather_info, restart,
 from .validation import ACTION_MODES, WEIGHTS, check_setting, check_task_kwargs  # noqa: F401 (ACTION_MODES is re-exported)
 from .warmup import ensure_path_compiled, path_of
 
+_F32, _F64 = np.dtype(np.float32), np.dtype(np.float64)
+
 #: The info keys of the weighted reward terms, one per entry of ``REWARD_TERMS`` (``reward_shape``, ...): flat
 #: numeric keys, so that every RL library can batch the info (no nested dicts).
 REWARD_INFO_KEYS = tuple(f"reward_{name}" for name in REWARD_TERMS)
@@ -165,7 +167,8 @@ class FormationTask:
         self.truncated = np.zeros(self.num_envs, dtype=bool)
         # the serial step's arguments bound once per pair of state buffers (transition.bind_step): the checked
         # actions go to ``_acts``; each entry keeps the objects of its key alive, so no id is reused
-        self._acts = np.zeros((self.num_envs, self.action_size))
+        self._want = (self.num_envs, self.action_size)
+        self._acts = np.zeros(self._want)
         self._bound: dict[tuple, tuple] = {}
         self._step_info: tuple | None = None  # the info arrays of environment 0 that the last step gathered
         # the first task of a path compiles its kernels, under the cache's lock (see rl/warmup.py)
@@ -257,17 +260,19 @@ class FormationTask:
         finite values outside ``[-1, 1]`` are clipped. Written into ``out`` (B, 2N) float64 when given (whose
         contents are then undefined if the actions are refused), else into a new array."""
         a = np.asarray(actions)
-        want = (self.num_envs, self.action_size)
+        want = self._want
         if a.shape != want:
             if a.size == self.num_envs * self.action_size and a.ndim == 1 and self.num_envs == 1:
                 a = a.reshape(want)
             else:
                 raise ValueError(f"action must have shape {want if self.num_envs > 1 else (self.action_size,)}, "
                                  f"got {a.shape}")  # fmt: skip
-        if a.dtype.kind not in "biuf":
-            raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
-        if a.dtype != np.float32 and a.dtype != np.float64:  # ints, float16, long double: to float64 first
-            a = np.asarray(a, dtype=np.float64)  # (a long double beyond float64's range becomes inf here)
+        dt = a.dtype
+        if dt is not _F32 and dt is not _F64:  # (numpy's own descriptors of native float32 and float64)
+            if dt.kind not in "biuf":
+                raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
+            if dt != np.float32 and dt != np.float64:  # ints, float16, long double: to float64 first
+                a = np.asarray(a, dtype=np.float64)  # (a long double beyond float64's range becomes inf here)
         # C-ordered, aligned and writeable (copies only when not): numba compiles one kernel per array type, and
         # read-only or unaligned arrays are types of their own
         if not a.flags.carray:
@@ -401,22 +406,24 @@ class FormationTask:
         return out
 
     def _info_of(self, i: int) -> dict[str, Any]:
-        """:meth:`infos` of environment ``i``: the same keys, values and types, as views of three new arrays
-        that one compiled call fills (:func:`~.transition.gather_info`; the bound step of a single environment
+        """:meth:`infos` of environment ``i``: the same keys, values and types, as views of a new array that
+        one compiled call fills (:func:`~.transition.gather_info`; the bound step of a single environment
         fills them itself): every info owns its arrays, no later step writes them."""
         if not -self.num_envs <= i < self.num_envs:
             raise IndexError(f"environment index {i} is out of range for a task of {self.num_envs}")
         i %= self.num_envs
         n = self.n
         if self._step_info is not None and i == 0:  # filled by the step itself; handed out once
-            pairs, f, bits = self._step_info
+            pairs = self._step_info
             self._step_info = None
         else:
             st, ev = self.state, self.ev
-            pairs, f, bits = gather_info(i, n, self.dt, st.k, st.pos, st.psi, ev.obs_pos, ev.obs_vel, ev.u_base,
+            pairs = gather_info(i, n, self.dt, st.k, st.pos, st.psi, ev.obs_pos, ev.obs_vel, ev.u_base,
                                          ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision,
                                          self.batch.obs_kind, self.terms)  # fmt: skip
         lay = self._info_layout
+        f = pairs.reshape(-1)  # a view: pairs is new and C-ordered
+        bits = f[lay[13]].astype(bool)
         out = {
             "time": f[lay[0]],
             "positions": pairs[lay[1]],
@@ -445,11 +452,11 @@ class FormationTask:
         ``time`` (a scalar), slices of its arrays, ``(k, ...)`` for the 0-d arrays (clearance, collision, the
         reward terms)."""
         n, o, m, t = self.n, self.batch.n_obstacles, 2 * self.n - 3, self.terms.shape[1]
-        ends = np.cumsum([0, 2 * n, n, m, 3, n, 1, t, 1])  # the floats' layout (gather_info)
+        ends = np.cumsum([2 * (n + 2 * o), 2 * n, n, m, 3, n, 1, t, 1, o + 1])  # the flat layout (gather_info)
         sl = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:], strict=True)]
         clearance, terms, time = int(ends[5]), int(ends[6]), int(ends[7])
         return (time, slice(0, n), sl[1], slice(n, n + o), slice(n + o, n + 2 * o), slice(0, o), sl[0], sl[2],
-                sl[3], sl[4], (clearance, ...), (o, ...), tuple((terms + j, ...) for j in range(t)))  # fmt: skip
+                sl[3], sl[4], (clearance, ...), (o, ...), tuple((terms + j, ...) for j in range(t)), sl[8])  # fmt: skip
 
     # ---------------------------------------------------------------------------------------------------
     # snapshots (rl/snapshot.py): the core objects through their take / assign methods only

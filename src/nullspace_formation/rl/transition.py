@@ -271,7 +271,7 @@ def _transition_ser(call, info_of):
                            ws.obs_floats, ws.obs_ints)  # fmt: skip
         _restart_rows(rs_idx, draws.u, draws.seeds, start, nxt, bt, ev, task.kslots, out, ws_r)
     if info_of < 0:
-        return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.bool_)
+        return np.empty((0, 2))
     return _gather_1(info_of, bt.n, bt.cfg[info_of, C.DT], nxt.k, nxt.pos, nxt.psi, ev.obs_pos, ev.obs_vel,
                      ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision, bt.obs_kind, out.terms)  # fmt: skip
 
@@ -401,7 +401,7 @@ def bind_step(
                  out, draws, start)  # fmt: skip
 
 
-def step_bound(call: StepCall, info_of: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def step_bound(call: StepCall, info_of: int = -1) -> np.ndarray | None:
     """Run the step bound by :func:`bind_step`; with ``info_of`` >= 0 return :func:`gather_info` of that
     environment after the step (from the same compiled call)."""
     got = _transition_ser(call, info_of)
@@ -414,21 +414,28 @@ def step_bound(call: StepCall, info_of: int = -1) -> tuple[np.ndarray, np.ndarra
 @njit(cache=True, inline="always")
 def _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision, obs_kind,
               terms):  # fmt: skip
-    """The numbers of environment ``b``'s info in three new arrays: ``pairs`` (N + 2 O, 2) the positions, the
-    obstacle positions and velocities; ``f`` the baseline command, headings, shape and posture errors, phi,
-    clearance, reward terms and time; ``bits`` obstacle_active and collision (``FormationTask._info_layout``)."""
+    """The numbers of environment ``b``'s info in one new array ``g`` (rows, 2): its first N + 2 O rows the
+    positions, the obstacle positions and velocities; then, read flat, the baseline command, headings, shape
+    and posture errors, phi, clearance, reward terms, time, obstacle_active and collision as 0.0 / 1.0 and
+    zero padding to a whole row (``FormationTask._info_layout``). One array: numba boxes each array it
+    returns through a Python call."""
     o = obs_pos.shape[1]
-    pairs = np.empty((n + 2 * o, 2))
-    for i in range(n):
-        pairs[i, 0] = pos[b, i, 0]
-        pairs[i, 1] = pos[b, i, 1]
-    for s in range(o):
-        pairs[n + s, 0] = obs_pos[b, s, 0]
-        pairs[n + s, 1] = obs_pos[b, s, 1]
-        pairs[n + o + s, 0] = obs_vel[b, s, 0]
-        pairs[n + o + s, 1] = obs_vel[b, s, 1]
-    f = np.empty(4 * n + qf_err.shape[1] + 3 + 1 + terms.shape[1] + 1)
+    size = 2 * (n + 2 * o) + 4 * n + qf_err.shape[1] + 3 + 1 + terms.shape[1] + 1 + o + 1
+    g = np.empty(((size + 1) // 2, 2))
+    f = g.reshape(g.size)
     j = 0
+    for i in range(n):
+        f[j] = pos[b, i, 0]
+        f[j + 1] = pos[b, i, 1]
+        j += 2
+    for s in range(o):
+        f[j] = obs_pos[b, s, 0]
+        f[j + 1] = obs_pos[b, s, 1]
+        j += 2
+    for s in range(o):
+        f[j] = obs_vel[b, s, 0]
+        f[j + 1] = obs_vel[b, s, 1]
+        j += 2
     for i in range(n):
         f[j] = u_base[b, i, 0]
         f[j + 1] = u_base[b, i, 1]
@@ -451,17 +458,21 @@ def _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, p
         f[j] = terms[b, s]
         j += 1
     f[j] = k[b] * dt  # as numpy computes ``k * dt``: the int converted to float64, then multiplied
-    bits = np.empty(o + 1, dtype=np.bool_)
+    j += 1
     for s in range(o):
-        bits[s] = obs_kind[b, s] != 0
-    bits[o] = collision[b]
-    return pairs, f, bits
+        f[j] = 1.0 if obs_kind[b, s] != 0 else 0.0
+        j += 1
+    f[j] = 1.0 if collision[b] else 0.0
+    j += 1
+    if j < f.size:
+        f[j] = 0.0
+    return g
 
 
 @njit(cache=True)
 def gather_info(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
                 obs_kind, terms):  # fmt: skip
-    """:func:`_gather_1`: environment ``b``'s info numbers in three new arrays, from the state's ``k``, ``pos``,
+    """:func:`_gather_1`: environment ``b``'s info numbers in a new array, from the state's ``k``, ``pos``,
     ``psi``, the evaluation's arrays, the batch's ``obs_kind`` and the reward ``terms``."""
     return _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
                      obs_kind, terms)  # fmt: skip
