@@ -166,10 +166,10 @@ class FormationTask:
         self.terminated = np.zeros(self.num_envs, dtype=bool)
         self.truncated = np.zeros(self.num_envs, dtype=bool)
         # the serial step's arguments bound once per pair of state buffers (transition.bind_step): the checked
-        # actions go to ``_acts``; each entry keeps the objects of its key alive, so no id is reused
+        # actions go to ``_acts``
         self._want = (self.num_envs, self.action_size)
         self._acts = np.zeros(self._want)
-        self._bound: dict[tuple, tuple] = {}
+        self._bound: list[tuple] = []
         self._step_info: tuple | None = None  # the info arrays of environment 0 that the last step gathered
         # the first task of a path compiles its kernels, under the cache's lock (see rl/warmup.py)
         ensure_path_compiled(path_of(self.num_envs), FormationTask, progress=_to_stderr)
@@ -353,22 +353,23 @@ class FormationTask:
             obs, inputs, rew, terms, term, trunc)  # fmt: skip
 
     def _bound_step(self):
-        """The bound arguments of a step from ``state`` into ``_next`` (made at the first such step)."""
-        key = (id(self.state), id(self._next), id(self.ev), id(self._scale))
-        entry = self._bound.get(key)
-        if entry is None:
-            if len(self._bound) >= 2:  # the state buffers alternate: two entries; more means stale ones
-                self._bound.clear()
-            call = bind_step(self.state, self.ev, self._acts, self._scale, self.action_mode != "direct", self.batch,
-                             self.k_obs, self.weights, self.horizon, self.terminate_on_collision, self.elapsed,
-                             self._next, self.ev, self.inputs, self.obs, self.terms, self.reward, self.terminated,
-                             self.truncated)  # fmt: skip
-            entry = self._bound[key] = (call, (self.state, self._next, self.ev, self._scale))
-        return entry[0]
+        """The bound arguments of a step from ``state`` into ``_next`` (made at the first such step). The state
+        buffers alternate: two entries, found by the identity of what they bound."""
+        st, nxt, ev, scale = self.state, self._next, self.ev, self._scale
+        for entry in self._bound:
+            if entry[0] is st and entry[1] is nxt and entry[2] is ev and entry[3] is scale:
+                return entry[4]
+        if len(self._bound) >= 2:  # more would be stale ones
+            self._bound.clear()
+        call = bind_step(st, ev, self._acts, scale, self.action_mode != "direct", self.batch, self.k_obs,
+                         self.weights, self.horizon, self.terminate_on_collision, self.elapsed, nxt, ev, self.inputs,
+                         self.obs, self.terms, self.reward, self.terminated, self.truncated)  # fmt: skip
+        self._bound.append((st, nxt, ev, scale, call))
+        return call
 
     def __getstate__(self) -> dict[str, Any]:
         # the bound arguments are numba objects (not picklable) and refer to this task's own arrays: made anew
-        return {**self.__dict__, "_bound": {}, "_step_info": None}
+        return {**self.__dict__, "_bound": [], "_step_info": None}
 
     # ---------------------------------------------------------------------------------------------------
     def infos(self, i: int | None = None) -> dict[str, Any]:

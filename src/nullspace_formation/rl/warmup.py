@@ -89,7 +89,11 @@ def ensure_compiled(name: str, run: Callable[[], None], what: str,
             return False
         runtime.repair()  # damaged files: set aside (with a warning) and markers deleted; compiled again below
         if progress is not None:
-            progress(f"compiling {what} into {runtime.where_message()}")
+            if runtime.prebuilt_dir() is not None:
+                progress(f"loading {what.split(': about')[0]}, prebuilt in the package (a kernel it lacks "
+                         f"compiles into {runtime.where_message()})")  # fmt: skip
+            else:
+                progress(f"compiling {what} into {runtime.where_message()}")
         t0 = time.perf_counter()
         before = dict(runtime.SOURCES)
         _BUSY.append(name)
