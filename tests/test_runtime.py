@@ -481,6 +481,14 @@ def test_prebuilt_portable_kernels_load_instead_of_compiling_with_the_same_value
     # the host's own kernels, once compiled into the cache, are loaded first
     host = _prebuilt_run({"NSF_CACHE_DIR": str(tmp_path / "user-off")}, root)
     assert host["sources"] == {"cache": 1, "prebuilt": 0, "compiled": 0} and host["value"] == first["value"]
+    # a read-only install (root too cannot write it: _run's read_only) is read as well
+    for f in sorted(root.rglob("*"), reverse=True):
+        f.chmod(0o444 if f.is_file() else 0o555)
+    code = _PREBUILT_RUN.replace("len(sys.argv) > 1", "True").replace("Path(sys.argv[1])", f"Path({str(root)!r})")
+    ro = _run(code, {"NSF_CACHE_DIR": str(tmp_path / "user-ro")}, read_only=True)
+    assert ro.returncode == 0, ro.stderr[-3000:]
+    got = json.loads(ro.stdout.strip().splitlines()[-1])
+    assert got["sources"] == first["sources"] and got["value"] == first["value"]
 
 
 def test_prebuilt_kernels_of_another_cpu_model_or_damaged_fall_back_to_compiling(tmp_path):
