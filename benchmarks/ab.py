@@ -7,10 +7,11 @@ Each round runs every point once for each revision (in its own subprocess, ``thr
 revision by ``PYTHONPATH``), the revisions' order alternating from round to round, so that the machine's drift
 falls on both. Points: the single env with its defaults and zero actions (``single-default``), gymnasium's
 CartPole-v1 (the same interpreter for both: a yardstick of the machine's speed during each revision's
-points), and the native vector env at B = 4096 on ``bench_3obs`` (``native``). Prints env-steps/s of the best
-and the median repeat per revision and point, and their ratios. The kernels of each revision must be in its
-kernel cache beforehand (``nsf compile``), or the first round includes no compile but its warm-up is long:
-``--cache-before`` / ``--cache-after`` set ``NSF_CACHE_DIR`` for each.
+points), and the native vector env at B = 4096 on ``bench_3obs`` (``native``; ``native-B`` at another B).
+Prints env-steps/s of the best and the median repeat per revision and point, and their ratios. Compile each
+revision's kernels into its kernel cache beforehand (``nsf compile`` with that ``PYTHONPATH``): a point's
+warm-up is not timed, but a compile in it makes the round long. ``--cache-before`` / ``--cache-after`` set
+``NSF_CACHE_DIR`` for each.
 """
 
 from __future__ import annotations
@@ -30,15 +31,22 @@ ROOT = Path(__file__).resolve().parents[1]
 POINTS = {"single-default": 1, "cartpole": 1, "native": 4096}
 
 
-def run(kind: str, src: str, cache: str | None, seconds: float, repeats: int) -> list[float]:
-    cfg = {"kind": kind, "B": POINTS[kind], "seconds": seconds, "repeats": repeats, "scenario": "bench_3obs"}
+def batch(point: str) -> int:
+    """B of a point: ``native-64`` is the native vector env at B = 64."""
+    kind, _, b = point.partition("-") if point.startswith("native-") else (point, "", "")
+    return int(b) if b else POINTS[kind]
+
+
+def run(point: str, src: str, cache: str | None, seconds: float, repeats: int) -> list[float]:
+    kind = "native" if point.startswith("native") else point
+    cfg = {"kind": kind, "B": batch(point), "seconds": seconds, "repeats": repeats, "scenario": "bench_3obs"}
     env = dict(os.environ, PYTHONPATH=src)
     if cache:
         env["NSF_CACHE_DIR"] = cache
     out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "throughput.py"), "--worker", json.dumps(cfg)],
                          capture_output=True, text=True, env=env, cwd=ROOT)  # fmt: skip
     if out.returncode != 0:
-        raise SystemExit(f"{kind} ({src}) failed:\n{out.stderr[-3000:]}")
+        raise SystemExit(f"{point} ({src}) failed:\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])["rates"]
 
 
@@ -48,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--after", default=str(ROOT / "src"), help="src/ folder of the new revision (default: here)")
     ap.add_argument("--cache-before", help="NSF_CACHE_DIR of the revision before (default: the user cache)")
     ap.add_argument("--cache-after", help="NSF_CACHE_DIR of the new revision (default: the user cache)")
-    ap.add_argument("--points", default=",".join(POINTS), help=f"comma-separated, of {list(POINTS)}")
+    ap.add_argument("--points", default=",".join(POINTS),
+                    help=f"comma-separated, of {list(POINTS)} and native-B (the native vector env at B)")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=1.0, help="seconds per timed repeat")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats per point and round")
@@ -69,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---:|---:|---:|---:|---:|")
     for kind in points:
         b, a = rates[(kind, "before")], rates[(kind, "after")]
-        print(f"| {kind} | {POINTS[kind]} | {max(b):,.0f} ({statistics.median(b):,.0f}) | {max(a):,.0f} "
+        print(f"| {kind} | {batch(kind)} | {max(b):,.0f} ({statistics.median(b):,.0f}) | {max(a):,.0f} "
               f"({statistics.median(a):,.0f}) | {max(a) / max(b):.2f} | {statistics.median(a) / statistics.median(b):.2f} |")
     if "cartpole" in points and "single-default" in points:
         for rev in ("before", "after"):
