@@ -170,7 +170,7 @@ class FormationTask:
         self._want = (self.num_envs, self.action_size)
         self._acts = np.zeros(self._want)
         self._bound: list[tuple] = []
-        self._step_info: tuple | None = None  # the info arrays of environment 0 that the last step gathered
+        self._step_info: np.ndarray | None = None  # the info numbers of environment 0 the last step gathered
         # the first task of a path compiles its kernels, under the cache's lock (see rl/warmup.py)
         ensure_path_compiled(path_of(self.num_envs), FormationTask, progress=_to_stderr)
 
@@ -381,8 +381,8 @@ class FormationTask:
             return self._info_of(int(i))
         n = self.n
         st, ev = self.state, self.ev
-        s = slice(None) if i is None else int(i)
-        own = np.copy if i is not None or not self.fresh_outputs else _read_only
+        s = slice(None)
+        own = _read_only if self.fresh_outputs else np.copy
         ub = ev.u_base[s, :n]
         out = {
             "time": st.k[s] * self.dt,
@@ -419,9 +419,8 @@ class FormationTask:
             self._step_info = None
         else:
             st, ev = self.state, self.ev
-            pairs = gather_info(i, n, self.dt, st.k, st.pos, st.psi, ev.obs_pos, ev.obs_vel, ev.u_base,
-                                         ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision,
-                                         self.batch.obs_kind, self.terms)  # fmt: skip
+            pairs = gather_info(i, n, self.dt, st.k, st.pos, st.psi, ev.obs_pos, ev.obs_vel, ev.u_base, ev.qf_err,
+                                ev.qp_err, ev.phi, ev.clearance, ev.collision, self.batch.obs_kind, self.terms)  # fmt: skip
         lay = self._info_layout
         f = pairs.reshape(-1)  # a view: pairs is new and C-ordered
         bits = f[lay[13]].astype(bool)
@@ -450,8 +449,9 @@ class FormationTask:
     @cached_property
     def _info_layout(self) -> tuple:
         """Where :func:`~.transition.gather_info` puts each info value, in :meth:`_info_of`'s order: the index of
-        ``time`` (a scalar), slices of its arrays, ``(k, ...)`` for the 0-d arrays (clearance, collision, the
-        reward terms)."""
+        ``time`` (a scalar), slices (of its rows for the pairs, of it read flat for the rest; of the bools for
+        ``obstacle_active``), ``(k, ...)`` for the 0-d arrays (clearance, collision, the reward terms), and
+        last the slice of the bools (obstacle_active, collision) in the flat array."""
         n, o, m, t = self.n, self.batch.n_obstacles, 2 * self.n - 3, self.terms.shape[1]
         ends = np.cumsum([2 * (n + 2 * o), 2 * n, n, m, 3, n, 1, t, 1, o + 1])  # the flat layout (gather_info)
         sl = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:], strict=True)]
