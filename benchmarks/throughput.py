@@ -155,6 +155,8 @@ def run_point(cfg: dict) -> dict:
                 env.step(pool[it[0] % POOL])
                 it[0] += 1
 
+        # numba starts its threads (and picks their layer) at get_num_threads: TBB must be loadable by then
+        nullspace_formation.configure_threads()
         extra = {"numba_threads": numba.get_num_threads()}
         if kind == "native":
             task = env.task
