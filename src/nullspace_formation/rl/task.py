@@ -22,6 +22,7 @@ from ..physics import config as C
 from ..scenarios.batching import batch_from_scenarios
 from ..scenarios.family import N_UNIFORMS, Family, load_any
 from ..scenarios.scenario import Scenario, controller_with
+from ..sim import core
 from ..sim.core import Evaluation, check_indices
 from . import choice
 from .frames import to_reference_frame
@@ -29,9 +30,11 @@ from .observation import OBS_CLIP, nearest_source_distance, obs_size
 from .reward import REWARD_TERMS, reward_weights
 from .snapshot import SNAPSHOT_VERSION, TaskSnapshot, check_snapshot, scenario_key
 from .streams import Streams
-from .transition import Restarts, clip_actions, restart, transition
+from .transition import Restarts, bind_step, clip_actions, gather_info, restart, step_bound, transition
 from .validation import ACTION_MODES, WEIGHTS, check_setting, check_task_kwargs  # noqa: F401 (ACTION_MODES is re-exported)
 from .warmup import ensure_path_compiled, path_of
+
+_F32, _F64 = np.dtype(np.float32), np.dtype(np.float64)
 
 #: The info keys of the weighted reward terms, one per entry of ``REWARD_TERMS`` (``reward_shape``, ...): flat
 #: numeric keys, so that every RL library can batch the info (no nested dicts).
@@ -162,6 +165,12 @@ class FormationTask:
         self.terms = np.zeros((self.num_envs, len(REWARD_TERMS)))
         self.terminated = np.zeros(self.num_envs, dtype=bool)
         self.truncated = np.zeros(self.num_envs, dtype=bool)
+        # the serial step's arguments bound once per pair of state buffers (transition.bind_step): the checked
+        # actions go to ``_acts``
+        self._want = (self.num_envs, self.action_size)
+        self._acts = np.zeros(self._want)
+        self._bound: list[tuple] = []
+        self._step_info: np.ndarray | None = None  # the info numbers of environment 0 the last step gathered
         # the first task of a path compiles its kernels, under the cache's lock (see rl/warmup.py)
         ensure_path_compiled(path_of(self.num_envs), FormationTask, progress=_to_stderr)
 
@@ -229,6 +238,7 @@ class FormationTask:
         idx = check_indices(idx, self.num_envs)
         if idx.size == 0:
             return
+        self._step_info = None
         if isinstance(rngs, Streams):
             if len(rngs) != self.num_envs:
                 raise ValueError(f"Streams of {len(rngs)} environments for a task of {self.num_envs}")
@@ -245,36 +255,41 @@ class FormationTask:
         if self.observation_frame == "reference":
             to_reference_frame(self.obs, self.n, self.k_obs, idx)
 
-    def check_actions(self, actions: Any) -> np.ndarray:
+    def check_actions(self, actions: Any, out: np.ndarray | None = None) -> np.ndarray:
         """Validate ``actions`` (B, 2N): ValueError naming the expected shape, or the index of a NaN / inf;
-        finite values outside ``[-1, 1]`` are clipped."""
+        finite values outside ``[-1, 1]`` are clipped. Written into ``out`` (B, 2N) float64 when given (whose
+        contents are then undefined if the actions are refused), else into a new array."""
         a = np.asarray(actions)
-        want = (self.num_envs, self.action_size)
+        want = self._want
         if a.shape != want:
             if a.size == self.num_envs * self.action_size and a.ndim == 1 and self.num_envs == 1:
                 a = a.reshape(want)
             else:
                 raise ValueError(f"action must have shape {want if self.num_envs > 1 else (self.action_size,)}, "
                                  f"got {a.shape}")  # fmt: skip
-        if a.dtype.kind not in "biuf":
-            raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
-        if a.dtype != np.float32 and a.dtype != np.float64:  # ints, float16, long double: to float64 first
-            a = np.asarray(a, dtype=np.float64)  # (a long double beyond float64's range becomes inf here)
+        dt = a.dtype
+        if dt is not _F32 and dt is not _F64:  # (numpy's own descriptors of native float32 and float64)
+            if dt.kind not in "biuf":
+                raise ValueError(f"action must be real numbers, got dtype {a.dtype}")
+            if dt != np.float32 and dt != np.float64:  # ints, float16, long double: to float64 first
+                a = np.asarray(a, dtype=np.float64)  # (a long double beyond float64's range becomes inf here)
         # C-ordered, aligned and writeable (copies only when not): numba compiles one kernel per array type, and
         # read-only or unaligned arrays are types of their own
         if not a.flags.carray:
             a = np.array(a, order="C")
-        out = np.empty(want)
-        bad = clip_actions(a, out)  # one compiled pass: the numbers of np.clip(a as float64, -1, 1)
+        checked = np.empty(want) if out is None else out
+        bad = clip_actions(a, checked)  # one compiled pass: the numbers of np.clip(a as float64, -1, 1)
         if bad >= 0:
             first = divmod(bad, self.action_size)
             where = first[1] if self.num_envs == 1 else first
             raise ValueError(f"action has a non-finite value ({a[first]}) at index {where}")
-        return out
+        return checked
 
     def detach(self) -> None:
         """Continue on copies of the task's arrays, so that the arrays handed out so far are left as they are
         (``fresh_outputs`` mode, before a :meth:`reset_envs` that is not part of a step)."""
+        self._bound.clear()
+        self._step_info = None
         self.state = self.state.copy()
         self.ev = Evaluation(*(np.copy(getattr(self.ev, f)) for f in self.ev.__dataclass_fields__))
         for name in ("obs", "inputs", "reward", "terms", "terminated", "truncated"):
@@ -291,7 +306,10 @@ class FormationTask:
         ``restart`` (B,) bool: these environments start a new episode instead, drawn from their streams in
         ``rngs``, in the same pass (their actions are checked, then ignored): the same numbers as stepping
         them and then calling :meth:`reset_envs` on them."""
-        a = self.check_actions(self.residuals_of(actions) if self.candidates is not None else actions)
+        # a step of the task's own buffers on the calling thread runs its bound arguments (transition.bind_step)
+        bound = restart is None and not self.fresh_outputs and self.num_envs < core.PARALLEL_MIN_BATCH
+        a = self.check_actions(self.residuals_of(actions) if self.candidates is not None else actions,
+                               self._acts if bound else None)  # fmt: skip
         if self.residual_gate is not None:
             a *= np.repeat(self.action_gate(), 2, axis=1)
         restarts = None
@@ -306,6 +324,14 @@ class FormationTask:
                                      f"(rngs), got {type(rngs).__name__}")  # fmt: skip
                 u, seeds = rngs.episode_draws(idx)
                 restarts = Restarts(mask, u, seeds, *self._start)
+        self._step_info = None
+        if bound:
+            # a single environment's step also gathers its info (the next infos(0) hands it out)
+            self._step_info = step_bound(self._bound_step(), 0 if self.num_envs == 1 else -1)
+            if self.observation_frame == "reference":
+                to_reference_frame(self.obs, self.n, self.k_obs)
+            self.state, self._next = self._next, self.state
+            return
         if self.fresh_outputs:
             nxt, ev = self.state.empty_like(), Evaluation.empty(self.batch)
             obs, inputs = np.empty_like(self.obs), np.empty_like(self.inputs)
@@ -326,16 +352,37 @@ class FormationTask:
         self.obs, self.inputs, self.reward, self.terms, self.terminated, self.truncated = (
             obs, inputs, rew, terms, term, trunc)  # fmt: skip
 
+    def _bound_step(self):
+        """The bound arguments of a step from ``state`` into ``_next`` (made at the first such step). The state
+        buffers alternate: two entries, found by the identity of what they bound."""
+        st, nxt, ev, scale = self.state, self._next, self.ev, self._scale
+        for entry in self._bound:
+            if entry[0] is st and entry[1] is nxt and entry[2] is ev and entry[3] is scale:
+                return entry[4]
+        if len(self._bound) >= 2:  # more would be stale ones
+            self._bound.clear()
+        call = bind_step(st, ev, self._acts, scale, self.action_mode != "direct", self.batch, self.k_obs,
+                         self.weights, self.horizon, self.terminate_on_collision, self.elapsed, nxt, ev, self.inputs,
+                         self.obs, self.terms, self.reward, self.terminated, self.truncated)  # fmt: skip
+        self._bound.append((st, nxt, ev, scale, call))
+        return call
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the bound arguments are numba objects (not picklable) and refer to this task's own arrays: made anew
+        return {**self.__dict__, "_bound": [], "_step_info": None}
+
     # ---------------------------------------------------------------------------------------------------
     def infos(self, i: int | None = None) -> dict[str, Any]:
         """The true state and diagnostics: batched over B, or of environment ``i`` alone.
 
         Copies, except the batched arrays in ``fresh_outputs`` mode: read-only views of arrays that no later
         step writes (some of them are the state the next step starts from)."""
+        if i is not None:
+            return self._info_of(int(i))
         n = self.n
         st, ev = self.state, self.ev
-        s = slice(None) if i is None else int(i)
-        own = np.copy if i is not None or not self.fresh_outputs else _read_only
+        s = slice(None)
+        own = _read_only if self.fresh_outputs else np.copy
         ub = ev.u_base[s, :n]
         out = {
             "time": st.k[s] * self.dt,
@@ -358,6 +405,59 @@ class FormationTask:
         if self.batch.n_free:
             out["free_robot_positions"] = own(st.pos[s, n:])
         return out
+
+    def _info_of(self, i: int) -> dict[str, Any]:
+        """:meth:`infos` of environment ``i``: the same keys, values and types, as views of a new array that
+        one compiled call fills (:func:`~.transition.gather_info`; the bound step of a single environment
+        fills them itself): every info owns its arrays, no later step writes them."""
+        if not -self.num_envs <= i < self.num_envs:
+            raise IndexError(f"environment index {i} is out of range for a task of {self.num_envs}")
+        i %= self.num_envs
+        n = self.n
+        if self._step_info is not None and i == 0:  # filled by the step itself; handed out once
+            pairs = self._step_info
+            self._step_info = None
+        else:
+            st, ev = self.state, self.ev
+            pairs = gather_info(i, n, self.dt, st.k, st.pos, st.psi, ev.obs_pos, ev.obs_vel, ev.u_base, ev.qf_err,
+                                ev.qp_err, ev.phi, ev.clearance, ev.collision, self.batch.obs_kind, self.terms)  # fmt: skip
+        lay = self._info_layout
+        f = pairs.reshape(-1)  # a view: pairs is new and C-ordered
+        bits = f[lay[13]].astype(bool)
+        out = {
+            "time": f[lay[0]],
+            "positions": pairs[lay[1]],
+            "headings": f[lay[2]],
+            "obstacle_positions": pairs[lay[3]],
+            "obstacle_velocities": pairs[lay[4]],
+            "obstacle_active": bits[lay[5]],
+            "baseline_action": f[lay[6]],
+            "shape_error": f[lay[7]],
+            "posture_error": f[lay[8]],
+            "phi": f[lay[9]],
+            "clearance": f[lay[10]],
+            "collision": bits[lay[11]],
+        }
+        for key, at in zip(REWARD_INFO_KEYS, lay[12], strict=True):
+            out[key] = f[at]
+        if self.candidates is not None:  # the convention of masked learners: the picks valid at this observation
+            out["action_mask"] = self.action_masks()[i]
+        if self.batch.n_free:
+            out["free_robot_positions"] = self.state.pos[i, n:].copy()
+        return out
+
+    @cached_property
+    def _info_layout(self) -> tuple:
+        """Where :func:`~.transition.gather_info` puts each info value, in :meth:`_info_of`'s order: the index of
+        ``time`` (a scalar), slices (of its rows for the pairs, of it read flat for the rest; of the bools for
+        ``obstacle_active``), ``(k, ...)`` for the 0-d arrays (clearance, collision, the reward terms), and
+        last the slice of the bools (obstacle_active, collision) in the flat array."""
+        n, o, m, t = self.n, self.batch.n_obstacles, 2 * self.n - 3, self.terms.shape[1]
+        ends = np.cumsum([2 * (n + 2 * o), 2 * n, n, m, 3, n, 1, t, 1, o + 1])  # the flat layout (gather_info)
+        sl = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:], strict=True)]
+        clearance, terms, time = int(ends[5]), int(ends[6]), int(ends[7])
+        return (time, slice(0, n), sl[1], slice(n, n + o), slice(n + o, n + 2 * o), slice(0, o), sl[0], sl[2],
+                sl[3], sl[4], (clearance, ...), (o, ...), tuple((terms + j, ...) for j in range(t)), sl[8])  # fmt: skip
 
     # ---------------------------------------------------------------------------------------------------
     # snapshots (rl/snapshot.py): the core objects through their take / assign methods only
@@ -406,6 +506,7 @@ class FormationTask:
             if np.unique(idx).size != idx.size:
                 raise ValueError(f"indices must not repeat, got {idx}")
         self._check_compatible(snapshot)
+        self._step_info = None
         if np.any(snapshot.horizon != self.horizon[idx]):
             raise ValueError(f"the snapshot's episode length (horizon {snapshot.horizon} steps) differs from "
                              f"this task's ({self.horizon[idx]})")  # fmt: skip

@@ -15,7 +15,10 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
+from numba.core import types
+from numba.experimental import structref
 
+from ..physics import config as C
 from ..scenarios.family import N_UNIFORMS, _sample_kernel
 from ..sim import core
 from ..sim.core import (
@@ -215,17 +218,48 @@ def _restart_rows(idx, u, seeds, start, st, bt, ev, kslots, out, ws):
     _restart_range(idx, seeds, st, bt, ev, kslots, out, ws)
 
 
+# The serial step takes its arguments bound in one object (:class:`StepCall`, a numba structref) instead of the
+# 85 arrays of :func:`transition`'s tuples: numba's dispatcher types and unboxes every array of a call, about
+# 7 us for 85 of them, more than the step of a single environment itself (about 4.5 us). A task that keeps
+# its buffers binds them once per pair of state buffers (``FormationTask.step``) and a call then passes one
+# object; :func:`transition` binds its arguments afresh each call, the same numbers either way.
+@structref.register
+class StepCallType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class StepCall(structref.StructRefProxy):
+    """The arguments of one serial step, bound (:func:`bind_step`); :func:`step_bound` runs it."""
+
+
+#: The fields of :class:`StepCall`: :func:`transition`'s tuples, in the order the kernels take them.
+STEP_CALL_FIELDS = ("state", "ev_in", "acts", "batch", "task", "next_state", "ev", "out", "draws", "start")
+structref.define_constructor(StepCall, StepCallType, list(STEP_CALL_FIELDS))
+structref.define_boxing(StepCallType, StepCall)
+
+
 @njit(cache=True)
-def _transition_ser(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, draws_t, start_t):
-    st = StateArrays(*st_t)
-    ev_in = EvaluationArrays(*ev_in_t)
-    bt = BatchArrays(*bt_t)
-    task = TaskConstants(*task_t)
-    nxt = StateArrays(*nxt_t)
-    ev = EvaluationArrays(*ev_t)
-    out = StepOutputs(*out_t)
-    draws = RestartDraws(*draws_t)
-    start = EpisodeStart(*start_t)
+def _bind(state, ev_in, acts, batch, task, next_state, ev, out, draws, start):
+    return StepCall(state, ev_in, acts, batch, task, next_state, ev, out, draws, start)
+
+
+@njit(cache=True)
+def _transition_ser(call, info_of):
+    """The serial step bound in ``call``; returns :func:`_gather_1` of environment ``info_of`` after it (the
+    info of a single env's step, in the same call), or empty arrays when ``info_of`` is negative."""
+    st = StateArrays(*call.state)
+    ev_in = EvaluationArrays(*call.ev_in)
+    acts = call.acts
+    bt = BatchArrays(*call.batch)
+    task = TaskConstants(*call.task)
+    nxt = StateArrays(*call.next_state)
+    ev = EvaluationArrays(*call.ev)
+    out = StepOutputs(*call.out)
+    draws = RestartDraws(*call.draws)
+    start = EpisodeStart(*call.start)
+    for b in range(st.noise_seed.shape[0]):
+        nxt.noise_seed[b] = st.noise_seed[b]
     r_all = st.pos.shape[1]
     n_obs = bt.obs_kind.shape[1]
     step_idx, rs_idx = _split(draws.mask)
@@ -236,6 +270,10 @@ def _transition_ser(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, draws
         ws_r = StepScratch(Scratch(ws.core.floats, ws.core.bools, np.empty((rs_idx.shape[0], r_all, 2))),
                            ws.obs_floats, ws.obs_ints)  # fmt: skip
         _restart_rows(rs_idx, draws.u, draws.seeds, start, nxt, bt, ev, task.kslots, out, ws_r)
+    if info_of < 0:
+        return np.empty((0, 2))
+    return _gather_1(info_of, bt.n, bt.cfg[info_of, C.DT], nxt.k, nxt.pos, nxt.psi, ev.obs_pos, ev.obs_vel,
+                     ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision, bt.obs_kind, out.terms)  # fmt: skip
 
 
 class Restarts(NamedTuple):
@@ -321,11 +359,123 @@ def transition(
     out = (inputs, obs, terms, rew, terminated, truncated, elapsed)
     args = (state.arrays(), ev.arrays(), actions, batch.arrays(), task, out_state.arrays(), out_ev.arrays(), out,
             draws, start)  # fmt: skip
-    out_state.noise_seed[:] = state.noise_seed
     if batch.size >= core.PARALLEL_MIN_BATCH:
+        out_state.noise_seed[:] = state.noise_seed
         run_parallel(_transition_par, *args, n_chunks(batch.size))
     else:
-        _transition_ser(*args)
+        _transition_ser(_bind(*args), -1)
+
+
+def bind_step(
+    state: State,
+    ev: Evaluation,
+    actions: np.ndarray,
+    scale: np.ndarray,
+    residual: bool,
+    batch: Batch,
+    kslots: int,
+    weights: np.ndarray,
+    horizon: np.ndarray,
+    terminate_on_collision: bool,
+    elapsed: np.ndarray,
+    out_state: State,
+    out_ev: Evaluation,
+    inputs: np.ndarray,
+    obs: np.ndarray,
+    terms: np.ndarray,
+    rew: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+) -> StepCall:
+    """The arguments of a serial :func:`transition` without restarts (B below ``core.PARALLEL_MIN_BATCH``),
+    bound: :func:`step_bound` of the result then steps as ``transition`` of them does, reading the arrays'
+    contents at that call (``actions`` included). It holds the arrays themselves: bind again after replacing
+    one."""
+    if batch.size >= core.PARALLEL_MIN_BATCH:
+        raise ValueError(f"bind_step is the serial step: B = {batch.size} >= PARALLEL_MIN_BATCH "
+                         f"({core.PARALLEL_MIN_BATCH}); call transition")  # fmt: skip
+    draws, start = _no_restarts(batch.size, batch.n_robots)
+    task = (scale, bool(residual), int(kslots), weights, horizon, bool(terminate_on_collision))
+    out = (inputs, obs, terms, rew, terminated, truncated, elapsed)
+    return _bind(state.arrays(), ev.arrays(), actions, batch.arrays(), task, out_state.arrays(), out_ev.arrays(),
+                 out, draws, start)  # fmt: skip
+
+
+def step_bound(call: StepCall, info_of: int = -1) -> np.ndarray | None:
+    """Run the step bound by :func:`bind_step`; with ``info_of`` >= 0 return :func:`gather_info` of that
+    environment after the step (from the same compiled call)."""
+    got = _transition_ser(call, info_of)
+    return got if info_of >= 0 else None
+
+
+# --------------------------------------------------------------------------------------------------------
+# the info of one environment
+# --------------------------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision, obs_kind,
+              terms):  # fmt: skip
+    """The numbers of environment ``b``'s info in one new array ``g`` (rows, 2): its first N + 2 O rows the
+    positions, the obstacle positions and velocities; then, read flat, the baseline command, headings, shape
+    and posture errors, phi, clearance, reward terms, time, obstacle_active and collision as 0.0 / 1.0 and
+    zero padding to a whole row (``FormationTask._info_layout``). One array: numba boxes each array it
+    returns through a Python call."""
+    o = obs_pos.shape[1]
+    size = 2 * (n + 2 * o) + 4 * n + qf_err.shape[1] + 3 + 1 + terms.shape[1] + 1 + o + 1
+    g = np.empty(((size + 1) // 2, 2))
+    f = g.reshape(g.size)
+    j = 0
+    for i in range(n):
+        f[j] = pos[b, i, 0]
+        f[j + 1] = pos[b, i, 1]
+        j += 2
+    for s in range(o):
+        f[j] = obs_pos[b, s, 0]
+        f[j + 1] = obs_pos[b, s, 1]
+        j += 2
+    for s in range(o):
+        f[j] = obs_vel[b, s, 0]
+        f[j + 1] = obs_vel[b, s, 1]
+        j += 2
+    for i in range(n):
+        f[j] = u_base[b, i, 0]
+        f[j + 1] = u_base[b, i, 1]
+        j += 2
+    for i in range(n):
+        f[j] = psi[b, i]
+        j += 1
+    for s in range(qf_err.shape[1]):
+        f[j] = qf_err[b, s]
+        j += 1
+    for s in range(3):
+        f[j] = qp_err[b, s]
+        j += 1
+    for i in range(n):
+        f[j] = phi[b, i]
+        j += 1
+    f[j] = clearance[b]
+    j += 1
+    for s in range(terms.shape[1]):
+        f[j] = terms[b, s]
+        j += 1
+    f[j] = k[b] * dt  # as numpy computes ``k * dt``: the int converted to float64, then multiplied
+    j += 1
+    for s in range(o):
+        f[j] = 1.0 if obs_kind[b, s] != 0 else 0.0
+        j += 1
+    f[j] = 1.0 if collision[b] else 0.0
+    j += 1
+    if j < f.size:
+        f[j] = 0.0
+    return g
+
+
+@njit(cache=True)
+def gather_info(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
+                obs_kind, terms):  # fmt: skip
+    """:func:`_gather_1`: environment ``b``'s info numbers in a new array, from the state's ``k``, ``pos``,
+    ``psi``, the evaluation's arrays, the batch's ``obs_kind`` and the reward ``terms``."""
+    return _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
+                     obs_kind, terms)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------------------
