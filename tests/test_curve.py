@@ -79,7 +79,7 @@ def test_the_sb3_adapters_step_observer_records_the_scorers_numbers(scored):
 
     venv = make_vec_env(B, seed=SEED, terminate_on_collision=False)
     curve = LearningCurve(every=B * HORIZON, out=None, count_first_episodes=True)
-    venv.add_step_observer(curve.observe)
+    venv.add_step_observer(curve.observe, on_reset=curve.reset)
     venv.reset()
     for _ in range(HORIZON):
         venv.step(np.zeros((B, 6), dtype=np.float32))
@@ -102,7 +102,7 @@ def test_the_outcome_of_a_whole_episode_is_the_scorers(scored_rows):
 
 
 def test_the_table_compares_the_first_row_with_the_last():
-    curve = LearningCurve(every=2, out=None, count_first_episodes=True)
+    curve = LearningCurve(every=2, dt=0.1, out=None, count_first_episodes=True)
     ones, no = np.ones(2), np.zeros(2, dtype=bool)
     zeros_qf, zeros_qp = np.zeros((2, 3)), np.zeros((2, 3))
     curve.record(-ones, no, zeros_qf, zeros_qp, ended=np.array([True, False]))  # a success, return -1
@@ -133,7 +133,41 @@ def test_bad_arguments_are_named():
         LearningCurve(every=0)
     with pytest.raises(ValueError, match="dt must be a number > 0"):
         LearningCurve(every=10, dt=0)
-    curve = LearningCurve(every=10, out=None)
-    curve.record(np.zeros(2), np.zeros(2, dtype=bool), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2, dtype=bool))
+    def step(curve, b):
+        curve.record(np.zeros(b), np.zeros(b, dtype=bool), np.zeros((b, 3)), np.zeros((b, 3)), np.zeros(b, dtype=bool))
+
+    with pytest.raises(ValueError, match="the env's step is unknown"):
+        step(LearningCurve(every=10, out=None), 2)
+    with pytest.raises(ValueError, match=r"every \(4\) must be at least the number of environments \(8\)"):
+        step(LearningCurve(every=4, dt=0.1, out=None), 8)
+    curve = LearningCurve(every=10, dt=0.1, out=None)
+    step(curve, 2)
     with pytest.raises(ValueError, match="records 2 environments, got a step of 3"):
-        curve.record(np.zeros(3), np.zeros(3, dtype=bool), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3, dtype=bool))
+        step(curve, 3)
+    with pytest.raises(ValueError, match="this curve's dt is 0.1 s, the env's 0.05 s"):
+        curve.use_dt(0.05)
+    with pytest.raises(TypeError, match="RecordLearningCurve records NullSpaceFormation vector envs"):
+        RecordLearningCurve(gym.make_vec("CartPole-v1", num_envs=2, vectorization_mode="sync"), curve)
+
+
+def test_a_reset_of_the_sb3_adapter_cuts_the_curves_episode():
+    """An episode that ``reset()`` cuts short is not merged into the next one (``on_reset=curve.reset``)."""
+    pytest.importorskip("stable_baselines3")
+    from nullspace_formation.frontends.sb3 import make_vec_env
+
+    def returns_seen(reset_after: int) -> list[float]:
+        venv = make_vec_env(1, seed=SEED, max_episode_steps=20, terminate_on_collision=False)
+        curve = LearningCurve(every=1, out=None, count_first_episodes=True)
+        venv.add_step_observer(curve.observe, on_reset=curve.reset)
+        venv.reset()
+        for _ in range(reset_after):
+            venv.step(np.zeros((1, 6), dtype=np.float32))
+        venv.seed(SEED)
+        venv.reset()  # seeded again: the same 20-step episode whatever came before
+        for _ in range(20):
+            venv.step(np.zeros((1, 6), dtype=np.float32))
+        return [r["return"] for r in curve.rows if r["episodes"]]
+
+    assert returns_seen(10) == returns_seen(0) and len(returns_seen(0)) == 1
+    with pytest.raises(TypeError, match="on_reset must be callable or None"):
+        make_vec_env(1).add_step_observer(print, on_reset="reset")

@@ -400,3 +400,19 @@ def test_stagger_episodes_must_be_a_bool():
         make_vec(2, stagger_episodes="yes")
     with pytest.raises(TypeError, match="stagger_episodes must be True or False"):
         gym.make(ENV_ID, stagger_episodes=1)
+
+
+def test_a_restored_single_env_does_not_cut_its_next_unseeded_episode():
+    """The snapshot's env had been reset, so a copy restored into a fresh env cuts no unseeded episode either."""
+    kw = dict(stagger_episodes=True, terminate_on_collision=False)
+    env = gym.make(ENV_ID, **kw).unwrapped
+    env.reset(seed=3)
+    fresh = gym.make(ENV_ID, **kw).unwrapped
+    fresh.set_state(env.get_state())
+    zero = np.zeros(env.action_space.shape, dtype=np.float32)
+    for e in (env, fresh):
+        e.reset()
+        n = 1
+        while not e.step(zero)[3]:
+            n += 1
+        assert n == 500

@@ -15,10 +15,12 @@ def test_sb3_recipe_trains():
     model, venv, curve = ns["model"], ns["venv"], ns["curve"]
     assert model.num_timesteps == 65_536
     assert venv.num_envs == 16 and venv.observation_space.shape == (55,)
-    # staggered first episodes: every row after the first has episodes (the first holds the cut-short ones,
-    # which the curve leaves out), and its rates are rates
+    # staggered first episodes: the 16 environments' episodes (500 steps after the cut-short first ones, which
+    # the curve leaves out) end at different steps, so a row of 1,024 steps each ends other than a multiple of
+    # 16 of them; in lockstep every row would end 16 or 32
     assert [r["env_steps"] for r in curve.rows] == [16_384, 32_768, 49_152, 65_536]
-    for row in curve.rows[1:]:
+    assert any(r["episodes"] % 16 for r in curve.rows)
+    for row in curve.rows:
         assert row["episodes"] > 0 and np.isfinite(row["return"])
         assert 0 <= row["collision_rate"] <= 1 and 0 <= row["success_rate"] <= 1
     obs = venv.reset()

@@ -252,6 +252,7 @@ class NullSpaceFormationEnv(gym.Env):
         bit_generator.state = state
         self.np_random = np.random.Generator(bit_generator)  # (gymnasium then reports np_random_seed as -1)
         self._needs_reset = snapshot.needs_reset
+        self._first_reset = False  # the snapshot's env had been reset: the next unseeded reset is not cut
 
     def __getstate__(self) -> dict[str, Any]:
         # the renderer's matplotlib figure and the human window are not state: the next render() makes them
@@ -272,8 +273,7 @@ class EpisodeStagger:
     lengths from a generator of its own, seeded by :meth:`seed` from its reset's seed (fresh entropy before
     any seed): a vector env's sub-environment i reset with ``seed=s`` cuts the same first episode as the single
     env reset with ``seed=s + i``. A vector env whose episodes all start together then has them end at
-    different steps from the first iterations on, as they do after a long run (docs/env.md, "Staggered first
-    episodes")."""
+    different steps from the first iterations on (docs/env.md, "Staggered first episodes")."""
 
     def __init__(self, num_envs: int) -> None:
         self._rngs: list[np.random.Generator | None] = [None] * num_envs

@@ -93,6 +93,7 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
         steps = check_setting("max_episode_steps", max_episode_steps)
         self.stagger_episodes = check_bool("stagger_episodes", stagger_episodes)
         self._observers: list[StepObserver] = []
+        self._on_reset: list[Callable[[], None]] = []
         self.task = FormationTask(num_envs, **env_kwargs)
         self._stagger = EpisodeStagger(self.task.num_envs) if self.stagger_episodes else None
         if steps is not None:
@@ -126,6 +127,8 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
                 if s is not None:
                     self._stagger.seed(i, s)
             self._stagger.cut(self.task, np.arange(self.num_envs))
+        for on_reset in self._on_reset:
+            on_reset()
         self._masks = None
         return self.task.obs.copy()
 
@@ -136,13 +139,18 @@ class NullSpaceFormationSB3VecEnv(VecEnv):
             self._masks = self.task.action_masks()
         return self._masks
 
-    def add_step_observer(self, observer: StepObserver) -> None:
+    def add_step_observer(self, observer: StepObserver, on_reset: Callable[[], None] | None = None) -> None:
         """Call ``observer(task, ended)`` after every step, before the environments that ended restart: the
         task's arrays (``reward``, ``ev``, ``terminated``, ...) hold the step's results, ``ended`` (B,) bool
-        marks the episodes that ended in it."""
+        marks the episodes that ended in it. ``on_reset()`` after every ``reset()``, which cuts the episodes
+        short (SB3 resets at the start of each ``learn``)."""
         if not callable(observer):
             raise TypeError(f"observer must be callable, got {observer!r}")
+        if on_reset is not None and not callable(on_reset):
+            raise TypeError(f"on_reset must be callable or None, got {on_reset!r}")
         self._observers.append(observer)
+        if on_reset is not None:
+            self._on_reset.append(on_reset)
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         return super().seed(check_seed(seed))

@@ -61,7 +61,6 @@ class NullSpaceFormationVectorEnv(VectorEnv):
                  stagger_episodes: bool = False, **kwargs: Any) -> None:  # fmt: skip
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         self.stagger_episodes = check_bool("stagger_episodes", stagger_episodes)
-        self._stagger = EpisodeStagger(num_envs) if self.stagger_episodes else None
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         steps = check_setting("max_episode_steps", max_episode_steps)
@@ -70,6 +69,7 @@ class NullSpaceFormationVectorEnv(VectorEnv):
         if steps is not None:
             self.task.horizon[:] = steps
         self.num_envs = self.task.num_envs
+        self._stagger = EpisodeStagger(self.num_envs) if self.stagger_episodes else None
         self.render_mode = render_mode
         self.render_env = 0
         self.single_observation_space = self.task.single_observation_space()

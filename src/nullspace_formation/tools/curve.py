@@ -36,7 +36,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorWrapper
 
 from ..rl.task import REWARD_INFO_KEYS, FormationTask
-from .scoring import SUCCESS_TOL_M, SUCCESS_WINDOW_S
+from .scoring import success_window, tail_success
 
 #: The columns of a row, in order: env steps so far, episodes in the row, then the row's means.
 COLUMNS = ("env_steps", "episodes", "return", "collision_rate", "success_rate")
@@ -47,19 +47,20 @@ class LearningCurve:
 
     Args:
         every: env steps (counted over all environments) per row.
-        dt: the env's step (s), for the 10 s success window; 0.1 s for every shipped scenario.
+        dt: the env's step (s), for the 10 s success window; None: the env's, which the front ends
+            (:class:`RecordLearningCurve`, :meth:`observe`) give it.
         out: where each row is printed as it closes (None: not printed).
         count_first_episodes: count the first episode of each environment after a reset too.
     """
 
-    def __init__(self, every: int, dt: float = 0.1, out: Callable[[str], Any] | None = print,
+    def __init__(self, every: int, dt: float | None = None, out: Callable[[str], Any] | None = print,
                  count_first_episodes: bool = False) -> None:  # fmt: skip
         if not isinstance(every, int) or isinstance(every, bool) or every < 1:
             raise ValueError(f"every must be an integer >= 1 (env steps per row), got {every!r}")
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a number > 0 (s), got {dt!r}")
         self.every = every
-        self.window = max(1, int(round(SUCCESS_WINDOW_S / dt)))
+        self.dt: float | None = None
+        if dt is not None:
+            self.use_dt(dt)
         self.out = out
         self.count_first_episodes = bool(count_first_episodes)
         self.rows: list[dict[str, float]] = []
@@ -67,11 +68,26 @@ class LearningCurve:
         self._episodes: list[tuple[float, float, float]] = []  # (return, collided, success) since the last row
         self._b = 0
 
+    def use_dt(self, dt: float) -> None:
+        """The env's step (s); ValueError if it differs from the one the curve was given."""
+        if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a number > 0 (s), got {dt!r}")
+        if self.dt is not None and not math.isclose(self.dt, dt):
+            raise ValueError(f"this curve's dt is {self.dt} s, the env's {dt} s")
+        self.dt = float(dt)
+        self.window = success_window(self.dt)
+
     def _ensure(self, b: int) -> None:
         if self._b == b:
             return
         if self._b:
             raise ValueError(f"this curve records {self._b} environments, got a step of {b}")
+        if self.dt is None:
+            raise ValueError("the env's step is unknown: LearningCurve(dt=...), or record through "
+                             "RecordLearningCurve or observe")  # fmt: skip
+        if self.every < b:
+            raise ValueError(f"every ({self.every}) must be at least the number of environments ({b}): a step "
+                             f"of all of them closes one row at most")  # fmt: skip
         self._b = b
         self._ret = np.zeros(b)
         self._collided = np.zeros(b, dtype=bool)
@@ -91,7 +107,7 @@ class LearningCurve:
         live = np.ones(b, dtype=bool) if live is None else np.asarray(live, dtype=bool)
         qf = np.asarray(shape_error, dtype=np.float64).reshape(b, -1)
         qp = np.asarray(posture_error, dtype=np.float64).reshape(b, -1)
-        n_dist = (qf.shape[1] + 1) // 2  # the N - 1 distance components lead the 2N - 3 shape errors
+        n_dist = _distances(qf)
         idx = np.flatnonzero(live)
         slot = self._count[idx] % self.window
         self._cen2[idx, slot] = qp[idx, 0] ** 2 + qp[idx, 1] ** 2
@@ -129,6 +145,7 @@ class LearningCurve:
 
     def observe(self, task: FormationTask, ended: np.ndarray) -> None:
         """The SB3 adapter's step observer (``venv.add_step_observer(curve.observe)``): one step of ``task``."""
+        self.use_dt(task.dt)
         ev = task.ev
         self.record(task.reward, ev.collision, ev.qf_err, ev.qp_err, ended)
 
@@ -162,25 +179,24 @@ def curve_table(rows: list[dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def tail_success(mean_cen2: float, mean_sh2: float) -> bool:
-    """The scorer's tracking test on an episode's last 10 s: RMS centroid error and RMS shape distance error,
-    from their mean squares, both below ``SUCCESS_TOL_M``."""
-    return math.sqrt(mean_cen2) < SUCCESS_TOL_M and math.sqrt(mean_sh2) < SUCCESS_TOL_M
-
-
 def episode_outcome(collision: np.ndarray, shape_error: np.ndarray, posture_error: np.ndarray,
                     dt: float = 0.1) -> tuple[bool, bool]:  # fmt: skip
     """``(collided, success)`` of one finished episode from its steps' info values, stacked over its T steps:
     ``collision`` (T,), ``shape_error`` (T, 2N-3), ``posture_error`` (T, 3); for a library that hands over
     whole episodes (RLlib's ``on_episode_end``). The definition of :meth:`LearningCurve.record`."""
     t = len(collision)
-    k = max(1, int(round(SUCCESS_WINDOW_S / dt)))
+    k = success_window(dt)
     qf = np.asarray(shape_error, dtype=np.float64).reshape(t, -1)[-k:]
     qp = np.asarray(posture_error, dtype=np.float64).reshape(t, -1)[-k:]
-    n_dist = (qf.shape[1] + 1) // 2  # the N - 1 distance components lead the 2N - 3 shape errors
+    n_dist = _distances(qf)
     collided = bool(np.any(collision))
     ok = tail_success(float((qp[:, 0] ** 2 + qp[:, 1] ** 2).mean()), float((qf[:, :n_dist] ** 2).mean()))
     return collided, ok and not collided
+
+
+def _distances(shape_error: np.ndarray) -> int:
+    """N - 1: the distance components lead the 2N - 3 shape errors (the rest are angles)."""
+    return (shape_error.shape[1] + 1) // 2
 
 
 def _fmt(v: float, digits: int) -> str:
@@ -210,20 +226,24 @@ class RecordLearningCurve(VectorWrapper):
 
     def __init__(self, env: gym.vector.VectorEnv, curve: LearningCurve) -> None:
         super().__init__(env)
+        curve.use_dt(_env_dt(env))
         self.curve = curve
         self.autoreset_mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
         self._pending = np.zeros(env.num_envs, dtype=bool)
 
     def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None):
+        out = self.env.reset(seed=seed, options=options)  # it checks the options first
         mask = None if options is None else options.get("reset_mask")
         idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
-        # a seeded reset (or a full one) starts first episodes; a masked reset of ended ones (DISABLED) continues
+        # a seeded reset (or a full one) starts first episodes; a masked reset of ended ones (DISABLED) continues.
+        # (A SyncVectorEnv's single envs cut only seeded episodes: an unseeded full reset of one leaves out a
+        # whole episode per env.)
         if seed is not None or mask is None:
             self.curve.reset(idx)
         else:
             self.curve.discard(idx)
         self._pending[idx] = False
-        return self.env.reset(seed=seed, options=options)
+        return out
 
     def step(self, actions: Any):
         obs, reward, terminated, truncated, info = self.env.step(actions)
@@ -242,3 +262,15 @@ class RecordLearningCurve(VectorWrapper):
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
             self._pending = ended.copy()
         return obs, reward, terminated, truncated, info
+
+
+def _env_dt(env: gym.vector.VectorEnv) -> float:
+    """The step (s) of a native vector env, or of the first env of a ``SyncVectorEnv`` of ``gym.make`` envs."""
+    inner = env.unwrapped
+    task = getattr(inner, "task", None)
+    if task is None and getattr(inner, "envs", None):
+        task = getattr(inner.envs[0].unwrapped, "task", None)
+    if task is None:
+        raise TypeError(f"RecordLearningCurve records NullSpaceFormation vector envs (the native one, or a "
+                        f"SyncVectorEnv of gym.make envs); got {type(inner).__name__}")  # fmt: skip
+    return float(task.dt)

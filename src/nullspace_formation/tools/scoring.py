@@ -177,7 +177,7 @@ def run_episodes(entry: SuiteEntry, seeds: list[int], policy: PolicySpec, env_kw
     b = task.num_envs
     n = task.n
     steps = int(task.horizon.max())
-    window = max(1, int(round(SUCCESS_WINDOW_S / task.dt)))
+    window = success_window(task.dt)
     acc = {k: np.zeros(b) for k in ("sh_m", "sh_rad", "cen", "th", "eff", "ret", "csteps", "tail_cen", "tail_sh")}
     collided = np.zeros(b, dtype=bool)
     min_clear = task.ev.clearance.copy()
@@ -204,7 +204,7 @@ def run_episodes(entry: SuiteEntry, seeds: list[int], policy: PolicySpec, env_kw
     rows = []
     for i in range(b):
         rms = {key: math.sqrt(acc[key][i] / steps) for key in ("sh_m", "sh_rad", "cen", "th")}
-        tail_ok = math.sqrt(acc["tail_cen"][i] / window) < SUCCESS_TOL_M and math.sqrt(acc["tail_sh"][i] / window) < SUCCESS_TOL_M
+        tail_ok = tail_success(acc["tail_cen"][i] / window, acc["tail_sh"][i] / window)
         row = {
             "entry": entry.label,
             "seed": int(seeds[i]),
@@ -222,6 +222,17 @@ def run_episodes(entry: SuiteEntry, seeds: list[int], policy: PolicySpec, env_kw
         row["primary_cost"] = primary_cost(row)
         rows.append(row)
     return rows
+
+
+def success_window(dt: float) -> int:
+    """The steps of an episode's last ``SUCCESS_WINDOW_S`` at a step of ``dt`` s (at least one)."""
+    return max(1, int(round(SUCCESS_WINDOW_S / dt)))
+
+
+def tail_success(mean_cen2: float, mean_sh2: float) -> bool:
+    """The tracking half of ``success``: over the window, RMS centroid error and RMS shape distance error, from
+    their mean squares, both below ``SUCCESS_TOL_M``."""
+    return math.sqrt(mean_cen2) < SUCCESS_TOL_M and math.sqrt(mean_sh2) < SUCCESS_TOL_M
 
 
 def machine_record() -> dict[str, Any]:
