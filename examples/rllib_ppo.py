@@ -69,7 +69,7 @@ class LearningCurveCallback(RLlibCallback):
         chunks = [*(prev_episode_chunks or []), episode]
         infos = [info for c in chunks for info in c.get_infos()[1:]]
         ret = float(sum(c.get_return() for c in chunks))
-        dt = float(getattr(getattr(env, "task", None), "dt", 0.1))
+        dt = float(env.unwrapped.task.dt)  # the native vector env's step: the 10 s success window
         collided, success = episode_outcome(np.array([i["collision"] for i in infos]),
                                             np.stack([i["shape_error"] for i in infos]),
                                             np.stack([i["posture_error"] for i in infos]), dt)  # fmt: skip
