@@ -882,7 +882,7 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
             console.print(f"[yellow]interrupted[/] at {summary['timesteps']:,} steps: saved {last_ckpt} and "
                           f"{out / 'final_model.zip'}; resume with --resume {last_ckpt}")  # fmt: skip
         elif final is not None:
-            t = Table(title=f"residual PPO on {cfg.scenario} - validation seeds {VALIDATION_SEED_START}:{cfg.eval_episodes}")
+            t = Table(title=f"{cfg.action_mode} PPO on {cfg.scenario} - validation seeds {VALIDATION_SEED_START}:{cfg.eval_episodes}")
             for c in ("timesteps", "wall (s)", "rollouts / updates / evals (s)", "env steps/s", "success",
                       "baseline success", "collisions", "baseline collisions", "primary cost diff [95% CI]", "verdict"):  # fmt: skip
                 t.add_column(c, justify="right")
