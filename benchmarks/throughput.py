@@ -117,25 +117,18 @@ def run_point(cfg: dict) -> dict:
 
         kw = {"scenario": cfg["scenario"], "action_mode": "residual"}
         rng = np.random.default_rng(0)
-        if kind in ("single-default", "cartpole"):
-            env = gym.make(ENV_ID) if kind == "single-default" else gym.make("CartPole-v1")
+        if kind in ("single-default", "cartpole", "single"):
+            # one env through gym.make: with its defaults and zero actions (beside CartPole's random ones), or
+            # the benchmark's scenario with random actions
+            env = {"single-default": lambda: gym.make(ENV_ID), "cartpole": lambda: gym.make("CartPole-v1"),
+                   "single": lambda: gym.make(ENV_ID, **kw)}[kind]()  # fmt: skip
             env.reset(seed=0)
             if kind == "single-default":
                 pool = [np.zeros(env.action_space.shape, dtype=np.float32)] * POOL
-            else:
+            elif kind == "cartpole":
                 pool = [int(a) for a in rng.integers(0, 2, POOL)]
-            it = [0]
-
-            def step():
-                _, _, te, tr, _ = env.step(pool[it[0] % POOL])
-                it[0] += 1
-                if te or tr:
-                    env.reset()
-
-        elif kind == "single":
-            env = gym.make(ENV_ID, **kw)
-            env.reset(seed=0)
-            pool = rng.uniform(-1, 1, (POOL,) + env.action_space.shape).astype(np.float32)
+            else:
+                pool = rng.uniform(-1, 1, (POOL,) + env.action_space.shape).astype(np.float32)
             it = [0]
 
             def step():

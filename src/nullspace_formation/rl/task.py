@@ -13,7 +13,8 @@ from __future__ import annotations
 import sys
 from dataclasses import replace
 from functools import cached_property, lru_cache
-from typing import Any
+from itertools import accumulate
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -39,6 +40,29 @@ _F32, _F64 = np.dtype(np.float32), np.dtype(np.float64)
 #: The info keys of the weighted reward terms, one per entry of ``REWARD_TERMS`` (``reward_shape``, ...): flat
 #: numeric keys, so that every RL library can batch the info (no nested dicts).
 REWARD_INFO_KEYS = tuple(f"reward_{name}" for name in REWARD_TERMS)
+
+
+class InfoLayout(NamedTuple):
+    """Where each value of an environment's info lies in the array :func:`~.transition.gather_info` fills:
+    ``time`` an index of it read flat (a scalar); the (x, y) pairs (``positions``, the obstacles') slices of
+    its rows; the other arrays slices of it read flat, ``(k, ...)`` for the 0-d ones (``clearance``, each of
+    ``reward_terms``); ``obstacle_active`` and ``collision`` of the flags ``bits`` (a slice of it read flat)
+    as bools."""
+
+    time: int
+    positions: slice
+    headings: slice
+    obstacle_positions: slice
+    obstacle_velocities: slice
+    obstacle_active: slice
+    baseline_action: slice
+    shape_error: slice
+    posture_error: slice
+    phi: slice
+    clearance: tuple
+    collision: tuple
+    reward_terms: tuple
+    bits: slice
 
 
 class FormationTask:
@@ -423,22 +447,22 @@ class FormationTask:
                                 ev.qp_err, ev.phi, ev.clearance, ev.collision, self.batch.obs_kind, self.terms)  # fmt: skip
         lay = self._info_layout
         f = pairs.reshape(-1)  # a view: pairs is new and C-ordered
-        bits = f[lay[13]].astype(bool)
+        bits = f[lay.bits].astype(bool)
         out = {
-            "time": f[lay[0]],
-            "positions": pairs[lay[1]],
-            "headings": f[lay[2]],
-            "obstacle_positions": pairs[lay[3]],
-            "obstacle_velocities": pairs[lay[4]],
-            "obstacle_active": bits[lay[5]],
-            "baseline_action": f[lay[6]],
-            "shape_error": f[lay[7]],
-            "posture_error": f[lay[8]],
-            "phi": f[lay[9]],
-            "clearance": f[lay[10]],
-            "collision": bits[lay[11]],
+            "time": f[lay.time],
+            "positions": pairs[lay.positions],
+            "headings": f[lay.headings],
+            "obstacle_positions": pairs[lay.obstacle_positions],
+            "obstacle_velocities": pairs[lay.obstacle_velocities],
+            "obstacle_active": bits[lay.obstacle_active],
+            "baseline_action": f[lay.baseline_action],
+            "shape_error": f[lay.shape_error],
+            "posture_error": f[lay.posture_error],
+            "phi": f[lay.phi],
+            "clearance": f[lay.clearance],
+            "collision": bits[lay.collision],
         }
-        for key, at in zip(REWARD_INFO_KEYS, lay[12], strict=True):
+        for key, at in zip(REWARD_INFO_KEYS, lay.reward_terms, strict=True):
             out[key] = f[at]
         if self.candidates is not None:  # the convention of masked learners: the picks valid at this observation
             out["action_mask"] = self.action_masks()[i]
@@ -447,17 +471,22 @@ class FormationTask:
         return out
 
     @cached_property
-    def _info_layout(self) -> tuple:
-        """Where :func:`~.transition.gather_info` puts each info value, in :meth:`_info_of`'s order: the index of
-        ``time`` (a scalar), slices (of its rows for the pairs, of it read flat for the rest; of the bools for
-        ``obstacle_active``), ``(k, ...)`` for the 0-d arrays (clearance, collision, the reward terms), and
-        last the slice of the bools (obstacle_active, collision) in the flat array."""
-        n, o, m, t = self.n, self.batch.n_obstacles, 2 * self.n - 3, self.terms.shape[1]
-        ends = np.cumsum([2 * (n + 2 * o), 2 * n, n, m, 3, n, 1, t, 1, o + 1])  # the flat layout (gather_info)
-        sl = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:], strict=True)]
-        clearance, terms, time = int(ends[5]), int(ends[6]), int(ends[7])
-        return (time, slice(0, n), sl[1], slice(n, n + o), slice(n + o, n + 2 * o), slice(0, o), sl[0], sl[2],
-                sl[3], sl[4], (clearance, ...), (o, ...), tuple((terms + j, ...) for j in range(t)), sl[8])  # fmt: skip
+    def _info_layout(self) -> InfoLayout:
+        """Where :func:`~.transition.gather_info` puts each info value (:class:`InfoLayout`)."""
+        n, o, t = self.n, self.batch.n_obstacles, self.terms.shape[1]
+        # the blocks of the array read flat, in the order _gather_1 writes them
+        widths = {"pairs": 2 * (n + 2 * o), "baseline_action": 2 * n, "headings": n, "shape_error": 2 * n - 3,
+                  "posture_error": 3, "phi": n, "clearance": 1, "reward_terms": t, "time": 1, "bits": o + 1}  # fmt: skip
+        start = dict(zip(widths, accumulate(widths.values(), initial=0), strict=False))  # (the total left over)
+        block = {key: slice(start[key], start[key] + w) for key, w in widths.items()}
+        return InfoLayout(
+            time=start["time"], positions=slice(0, n), headings=block["headings"],
+            obstacle_positions=slice(n, n + o), obstacle_velocities=slice(n + o, n + 2 * o),
+            obstacle_active=slice(0, o), baseline_action=block["baseline_action"], shape_error=block["shape_error"],
+            posture_error=block["posture_error"], phi=block["phi"], clearance=(start["clearance"], ...),
+            collision=(o, ...), reward_terms=tuple((start["reward_terms"] + j, ...) for j in range(t)),
+            bits=block["bits"],
+        )  # fmt: skip
 
     # ---------------------------------------------------------------------------------------------------
     # snapshots (rl/snapshot.py): the core objects through their take / assign methods only
