@@ -142,8 +142,11 @@ def main() -> None:
     ap.add_argument("--frames-per-batch", type=int, default=2048)
     ap.add_argument("--num-envs", type=int, default=16, help="vector form only")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-episode-steps", type=int, default=None, help="default: the scenario's horizon")
     args = ap.parse_args()
     env_kwargs = {"scenario": args.scenario, "terminate_on_collision": False}
+    if args.max_episode_steps is not None:
+        env_kwargs["max_episode_steps"] = args.max_episode_steps
     curve = None
     if args.form == "vector":
         curve = LearningCurve(every=max(1, args.frames // 8))

@@ -4,6 +4,10 @@ Runs where TorchRL is installed (the CI job ``integrations``)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from example_scripts import load_example
@@ -11,6 +15,7 @@ from example_scripts import load_example
 torchrl = pytest.importorskip("torchrl", reason="the CI job 'integrations' installs TorchRL")
 
 HORIZON = 16
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize("form", ["single", "vector", "pettingzoo"])
@@ -33,15 +38,16 @@ def test_torchrl_ppo_trains_on_each_form(form):
 
 
 def test_torchrl_vector_form_records_a_curve_of_staggered_episodes():
-    """The vector form's curve (``main`` makes it so): TorchRL's resets keep the episodes staggered, and the
-    curve has episodes in every row."""
-    from nullspace_formation.tools.curve import LearningCurve
-
-    example = load_example("torchrl_ppo")
-    curve = LearningCurve(every=256, out=None)
-    out = example.train("vector", frames=1024, frames_per_batch=256, num_envs=4, epochs=1, minibatch=64, seed=0,
-                        curve=curve, max_episode_steps=HORIZON, terminate_on_collision=False,
-                        stagger_episodes=True)  # fmt: skip
-    assert out["frames"] == 1024
-    assert [r["env_steps"] for r in curve.rows] == [256, 512, 768, 1024]
-    assert all(r["episodes"] > 0 and np.isfinite(r["return"]) for r in curve.rows)
+    """The vector form's script, run as a process: TorchRL's resets keep the episodes staggered, and the curve
+    has episodes in every row."""
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "torchrl_ppo.py"), "--form", "vector", "--num-envs", "4",
+         "--frames", "1024", "--frames-per-batch", "256", "--max-episode-steps", str(HORIZON)],
+        capture_output=True, text=True, timeout=1800,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    rows = [line for line in out.stdout.splitlines() if line.startswith("env steps ")]
+    assert [line.split("|")[0].split()[-1] for line in rows] == ["128", "256", "384", "512", "640", "768", "896",
+                                                                 "1,024"]  # fmt: skip
+    assert all("episodes" in line for line in rows)  # none says "no episode ended"
+    assert "first -> last row" in out.stdout
