@@ -41,10 +41,18 @@ def same(a: Any, b: Any) -> bool:
     return np.array_equal(np.asarray(a), np.asarray(b))
 
 
-def obs_layout(n: int, k: int) -> dict[str, int]:
-    """Offsets of the observation blocks (see nullspace_formation.rl.observation)."""
-    m = 2 * n - 3
-    return {"m": m, "robots": m + 5, "slots": m + 5 + 9 * n, "size": m + 5 + 9 * n + 5 * k}
+def fields(obs: np.ndarray, n: int, k: int = 4) -> dict[str, np.ndarray]:
+    """The formation observation's fields by name (``FORMATION_OBSERVATION.unpack``), in float64."""
+    from nullspace_formation.rl.observation import FORMATION_OBSERVATION
+
+    return FORMATION_OBSERVATION.unpack(np.asarray(obs, dtype=np.float64), n, k)
+
+
+def agent_fields(obs: np.ndarray, n: int, k: int = 4) -> dict[str, np.ndarray]:
+    """An agent observation's fields by name (``AGENT_OBSERVATION.unpack``), in float64."""
+    from nullspace_formation.rl.observation import AGENT_OBSERVATION
+
+    return AGENT_OBSERVATION.unpack(np.asarray(obs, dtype=np.float64), n, k)
 
 
 def not_numeric(info: dict[str, Any]) -> list[str]:

@@ -23,7 +23,7 @@ PUBLISHED = """
     frontends.tianshou frontends.vector
     physics physics.config physics.controller physics.elementary physics.geometry physics.kinematics
     physics.potential physics.sensing physics.trajectory
-    rl rl.choice rl.frames rl.observation rl.reward rl.snapshot rl.streams rl.task rl.transition rl.validation rl.warmup
+    rl rl.choice rl.frames rl.layout rl.observation rl.reward rl.snapshot rl.streams rl.task rl.transition rl.validation rl.warmup
     scenarios scenarios.batching scenarios.family scenarios.scenario
     sim sim.core sim.runtime
     tools tools.choice_policy tools.choice_search tools.cli tools.curve tools.distill tools.metrics tools.options

@@ -10,7 +10,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from envtools import ENV_ID, crowded_family, head_on_scenario, not_numeric, obs_layout, same
+from envtools import ENV_ID, crowded_family, fields, head_on_scenario, not_numeric, same
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 from nullspace_formation.frontends.env import NullSpaceFormationEnv
@@ -293,7 +293,6 @@ def test_info_keys_and_shapes(scenario, n, n_obs, n_free):
     _check_info(info, n, n_obs, n_free)
     assert all(float(info[k]) == 0.0 for k in REWARD_INFO_KEYS)
     assert float(info["time"]) == 0.0
-    lay = obs_layout(n, 4)
     env.action_space.seed(0)  # unseeded, 3 of 400 sampled actions collide in paper_exp2 within 29 steps
     a = env.action_space.sample()
     for k in range(1, 30):
@@ -306,22 +305,21 @@ def test_info_keys_and_shapes(scenario, n, n_obs, n_free):
         assert isinstance(reward, float)
         # info and observation tell the same story (no sensing noise here)
         c = info["positions"].mean(axis=0)
+        f = fields(obs, n)
         for i in range(n):
-            j = lay["robots"] + 9 * i
-            assert obs[j : j + 2] == pytest.approx((info["positions"][i] - c) / 2.0, abs=1e-6)
-            assert obs[j + 2] == pytest.approx(math.cos(info["headings"][i]), abs=1e-6)
-            assert obs[j + 6] == pytest.approx(info["baseline_action"][2 * i] / 0.75, abs=1e-6)
-            assert obs[j + 7] == pytest.approx(info["baseline_action"][2 * i + 1] / 1.75, abs=1e-6)
-        assert obs[: lay["m"]] == pytest.approx(np.asarray(info["shape_error"]) / np.r_[[1.0] * (n - 1),
-                                                                                       [math.pi] * (n - 2)], abs=1e-6)  # fmt: skip
+            assert f["robot.position"][i] == pytest.approx((info["positions"][i] - c) / 2.0, abs=1e-6)
+            assert f["robot.heading"][i, 0] == pytest.approx(math.cos(info["headings"][i]), abs=1e-6)
+            assert f["robot.baseline"][i] == pytest.approx(info["baseline_action"][2 * i : 2 * i + 2] / [0.75, 1.75],
+                                                           abs=1e-6)  # fmt: skip
+        assert f["rho.error"][:, 0] == pytest.approx(info["shape_error"][: n - 1], abs=1e-6)
+        assert f["beta.error"][:, 0] == pytest.approx(info["shape_error"][n - 1 :] / math.pi, abs=1e-6)
         # the residual mode applies U_c + a * 0.3 * U_max: the observed velocity of the step
         for i in range(n):
-            j = lay["robots"] + 9 * i
             u = prev["baseline_action"][2 * i] + a[2 * i] * 0.3 * 0.75
             w = prev["baseline_action"][2 * i + 1] + a[2 * i + 1] * 0.3 * 1.75
-            assert obs[j + 4 : j + 6] == pytest.approx([u / 0.75, w / 1.75], abs=1e-5)
+            assert f["robot.velocity"][i] == pytest.approx([u / 0.75, w / 1.75], abs=1e-5)
         if np.any(info["obstacle_active"]):
-            assert obs[lay["slots"]] == 1.0
+            assert f["slot.present"][0, 0] == 1.0
     env.close()
 
 
@@ -333,12 +331,11 @@ def test_info_keys_and_shapes(scenario, n, n_obs, n_free):
 def test_n_robots(n, mode):
     k = 4 if n % 2 else 2
     env = make(n_robots=n, action_mode=mode, n_nearest_obstacles=k)
-    d = (2 * n - 3) + 5 + 9 * n + 5 * k
-    assert env.observation_space.shape == (d,) == (obs_size(n, k),)
+    assert env.observation_space.shape == (obs_size(n, k),)
     assert env.action_space.shape == (2 * n,)
     obs, info = env.reset(seed=n)
     env.action_space.seed(n)
-    assert obs.shape == (d,) and obs.dtype == np.float32 and env.observation_space.contains(obs)
+    assert obs.shape == (obs_size(n, k),) and obs.dtype == np.float32 and env.observation_space.contains(obs)
     _check_info(info, n, 4)
     for _ in range(20):
         obs, r, te, tr, info = env.step(env.action_space.sample())
@@ -347,7 +344,6 @@ def test_n_robots(n, mode):
         if te or tr:
             obs, info = env.reset()
     env.close()
-    assert obs_size(3, 4) == 55
 
 
 def test_default_formation_keeps_shape_for_each_n():
@@ -369,15 +365,12 @@ def test_default_formation_keeps_shape_for_each_n():
 def test_direct_mode_commands_are_the_action():
     env = make(action_mode="direct", scenario="paper_exp1", terminate_on_collision=False)
     env.reset(seed=0)
-    lay = obs_layout(3, 4)
     rng = np.random.default_rng(1)
     for _ in range(10):
         a = rng.uniform(-1.5, 1.5, 6)
         obs, r, _, _, info = env.step(a)
         ac = np.clip(a, -1, 1)
-        for i in range(3):
-            j = lay["robots"] + 9 * i
-            assert obs[j + 4 : j + 6] == pytest.approx(ac[2 * i : 2 * i + 2], abs=1e-6)
+        assert fields(obs, 3)["robot.velocity"].ravel() == pytest.approx(ac, abs=1e-6)
         effort = -0.01 * np.mean(ac[0::2] ** 2 + ac[1::2] ** 2)
         assert info["reward_effort"] == pytest.approx(effort, rel=1e-9)
     # a zero direct action leaves the robots where they are
@@ -506,26 +499,25 @@ def test_nearest_source_distance_ahead_is_the_closest_approach():
     """``ahead_s``: the closest approach within that many seconds, the source at its observed velocity and the
     robots at the reference velocity (a synthetic observation: one robot at the centroid, one slot)."""
     from nullspace_formation.rl.observation import (
+        FORMATION_OBSERVATION,
         OBS_VEL_SCALE,
         POS_SCALE,
-        POSTURE_WIDTH,
         REF_VEL_SCALE,
-        ROBOT_WIDTH,
         nearest_source_distance,
         obs_size,
     )
 
     n, k = 3, 1
-    m = 2 * n - 3
-    slot = m + POSTURE_WIDTH + ROBOT_WIDTH * n
 
     def obs(vx, ref_vx=0.0):
         o = np.zeros((1, obs_size(n, k)))
-        for i, x in enumerate((0.0, -1.0, -1.0)):  # robots 1 and 2 behind robot 0, at the centroid's x - 1
-            o[0, m + POSTURE_WIDTH + ROBOT_WIDTH * i] = x / POS_SCALE
-            o[0, m + POSTURE_WIDTH + ROBOT_WIDTH * i + 1] = (0.0, 1.0, -1.0)[i] / POS_SCALE
-        o[0, m + 3] = ref_vx / REF_VEL_SCALE
-        o[0, slot : slot + 5] = 1.0, 3.0 / POS_SCALE, 0.0, vx / OBS_VEL_SCALE, 0.0
+        f = FORMATION_OBSERVATION.unpack(o, n, k)  # views into o
+        # robots 1 and 2 behind robot 0, at the centroid's x - 1
+        f["robot.position"][0] = np.array([[0.0, 0.0], [-1.0, 1.0], [-1.0, -1.0]]) / POS_SCALE
+        f["posture.reference_velocity"][0, 0] = ref_vx / REF_VEL_SCALE, 0.0
+        f["slot.present"][0, 0] = 1.0
+        f["slot.position"][0, 0] = 3.0 / POS_SCALE, 0.0
+        f["slot.velocity"][0, 0] = vx / OBS_VEL_SCALE, 0.0
         return o
 
     approaching = obs(-1.0)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from envtools import ENV_ID, head_on_scenario, not_numeric, obs_layout, same
+from envtools import ENV_ID, agent_fields, fields, head_on_scenario, not_numeric, same
 
 pettingzoo = pytest.importorskip("pettingzoo")
 from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
@@ -148,13 +148,11 @@ def test_same_trajectory_as_the_gymnasium_env(seed, actions):
 def test_agent_observation_size(n, k):
     env = nullspace_formation.parallel_env(n_robots=n, n_nearest_obstacles=k)
     size = agent_obs_size(n, k)
-    assert size == (2 * n - 3) + 5 + n + 9 + 5 * k + 4 * (n - 1)
     assert env.possible_agents == [f"robot_{i}" for i in range(n)]
     obs, _ = env.reset(seed=n)
     for a in env.possible_agents:
         assert env.observation_space(a).shape == (size,) and env.action_space(a).shape == (2,)
         assert obs[a].shape == (size,) and obs[a].dtype == np.float32 and env.observation_space(a).contains(obs[a])
-    assert agent_obs_size(3, 4) == 48
 
 
 @pytest.mark.parametrize("n", [3, 5])
@@ -169,29 +167,29 @@ def test_agent_observation_content(n):
     for _ in range(25):
         obs, *_ , infos = env.step(zeros(env))
     g = env.state()
-    lay = obs_layout(n, 4)
-    m = lay["m"]
+    whole = fields(g, n)
     pos = env.task.state.pos[0, :n]
     obstacles = [(p, v) for p, v, on in zip(env.task.ev.obs_pos[0], env.task.ev.obs_vel[0], env.task.batch.obs_kind[0], strict=True)
                  if on]  # fmt: skip
     for i, a in enumerate(env.possible_agents):
-        o = obs[a]
-        assert np.array_equal(o[: m + 5], g[: m + 5])  # shape and posture errors, reference velocity
-        onehot = o[m + 5 : m + 5 + n]
-        assert np.array_equal(onehot, np.eye(n, dtype=np.float32)[i])
-        own = m + 5 + n
-        assert np.array_equal(o[own : own + 9], g[lay["robots"] + 9 * i : lay["robots"] + 9 * i + 9])
+        o = agent_fields(obs[a], n)
+        for name in ("rho.error", "beta.error", "posture.position_error", "posture.heading_error",
+                     "posture.reference_velocity"):  # fmt: skip
+            assert np.array_equal(o[name], whole[name]), name  # shape and posture errors, reference velocity
+        assert np.array_equal(o["index.one_hot"][:, 0], np.eye(n)[i])
+        for part in ("position", "heading", "velocity", "baseline", "potential"):
+            assert np.array_equal(o[f"own.{part}"][0], whole[f"robot.{part}"][i]), part
         # obstacles nearest to the agent
-        slots = o[own + 9 : own + 9 + 20].reshape(4, 5)
         near = sorted(obstacles, key=lambda pv: np.hypot(*(pv[0] - pos[i])))[:4]
-        assert slots[: len(near), 0].tolist() == [1.0] * len(near) and not slots[len(near) :].any()
-        for s, (p, v) in zip(slots, near, strict=False):
-            np.testing.assert_allclose(s[1:3], (p - pos[i]) / 2.0, atol=1e-6)
-            np.testing.assert_allclose(s[3:5], v, atol=1e-6)
+        assert o["slot.present"][:, 0].tolist() == [1.0] * len(near) + [0.0] * (4 - len(near))
+        assert not o["slot.position"][len(near) :].any() and not o["slot.velocity"][len(near) :].any()
+        for j, (p, v) in enumerate(near):
+            np.testing.assert_allclose(o["slot.position"][j], (p - pos[i]) / 2.0, atol=1e-6)
+            np.testing.assert_allclose(o["slot.velocity"][j], v, atol=1e-6)
         # teammates relative to the agent, nearest first
-        mates = o[own + 29 :].reshape(n - 1, 4)
+        mates = o["teammate.position"]
         others = sorted((j for j in range(n) if j != i), key=lambda j: np.hypot(*(pos[j] - pos[i])))
-        np.testing.assert_allclose(mates[:, :2], (pos[others] - pos[i]) / 2.0, atol=1e-6)
+        np.testing.assert_allclose(mates, (pos[others] - pos[i]) / 2.0, atol=1e-6)
         assert np.all(np.diff(np.hypot(mates[:, 0], mates[:, 1])) >= 0)
         # per-agent infos: its own effort and potential, the team's terms
         u = env.task.inputs[0, i]

@@ -12,6 +12,7 @@ from stable_baselines3.common.monitor import Monitor  # noqa: E402
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize  # noqa: E402
 
 from nullspace_formation.frontends.sb3 import NullSpaceFormationSB3VecEnv, make_vec_env  # noqa: E402
+from nullspace_formation.rl.observation import obs_size  # noqa: E402
 
 
 def test_make_vec_env_is_an_sb3_vecenv():
@@ -22,7 +23,7 @@ def test_make_vec_env_is_an_sb3_vecenv():
     assert venv.observation_space == single.observation_space
     assert venv.action_space == single.action_space
     obs = venv.reset()
-    assert obs.shape == (4, 55) and obs.dtype == np.float32
+    assert obs.shape == (4, obs_size(3, 4)) and obs.dtype == np.float32
     obs, rew, dones, infos = venv.step(np.zeros((4, 6), dtype=np.float32))
     assert rew.shape == (4,) and dones.shape == (4,) and dones.dtype == bool and len(infos) == 4
     venv.close()

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from envtools import crowded_family, head_on_scenario
+from envtools import agent_fields, crowded_family, head_on_scenario
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
@@ -47,8 +47,7 @@ def test_slots_are_b_times_n(b, n):
     obs = venv.reset()
     assert obs.shape == (b * n, agent_obs_size(n, 4)) and obs.dtype == np.float32
     # slot s = b * N + i carries agent i's one-hot index
-    m = 2 * n - 3
-    np.testing.assert_array_equal(obs[:, m + 5 : m + 5 + n], np.tile(np.eye(n, dtype=np.float32), (b, 1)))
+    np.testing.assert_array_equal(agent_fields(obs, n)["index.one_hot"][..., 0], np.tile(np.eye(n), (b, 1)))
     assert venv.seed(10) == [10 + e for e in range(b) for _ in range(n)]
     with pytest.raises(ValueError, match=r"one row per agent slot"):
         venv.step(np.zeros((b, 2 * n)))
@@ -195,7 +194,11 @@ def test_shared_policy_example_trains_saves_and_scores(tmp_path, capsys):
 def test_padded_agent_observations_keep_every_value_in_one_layout():
     """pad_agent_obs: every value of the N-robot layout lands in the padded one, teammates behind a presence
     flag, the rest zero; sizes and shapes are checked."""
-    from nullspace_formation.rl.observation import pad_agent_obs, padded_agent_obs_size
+    from nullspace_formation.rl.observation import (
+        PADDED_AGENT_OBSERVATION,
+        pad_agent_obs,
+        padded_agent_obs_size,
+    )
 
     task = FormationTask(2, "random", n_robots=4)
     task.reset_envs(np.arange(2), seeded_generators(3, 2))
@@ -203,20 +206,12 @@ def test_padded_agent_observations_keep_every_value_in_one_layout():
     a = agent_observe(task.state, task.ev, task.batch, 4)  # (2, 4, 61)
     p = pad_agent_obs(a, 4, 6)
     assert p.shape == (2, 4, padded_agent_obs_size(6, 4)) and p.dtype == np.float32
-    n, m, mp = 4, 5, 9
-    np.testing.assert_array_equal(p[..., 0:3], a[..., 0:3])  # rho~_2..4
-    np.testing.assert_array_equal(p[..., 3:5], 0.0)
-    np.testing.assert_array_equal(p[..., 5:7], a[..., 3:5])  # beta~_3..4
-    np.testing.assert_array_equal(p[..., 7:9], 0.0)
-    np.testing.assert_array_equal(p[..., mp : mp + 5], a[..., m : m + 5])  # posture, reference velocity
-    np.testing.assert_array_equal(p[..., mp + 5 : mp + 9], a[..., m + 5 : m + 9])  # one-hot, then padding
-    np.testing.assert_array_equal(p[..., mp + 9 : mp + 11], 0.0)
-    own, own_p = m + 5 + n, mp + 5 + 6
-    np.testing.assert_array_equal(p[..., own_p : own_p + 29], a[..., own : own + 29])  # own 9, 4 obstacle slots
-    mates = p[..., own_p + 29 :].reshape(2, 4, 5, 5)
-    np.testing.assert_array_equal(mates[..., :3, 0], 1.0)
-    np.testing.assert_array_equal(mates[..., :3, 1:], a[..., own + 29 :].reshape(2, 4, 3, 4))
-    np.testing.assert_array_equal(mates[..., 3:, :], 0.0)
+    padded = PADDED_AGENT_OBSERVATION.unpack(p, 6, 4)
+    for name, values in agent_fields(a, 4).items():  # each field in front of its block, zeros behind
+        count = values.shape[-2]
+        np.testing.assert_array_equal(padded[name][..., :count, :], values)
+        np.testing.assert_array_equal(padded[name][..., count:, :], 0.0)
+    np.testing.assert_array_equal(padded["teammate.present"][..., 0], np.tile([1.0, 1, 1, 0, 0], (2, 4, 1)))
     with pytest.raises(ValueError, match=r"3 <= N <= 3"):
         pad_agent_obs(a, 4, 3)
     with pytest.raises(ValueError, match=r"for K = 2"):

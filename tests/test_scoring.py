@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nullspace_formation.rl.observation import obs_size
 from nullspace_formation.scenarios import batching
 from nullspace_formation.scenarios.scenario import load
 from nullspace_formation.sim import core
@@ -450,7 +451,7 @@ def _copy_policy(tmp_path) -> Path:
      ("missing_pkl", ["p.vecnormalize.pkl", "missing"]),
      ("broken_json", ["p.json", "not a readable sidecar json"]),
      ("json_not_an_object", ["p.json", "env_kwargs"]),
-     ("json_other_n", ["p.json", "claims 64 observations and 8 actions", "observes 55 and acts on 6"]),
+     ("json_other_n", ["p.json", "claims 64 observations and 8 actions", f"observes {obs_size(3, 4)} and acts on 6"]),
      ("missing_json", ["p.json", "missing"])],
 )  # fmt: skip
 def test_damaged_policy_files_name_the_file_and_the_problem(tmp_path, capsys, damage, needles):

@@ -21,6 +21,7 @@ from nullspace_formation.frontends.env import seeded_generators
 from nullspace_formation.physics import config as C
 from nullspace_formation.physics.kinematics import DEFAULT_THETA
 from nullspace_formation.physics.sensing import gauss, gaussian_samples
+from nullspace_formation.rl.observation import FORMATION_OBSERVATION
 from nullspace_formation.rl.task import FormationTask
 from nullspace_formation.scenarios import batching
 from nullspace_formation.scenarios.family import load_any
@@ -299,8 +300,7 @@ def test_true_and_sensed_errors_differ_under_noise():
         task.step(np.zeros((1, 6)))
     sp = task.ev.s_pos[0, :3]
     rel = ((sp - sp.mean(0)) / 2.0).astype(np.float32)
-    m = 3
-    got = np.array([task.obs[0, m + 5 + 9 * i : m + 7 + 9 * i] for i in range(3)])
+    got = FORMATION_OBSERVATION.unpack(task.obs[0], 3, 4)["robot.position"]
     np.testing.assert_allclose(got, rel, rtol=0, atol=1e-6)
     tp = task.state.pos[0, :3]
     assert np.abs(got - (tp - tp.mean(0)) / 2.0).max() > 1e-3

@@ -60,7 +60,7 @@ def test_smoke_run_writes_models_sidecars_logs_and_summary(run):
             assert (out / f"{stem}{ext}").is_file(), f"{stem}{ext}"
         meta = json.loads((out / f"{stem}.json").read_text())
         assert meta["env_kwargs"] == cfg.env_kwargs()
-        assert meta["observation_size"] == obs_size(3, 4) == 55 and meta["action_size"] == 6
+        assert meta["observation_size"] == obs_size(3, 4) and meta["action_size"] == 6
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
         "env.json", "ppo_1024_steps.json", "ppo_1024_steps.zip", "ppo_2048_steps.json", "ppo_2048_steps.zip",
         "ppo_vecnormalize_1024_steps.pkl", "ppo_vecnormalize_2048_steps.pkl"]  # fmt: skip
@@ -117,7 +117,7 @@ def test_saved_model_loads_and_scores(run, tmp_path, capsys):
     # a 3-robot policy on the 5- and 6-robot suite fails naming both observation sizes
     assert nsf(["score", "--policy", str(path), "--suite", "large", "--episodes", "1", "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "observes 55 values" in err and f"gives {obs_size(5, 4)}" in err
+    assert f"observes {obs_size(3, 4)} values" in err and f"gives {obs_size(5, 4)}" in err
 
 
 def test_untrained_policy_outputs_about_zero():

@@ -16,6 +16,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from nullspace_formation.frontends.vector import NullSpaceFormationVectorEnv
+from nullspace_formation.rl.observation import obs_size
 from nullspace_formation.rl.reward import REWARD_TERMS
 
 B = 16  # with the parallel_from_16 fixture (every test here), the batched core's parallel path
@@ -36,7 +37,7 @@ def test_make_vec_is_a_batched_vector_env():
     assert venv.single_action_space == single.action_space
     assert venv.observation_space == batch_space(single.observation_space, B)
     assert venv.action_space == batch_space(single.action_space, B)
-    assert venv.observation_space.shape == (B, 55) and venv.action_space.shape == (B, 6)
+    assert venv.observation_space.shape == (B, obs_size(3, 4)) and venv.action_space.shape == (B, 6)
     assert venv.spec.id == ENV_ID and venv.task.horizon.tolist() == [500] * B  # the registered limit
     obs, info = venv.reset(seed=0)
     venv.action_space.seed(0)

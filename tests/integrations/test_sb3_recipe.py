@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from docblocks import recipe
 
+from nullspace_formation.rl.observation import obs_size
+
 pytest.importorskip("stable_baselines3", reason="the 'train' extra installs Stable-Baselines3")
 
 
@@ -14,7 +16,7 @@ def test_sb3_recipe_trains():
     exec(compile(recipe("sb3"), "docs/integrations.md", "exec"), ns)
     model, venv, curve = ns["model"], ns["venv"], ns["curve"]
     assert model.num_timesteps == 65_536
-    assert venv.num_envs == 16 and venv.observation_space.shape == (55,)
+    assert venv.num_envs == 16 and venv.observation_space.shape == (obs_size(3, 4),)
     # staggered first episodes: the 16 environments' episodes (500 steps after the cut-short first ones, which
     # the curve leaves out) end at different steps, so a row of 1,024 steps each ends other than a multiple of
     # 16 of them; in lockstep every row would end 16 or 32

@@ -18,6 +18,7 @@ import pytest
 from envtools import ENV_ID, crowded_family, same
 
 from nullspace_formation.frontends.tianshou import TianshouVectorEnv
+from nullspace_formation.rl.observation import obs_size
 
 ROOT = Path(__file__).resolve().parents[2]
 B, HORIZON = 4, 30
@@ -71,7 +72,7 @@ def test_a_subset_of_environments_steps_alone_in_its_results():
     act = np.full((2, 6), 0.5, np.float32)
     obs, rew, term, trunc, infos = env.step(act, id=[1, 3])
     fobs, frew, *_ = full.step(np.stack([np.zeros(6), act[0], np.zeros(6), act[1]]).astype(np.float32))
-    assert obs.shape == (2, 55) and rew.shape == term.shape == trunc.shape == infos.shape == (2,)
+    assert obs.shape == (2, obs_size(3, 4)) and rew.shape == term.shape == trunc.shape == infos.shape == (2,)
     assert np.array_equal(obs, fobs[[1, 3]]) and np.array_equal(rew, frew[[1, 3]])
     assert [d["env_id"] for d in infos] == [1, 3]
 

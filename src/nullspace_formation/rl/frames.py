@@ -18,23 +18,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from .observation import OBS_CLIP, POSTURE_WIDTH, ROBOT_WIDTH, SLOT_WIDTH
+from .observation import FORMATION_OBSERVATION, OBS_CLIP
 
 #: The values of ``observation_frame``.
 OBSERVATION_FRAMES = ("world", "reference")
 
 
 def vector_columns(n: int, k: int) -> np.ndarray:
-    """(V, 2) the columns (x, y) of the planar vectors of an observation of ``n`` robots and ``k`` slots."""
-    m = 2 * n - 3
-    cols = [(m, m + 1), (m + 3, m + 4)]
-    for i in range(n):
-        base = m + POSTURE_WIDTH + ROBOT_WIDTH * i
-        cols += [(base, base + 1), (base + 2, base + 3)]
-    for j in range(k):
-        base = m + POSTURE_WIDTH + ROBOT_WIDTH * n + SLOT_WIDTH * j
-        cols += [(base + 1, base + 2), (base + 3, base + 4)]
-    return np.array(cols, dtype=np.int64)
+    """(V, 2) the columns (x, y) of the planar vectors of an observation of ``n`` robots and ``k`` slots (the
+    parts of :data:`~.observation.FORMATION_OBSERVATION` declared ``vector``)."""
+    return np.array(FORMATION_OBSERVATION.vector_columns(n, k), dtype=np.int64).reshape(-1, 2)
 
 
 def to_reference_frame(obs: np.ndarray, n: int, k: int, rows: np.ndarray | None = None) -> None:
@@ -42,8 +35,8 @@ def to_reference_frame(obs: np.ndarray, n: int, k: int, rows: np.ndarray | None 
     A reference at rest has no heading: its rows are left in the world's frame."""
     sel = slice(None) if rows is None else rows
     x = obs[sel]
-    m = 2 * n - 3
-    vx, vy = x[:, m + 3].astype(np.float64), x[:, m + 4].astype(np.float64)
+    ref = FORMATION_OBSERVATION.unpack(x, n, k)["posture.reference_velocity"][:, 0]  # (B, 2)
+    vx, vy = ref[:, 0].astype(np.float64), ref[:, 1].astype(np.float64)
     speed = np.hypot(vx, vy)
     moving = speed > 1e-9
     c = np.where(moving, vx / np.where(moving, speed, 1.0), 1.0)[:, None]

@@ -1,30 +1,15 @@
 """Observation of the RL task, computed per environment by a compiled kernel.
 
 Shared by every front end (gymnasium Env and VectorEnv, SB3 adapter, PettingZoo env), so that each computes
-the same numbers bit for bit. Layout of the flat observation for N robots and K obstacle slots
-(``obs_size(N, K) = (2N - 3) + 3 + 2 + 9N + 5K``); every entry is scaled to O(1) and clipped to
-``[-OBS_CLIP, OBS_CLIP]``:
+the same numbers bit for bit. The layouts are declared once, below: :data:`FORMATION_OBSERVATION` (the
+gymnasium env's observation), :data:`AGENT_OBSERVATION` (each PettingZoo agent's) and
+:data:`PADDED_AGENT_OBSERVATION` (an agent's padded to the largest N, for one policy over every N). Their
+sizes, the offsets the kernels write at, the vectors :mod:`.frames` turns, the padding, what a saved policy
+records and the docs' tables (docs/env.md, docs/multiagent.md; ``python docs/make_docs.py``) come from them.
+Every entry is divided by its scale to O(1) and clipped to ``[-OBS_CLIP, OBS_CLIP]``.
 
-=================  ====================================================  ===========  ==================
-index              meaning                                               unit         scale (divided by)
-=================  ====================================================  ===========  ==================
-``0 .. N-2``       shape errors ``rho~_2 .. rho~_N``                     m            1
-``N-1 .. 2N-4``    shape errors ``beta~_3 .. beta~_N``                   rad          pi
-``m + 0, 1``       posture errors ``x~_c, y~_c``                         m            2
-``m + 2``          posture error ``theta~``                              rad          pi
-``m + 3, 4``       reference velocity ``dx_d, dy_d``                     m/s          0.5
-per robot i        9 values from ``m + 5 + 9 i``:
-  ``+0, +1``       position relative to the formation's centroid         m            2
-  ``+2, +3``       ``cos psi_i, sin psi_i``                              1            1
-  ``+4, +5``       velocity ``(u_i, omega_i)`` of the last step          m/s, rad/s   u_max, omega_max
-  ``+6, +7``       baseline command ``(u_c, omega_c)``                   m/s, rad/s   u_max, omega_max
-  ``+8``           potential ``phi_i``                                   1            1
-per slot j         5 values from ``m + 5 + 9 N + 5 j``, the K nearest obstacles (and free robots) to the
-                   centroid, nearest first, zero-padded:
-  ``+0``           1 if the slot holds an obstacle, else 0               1            1
-  ``+1, +2``       position relative to the formation's centroid         m            2
-  ``+3, +4``       velocity                                              m/s          1
-=================  ====================================================  ===========  ==================
+To add a field: a :class:`~.layout.Part` in its block here, its value in the kernel that writes the block
+(``_write_shared``, ``_write_robot`` or ``_write_nearest``), and its test; then ``python docs/make_docs.py``.
 
 The reward is in :mod:`nullspace_formation.rl.reward`.
 """
@@ -43,25 +28,97 @@ from ..physics.kinematics import jr_apply_cs
 from ..physics.trajectory import OBS_OFF
 from ..sim import core
 from ..sim.core import BatchArrays, EvaluationArrays, n_chunks, private_floats, private_ints, run_parallel
+from .layout import ONE, Block, Count, Layout, Part
 
 OBS_CLIP = 100.0
 POS_SCALE = 2.0
 REF_VEL_SCALE = 0.5
 OBS_VEL_SCALE = 1.0
-#: The layout of the module docstring: after the 2N - 3 shape errors, POSTURE_WIDTH values (posture errors and
-#: reference velocity), then ROBOT_WIDTH per robot, then SLOT_WIDTH per obstacle slot.
-POSTURE_WIDTH, ROBOT_WIDTH, SLOT_WIDTH = 5, 9, 5
+ANGLE_SCALE = math.pi
+_N, _K, _N_1, _N_2 = Count(1), Count(0, 1), Count(1, 0, -1), Count(1, 0, -2)
+
+_RHO = Block("rho", _N_1, (Part("error", 1, "shape errors ``rho~_2 .. rho~_N`` (``q_fd - q_f``)", "m"),))
+_BETA = Block("beta", _N_2, (Part("error", 1, "shape errors ``beta~_3 .. beta~_N``", "rad", ANGLE_SCALE),))
+_POSTURE = Block("posture", ONE, (
+    Part("position_error", 2, "posture errors ``x~_c, y~_c``", "m", POS_SCALE, vector=True),
+    Part("heading_error", 1, "posture error ``theta~``", "rad", ANGLE_SCALE),
+    Part("reference_velocity", 2, "reference velocity ``dx_d, dy_d``", "m/s", REF_VEL_SCALE, vector=True),
+))  # fmt: skip
+#: One robot's values (``_write_robot``): in the formation's observation for every robot, in an agent's for itself.
+_ROBOT_PARTS = (
+    Part("position", 2, "position relative to the formation's centroid", "m", POS_SCALE, vector=True),
+    Part("heading", 2, "``cos psi_i, sin psi_i``", vector=True),
+    Part("velocity", 2, "velocity ``(u_i, omega_i)`` of the last step", "m/s, rad/s", "u_max, omega_max"),
+    Part("baseline", 2, "the paper's controller's command ``(u_c, omega_c)``", "m/s, rad/s", "u_max, omega_max"),
+    Part("potential", 1, "potential ``phi_i``"),
+)
+_PRESENT = Part("present", 1, "1 if the slot is filled, else 0 (padding)")
+
+
+def _slots(relative_to: str) -> Block:
+    """The K obstacle slots (``_write_nearest``): the obstacles and free robots nearest ``relative_to``."""
+    return Block("slot", _K, (
+        _PRESENT,
+        Part("position", 2, f"position relative to {relative_to}", "m", POS_SCALE, vector=True),
+        Part("velocity", 2, "velocity", "m/s", OBS_VEL_SCALE, vector=True),
+    ), f"the K obstacles and free robots nearest {relative_to}, nearest first, zero-padded")  # fmt: skip
+
+
+_TEAMMATE_PARTS = (
+    Part("position", 2, "position relative to the agent", "m", POS_SCALE, vector=True),
+    Part("velocity", 2, "velocity", "m/s", OBS_VEL_SCALE, vector=True),
+)
+
+#: The formation's observation: shape and posture errors, every robot, the K nearest obstacle slots.
+FORMATION_OBSERVATION = Layout("formation observation", (
+    _RHO, _BETA, _POSTURE, Block("robot", _N, _ROBOT_PARTS, "robot i, robot 1 first"), _slots("the formation's centroid"),
+))  # fmt: skip
+#: One agent's observation: the shared errors, its one-hot index, its own values, its K nearest obstacle slots
+#: and its N - 1 teammates, nearest first.
+AGENT_OBSERVATION = Layout("agent observation", (
+    _RHO, _BETA, _POSTURE,
+    Block("index", _N, (Part("one_hot", 1, "1 at the agent's own index, else 0"),)),
+    Block("own", ONE, _ROBOT_PARTS, "the agent's own values"),
+    _slots("the agent"),
+    Block("teammate", _N_1, _TEAMMATE_PARTS, "the N - 1 teammates, nearest first"),
+))  # fmt: skip
+#: An agent's observation padded to ``n_max`` robots (:func:`pad_agent_obs`): each N-dependent block padded with
+#: zeros, and each teammate slot led by a presence flag, as the obstacle slots are.
+PADDED_AGENT_OBSERVATION = Layout("padded agent observation", tuple(
+    b if b.name != "teammate" else b._replace(parts=(_PRESENT, *_TEAMMATE_PARTS)) for b in AGENT_OBSERVATION.blocks
+))  # fmt: skip
+
+# what the kernels read of the declarations: widths, each part's offset in its block, each block's start as
+# (per robot, per slot, constant), a tuple numba takes as a compile-time constant (:func:`_at`)
+POSTURE_WIDTH = _POSTURE.width
+ROBOT_WIDTH = FORMATION_OBSERVATION.block("robot").width
+SLOT_WIDTH = FORMATION_OBSERVATION.block("slot").width
+TEAMMATE_WIDTH = AGENT_OBSERVATION.block("teammate").width
+_P_POS, _P_HEAD, _P_VEL, _P_BASE, _P_PHI = (FORMATION_OBSERVATION.block("robot").at(p.name) for p in _ROBOT_PARTS)
+_P_POSTURE_XY, _P_POSTURE_TH, _P_REF = (_POSTURE.at(p.name) for p in _POSTURE.parts)
+_RHO_AT, _BETA_AT, _POSTURE_AT = (tuple(FORMATION_OBSERVATION.start(b)) for b in ("rho", "beta", "posture"))
+_ROBOTS_AT, _SLOTS_AT = (tuple(FORMATION_OBSERVATION.start(b)) for b in ("robot", "slot"))
+_INDEX_AT, _OWN_AT, _AGENT_SLOTS_AT, _MATES_AT = (tuple(AGENT_OBSERVATION.start(b))
+                                                  for b in ("index", "own", "slot", "teammate"))  # fmt: skip
+if any(AGENT_OBSERVATION.start(b) != FORMATION_OBSERVATION.start(b) for b in ("rho", "beta", "posture")):
+    raise ImportError("the agent observation must start with the formation observation's shared errors")
+
+
+@njit(cache=True, inline="always")
+def _at(start, n, k):
+    """The offset of a block that starts at ``start`` (:meth:`.Layout.start` as a tuple) for ``n``, ``k``."""
+    return start[0] * n + start[1] * k + start[2]
 
 
 def obs_size(n: int, k: int) -> int:
     """Length of the flat observation for ``n`` robots and ``k`` obstacle slots."""
-    return (2 * n - 3) + POSTURE_WIDTH + ROBOT_WIDTH * n + SLOT_WIDTH * k
+    return FORMATION_OBSERVATION.size(n, k)
 
 
 def nearest_source_distance(obs: np.ndarray, n: int, k: int, ahead_s: float = 0.0) -> np.ndarray:
     """(B, N) distance (m) from each formation robot to the nearest obstacle or free robot of the K observed
     slots of ``obs`` (B, obs_size(n, k)), as the observation has them (sensed, clipped); ``inf`` where no slot
-    is occupied. Read from the layout of the module docstring.
+    is occupied.
 
     With ``ahead_s > 0``, the closest approach within the next ``ahead_s`` seconds instead, every source moving
     on at its observed velocity and every robot at the reference velocity: ``|r + v t*|`` with ``r`` the
@@ -70,17 +127,13 @@ def nearest_source_distance(obs: np.ndarray, n: int, k: int, ahead_s: float = 0.
     obs = np.asarray(obs, dtype=np.float64)
     if k == 0:
         return np.full((obs.shape[0], n), np.inf)
-    m = 2 * n - 3
-    first_robot = m + POSTURE_WIDTH
-    first_slot = first_robot + ROBOT_WIDTH * n
-    robots = obs[:, first_robot:first_slot].reshape(-1, n, ROBOT_WIDTH)[:, :, 0:2] * POS_SCALE  # (B, N, 2)
-    slots = obs[:, first_slot : first_slot + SLOT_WIDTH * k].reshape(-1, k, SLOT_WIDTH)  # (B, K, 5)
-    occupied = slots[:, :, 0] > 0.5
-    where = slots[:, :, 1:3] * POS_SCALE  # (B, K, 2)
-    r = where[:, None, :, :] - robots[:, :, None, :]  # (B, N, K, 2)
+    f = FORMATION_OBSERVATION.unpack(obs, n, k)
+    robots = f["robot.position"] * POS_SCALE  # (B, N, 2)
+    occupied = f["slot.present"][:, :, 0] > 0.5  # (B, K)
+    r = f["slot.position"][:, None, :, :] * POS_SCALE - robots[:, :, None, :]  # (B, N, K, 2)
     if ahead_s > 0.0:
-        v_ref = obs[:, m + 3 : m + 5] * REF_VEL_SCALE  # (B, 2)
-        v = slots[:, :, 3:5] * OBS_VEL_SCALE - v_ref[:, None, :]  # (B, K, 2), the same for every robot
+        v_ref = f["posture.reference_velocity"][:, 0] * REF_VEL_SCALE  # (B, 2)
+        v = f["slot.velocity"] * OBS_VEL_SCALE - v_ref[:, None, :]  # (B, K, 2), the same for every robot
         v2 = np.maximum((v * v).sum(axis=-1), 1e-12)[:, None, :]  # (B, 1, K)
         t = np.clip(-(r * v[:, None]).sum(axis=-1) / v2, 0.0, ahead_s)  # (B, N, K)
         r = r + v[:, None] * t[..., None]
@@ -102,30 +155,32 @@ def _put(out, i, v):
 
 @njit(cache=True, inline="always")
 def _write_shared(o, n, qf_err, qp_err, ref):
-    """Formation errors and reference velocity into ``o[0 : m + 5]``."""
-    m = 2 * n - 3
-    for r in range(m):
-        _put(o, r, qf_err[r] / (math.pi if r >= n - 1 else 1.0))
-    _put(o, m, qp_err[0] / POS_SCALE)
-    _put(o, m + 1, qp_err[1] / POS_SCALE)
-    _put(o, m + 2, qp_err[2] / math.pi)
-    _put(o, m + 3, ref[3] / REF_VEL_SCALE)
-    _put(o, m + 4, ref[4] / REF_VEL_SCALE)
+    """The blocks ``rho``, ``beta`` and ``posture`` (the formation's errors and the reference velocity)."""
+    rho, beta, p = _at(_RHO_AT, n, 0), _at(_BETA_AT, n, 0), _at(_POSTURE_AT, n, 0)
+    for r in range(n - 1):
+        _put(o, rho + r, qf_err[r])
+    for r in range(n - 2):
+        _put(o, beta + r, qf_err[n - 1 + r] / ANGLE_SCALE)
+    _put(o, p + _P_POSTURE_XY, qp_err[0] / POS_SCALE)
+    _put(o, p + _P_POSTURE_XY + 1, qp_err[1] / POS_SCALE)
+    _put(o, p + _P_POSTURE_TH, qp_err[2] / ANGLE_SCALE)
+    _put(o, p + _P_REF, ref[3] / REF_VEL_SCALE)
+    _put(o, p + _P_REF + 1, ref[4] / REF_VEL_SCALE)
 
 
 @njit(cache=True, inline="always")
 def _write_robot(o, j, i, pos, cs, vel, u_base, phi, cx, cy, umax, wmax):
-    """Robot i's 9 values into ``o[j : j + 9]``, its position relative to ``(cx, cy)``; ``cs`` (R, 2) holds
-    ``(cos psi, sin psi)`` of the headings."""
-    _put(o, j, (pos[i, 0] - cx) / POS_SCALE)
-    _put(o, j + 1, (pos[i, 1] - cy) / POS_SCALE)
-    o[j + 2] = cs[i, 0]
-    o[j + 3] = cs[i, 1]
-    _put(o, j + 4, vel[i, 0] / umax)
-    _put(o, j + 5, vel[i, 1] / wmax)
-    _put(o, j + 6, u_base[i, 0] / umax)
-    _put(o, j + 7, u_base[i, 1] / wmax)
-    _put(o, j + 8, phi[i])
+    """Robot i's parts of a ``robot`` (or ``own``) block into ``o[j : j + ROBOT_WIDTH]``, its position relative
+    to ``(cx, cy)``; ``cs`` (R, 2) holds ``(cos psi, sin psi)`` of the headings."""
+    _put(o, j + _P_POS, (pos[i, 0] - cx) / POS_SCALE)
+    _put(o, j + _P_POS + 1, (pos[i, 1] - cy) / POS_SCALE)
+    o[j + _P_HEAD] = cs[i, 0]
+    o[j + _P_HEAD + 1] = cs[i, 1]
+    _put(o, j + _P_VEL, vel[i, 0] / umax)
+    _put(o, j + _P_VEL + 1, vel[i, 1] / wmax)
+    _put(o, j + _P_BASE, u_base[i, 0] / umax)
+    _put(o, j + _P_BASE + 1, u_base[i, 1] / wmax)
+    _put(o, j + _P_PHI, phi[i])
 
 
 @njit(cache=True, inline="always")
@@ -196,7 +251,6 @@ def observe_1(o, b, kslots, bt, ev, vel, cs, wsf, wsi):
     n, cfg, obs_kind = bt.n, bt.cfg[b], bt.obs_kind[b]
     pos, u_base, qf_err, qp_err = ev.s_pos[b], ev.u_base[b], ev.s_qf_err[b], ev.s_qp_err[b]
     phi, ref, obs_pos, obs_vel = ev.phi[b], ev.ref[b], ev.s_obs_pos[b], ev.s_obs_vel[b]
-    m = 2 * n - 3
     ns = wsi.shape[0]
     sx = wsf[0:ns]
     sy = wsf[ns : 2 * ns]
@@ -205,12 +259,11 @@ def observe_1(o, b, kslots, bt, ev, vel, cs, wsf, wsi):
     dist = wsf[4 * ns : 5 * ns]
     _write_shared(o, n, qf_err, qp_err, ref)
     cx, cy = centroid_1(pos, n)
+    robots = _at(_ROBOTS_AT, n, kslots)
     for i in range(n):
-        _write_robot(o, m + POSTURE_WIDTH + ROBOT_WIDTH * i, i, pos, cs, vel, u_base, phi, cx, cy, cfg[C.U_MAX],
-                     cfg[C.W_MAX])  # fmt: skip
+        _write_robot(o, robots + ROBOT_WIDTH * i, i, pos, cs, vel, u_base, phi, cx, cy, cfg[C.U_MAX], cfg[C.W_MAX])
     cnt = _gather_sources(n, pos, cs, vel, cfg[C.A], obs_kind, obs_pos, obs_vel, sx, sy, svx, svy)
-    _write_nearest(o, m + POSTURE_WIDTH + ROBOT_WIDTH * n, SLOT_WIDTH, kslots, cnt, sx, sy, svx, svy, cx, cy, dist,
-                   wsi, True)  # fmt: skip
+    _write_nearest(o, _at(_SLOTS_AT, n, kslots), SLOT_WIDTH, kslots, cnt, sx, sy, svx, svy, cx, cy, dist, wsi, True)
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
@@ -230,45 +283,31 @@ def _observe_range(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
         observe_1(out[b], b, kslots, bt, ev, vel[b], cs, wsf[:nf], wsi)
 
 
-#: Per teammate in an agent's observation: dx, dy relative to the agent, world vx, vy.
-TEAMMATE_WIDTH = 4
-
-
 def agent_obs_size(n: int, k: int) -> int:
-    """Length of one agent's observation (see :mod:`nullspace_formation.frontends.pettingzoo_env`)."""
-    return (2 * n - 3) + POSTURE_WIDTH + n + ROBOT_WIDTH + SLOT_WIDTH * k + TEAMMATE_WIDTH * (n - 1)
+    """Length of one agent's observation (:data:`AGENT_OBSERVATION`)."""
+    return AGENT_OBSERVATION.size(n, k)
 
 
 def padded_agent_obs_size(n_max: int, k: int) -> int:
     """Length of one agent's observation padded to ``n_max`` robots (:func:`pad_agent_obs`)."""
-    return (2 * n_max - 3) + POSTURE_WIDTH + n_max + ROBOT_WIDTH + SLOT_WIDTH * k + (1 + TEAMMATE_WIDTH) * (n_max - 1)
+    return PADDED_AGENT_OBSERVATION.size(n_max, k)
 
 
 def pad_agent_obs(aobs: np.ndarray, k: int, n_max: int) -> np.ndarray:
     """The agent observations ``aobs`` (B, N, agent_obs_size(N, k)) of formations of N <= ``n_max`` robots in
-    one layout of size :func:`padded_agent_obs_size` (``n_max``, ``k``), so that one shared policy serves every N.
+    the layout :data:`PADDED_AGENT_OBSERVATION` for ``n_max`` (size :func:`padded_agent_obs_size`), so that one
+    shared policy serves every N.
 
     Each N-dependent block is zero-padded to ``n_max``: the shape errors ``rho~_2 .. rho~_N`` to ``n_max - 1``
     values and ``beta~_3 .. beta~_N`` to ``n_max - 2``, the one-hot index to ``n_max``, and the ``N - 1``
     teammates to ``n_max - 1`` slots, each led by a presence flag (1 for a teammate, 0 for padding, as the
     obstacle slots are) so that a padded slot does not read as a teammate at the agent's own position. The
-    shared posture block, the agent's own 9 values and its obstacle slots are copied as they are."""
+    shared posture block, the agent's own values and its obstacle slots are copied as they are."""
     b, n, d = aobs.shape
     if not 3 <= n <= n_max or d != agent_obs_size(n, k):
         raise ValueError(f"expected agent observations (B, N, {agent_obs_size(n, k)}) with 3 <= N <= {n_max}, "
                          f"got shape {aobs.shape} for K = {k}")  # fmt: skip
-    out = np.zeros((b, n, padded_agent_obs_size(n_max, k)), dtype=aobs.dtype)
-    # (source start, padded start, width) of the blocks that keep their values
-    m, mp = 2 * n - 3, 2 * n_max - 3
-    own, own_p = m + POSTURE_WIDTH + n, mp + POSTURE_WIDTH + n_max
-    mates, mates_p = own + ROBOT_WIDTH + SLOT_WIDTH * k, own_p + ROBOT_WIDTH + SLOT_WIDTH * k
-    for src, dst, width in ((0, 0, n - 1), (n - 1, n_max - 1, n - 2), (m, mp, POSTURE_WIDTH),
-                            (m + POSTURE_WIDTH, mp + POSTURE_WIDTH, n), (own, own_p, ROBOT_WIDTH + SLOT_WIDTH * k)):  # fmt: skip
-        out[:, :, dst : dst + width] = aobs[:, :, src : src + width]
-    slots = out[:, :, mates_p:].reshape(b, n, n_max - 1, 1 + TEAMMATE_WIDTH)
-    slots[:, :, : n - 1, 0] = 1.0
-    slots[:, :, : n - 1, 1:] = aobs[:, :, mates:].reshape(b, n, n - 1, TEAMMATE_WIDTH)
-    return out
+    return PADDED_AGENT_OBSERVATION.pad(aobs, AGENT_OBSERVATION, n, n_max, k)
 
 
 @njit(cache=True, inline="always")
@@ -289,7 +328,6 @@ def _agent_observe_rows(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
     pos, psi, u_base, qf_err, qp_err = ev.s_pos, ev.s_psi, ev.u_base, ev.s_qf_err, ev.s_qp_err
     phi, ref, obs_pos, obs_vel = ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel
     r_all = pos.shape[1]
-    m = 2 * n - 3
     ns = wsi.shape[0]
     order = wsi
     dist = wsf[0:ns]
@@ -314,17 +352,17 @@ def _agent_observe_rows(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
         # the sources (obstacles, free robots) are the same for every agent, and _write_nearest only writes
         # dist and order: gathered once per environment
         cnt = _gather_sources(n, pos[b], cs, vel[b], a, obs_kind[b], obs_pos[b], obs_vel[b], sx, sy, svx, svy)
+        index, own = _at(_INDEX_AT, n, kslots), _at(_OWN_AT, n, kslots)
+        slots, mates = _at(_AGENT_SLOTS_AT, n, kslots), _at(_MATES_AT, n, kslots)
         for i in range(n):
             o = out[b, i]
             _write_shared(o, n, qf_err[b], qp_err[b], ref[b])
             for j in range(n):
-                o[m + POSTURE_WIDTH + j] = 1.0 if j == i else 0.0
-            base = m + POSTURE_WIDTH + n
-            _write_robot(o, base, i, pos[b], cs, vel[b], u_base[b], phi[b], cx, cy, cfg[b, C.U_MAX],
-                         cfg[b, C.W_MAX])  # fmt: skip
+                o[index + j] = 1.0 if j == i else 0.0
+            _write_robot(o, own, i, pos[b], cs, vel[b], u_base[b], phi[b], cx, cy, cfg[b, C.U_MAX], cfg[b, C.W_MAX])
             px = pos[b, i, 0]
             py = pos[b, i, 1]
-            _write_nearest(o, base + ROBOT_WIDTH, SLOT_WIDTH, kslots, cnt, sx, sy, svx, svy, px, py, dist, order, True)
+            _write_nearest(o, slots, SLOT_WIDTH, kslots, cnt, sx, sy, svx, svy, px, py, dist, order, True)
             t = 0
             for j in range(n):
                 if j != i:
@@ -334,8 +372,7 @@ def _agent_observe_rows(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
                     tvx[t] = vx
                     tvy[t] = vy
                     t += 1
-            _write_nearest(o, base + ROBOT_WIDTH + SLOT_WIDTH * kslots, TEAMMATE_WIDTH, n - 1, n - 1, tx, ty, tvx, tvy,
-                           px, py, dist, order, False)  # fmt: skip
+            _write_nearest(o, mates, TEAMMATE_WIDTH, n - 1, n - 1, tx, ty, tvx, tvy, px, py, dist, order, False)
 
 
 @njit(cache=True)

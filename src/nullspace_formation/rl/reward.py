@@ -1,28 +1,17 @@
-"""The reward of the RL task: its terms, their weights by name, and the per-environment kernel.
+"""The reward of the RL task: its terms declared once (:data:`REWARD`), and the per-environment kernel.
 
-Reward per step, the sum of the weighted terms (each term is ``-w_<name> * value``; ``u_max``, ``omega_max``
-from the robot table):
+The reward per step is the sum of the weighted terms, each ``-w_<name> * value`` (``u_max``, ``omega_max``
+from the robot table). :data:`REWARD` gives each term's name, default weight and formula; the task's keywords
+``w_<name>`` and their checks, ``train.py``'s flags, ``info["reward_<name>"]``, the scorer's sums and the
+docs' table (``python docs/make_docs.py``) come from it.
 
-=============  ===================================================  ==============
-term           value                                                weight default
-=============  ===================================================  ==============
-``shape``      ``sum q~_f^2`` (shape errors)                        ``w_shape = 1``
-``posture``    ``x~_c^2 + y~_c^2 + theta~^2``                       ``w_posture = 1``
-``effort``     ``mean_i((u_i/u_max)^2 + (omega_i/omega_max)^2)``    ``w_effort = 0.01``
-``collision``  1 at a collision (clearance < 0), else 0             ``w_collision = 10``
-``proximity``  ``max(0, 1 - clearance / PROXIMITY_MARGIN)``         ``w_proximity = 0``
-``residual``   ``mean_i(a_2i^2 + a_2i+1^2)``, the action ``a``         ``w_residual = 0``
-=============  ===================================================  ==============
-
-The proximity term (off by default) shapes a learner away from contact before it happens. The residual term
-(off by default) prices the action itself: in residual mode it is the size of the correction to the paper's
-controller, so a learner that pays for it keeps the baseline's tracking wherever no obstacle calls for a
-change (a zero action is the baseline, bit for bit). A new term is
-added here: its name in :data:`REWARD_TERMS`, its index constant, its default weight in
-:data:`DEFAULT_WEIGHTS` and its value in :func:`reward_1` (and the table of ``docs/env.md``).
+To add a term: a :class:`RewardTerm` in :data:`REWARD`, its value in :func:`reward_1`, and its test; then
+``python docs/make_docs.py``.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -30,15 +19,46 @@ from numba import njit
 from ..physics import config as C
 from ..sim.core import EvaluationArrays
 
-#: Names of the reward terms, in the order of the ``terms`` columns (the index constants below).
-REWARD_TERMS = ("shape", "posture", "effort", "collision", "proximity", "residual")
-R_SHAPE, R_POSTURE, R_EFFORT, R_COLLISION, R_PROXIMITY, R_RESIDUAL = 0, 1, 2, 3, 4, 5
-N_TERMS = len(REWARD_TERMS)
-#: The weight of each term by its keyword ``w_<term>``, with its default.
-DEFAULT_WEIGHTS = {"w_shape": 1.0, "w_posture": 1.0, "w_effort": 0.01, "w_collision": 10.0, "w_proximity": 0.0,
-                   "w_residual": 0.0}
 #: Clearance (m) below which the optional proximity term starts to cost.
 PROXIMITY_MARGIN = 0.2
+
+
+class RewardTerm(NamedTuple):
+    """One term of the reward: ``-w_<name> * value``, ``weight`` the default of ``w_<name>``."""
+
+    name: str
+    weight: float
+    value: str
+    why: str = ""
+
+
+#: The reward's terms, in the order of the ``terms`` columns.
+REWARD = (
+    RewardTerm("shape", 1.0, "`sum q~_f^2` (shape errors)", "the primary task: keep the formation's shape"),
+    RewardTerm("posture", 1.0, "`x~_c^2 + y~_c^2 + theta~^2`", "the secondary task: track the reference posture"),
+    RewardTerm("effort", 0.01, "`mean_i((u_i/u_max)^2 + (omega_i/omega_max)^2)`, `U` the commands applied",
+               "keeps the commands inside the actuators' range"),
+    RewardTerm("collision", 10.0, "1 at a collision (clearance < 0), else 0", "what the scorer counts as a collision"),
+    RewardTerm("proximity", 0.0, f"`max(0, 1 - clearance / {PROXIMITY_MARGIN:g} m)`",
+               "shapes a learner away from contact before it happens"),
+    RewardTerm("residual", 0.0, "`mean_i(a_2i^2 + a_2i+1^2)`, `a` the action",
+               "prices the action: in residual mode the size of the correction to the paper's controller, so a "
+               "learner that pays for it keeps the baseline's tracking where no obstacle calls for a change"),
+)  # fmt: skip
+#: Names of the reward terms, in the order of the ``terms`` columns.
+REWARD_TERMS = tuple(t.name for t in REWARD)
+R_SHAPE, R_POSTURE, R_EFFORT, R_COLLISION, R_PROXIMITY, R_RESIDUAL = (
+    REWARD_TERMS.index(name) for name in ("shape", "posture", "effort", "collision", "proximity", "residual"))
+N_TERMS = len(REWARD)
+#: The weight of each term by its keyword ``w_<term>``, with its default.
+DEFAULT_WEIGHTS = {f"w_{t.name}": t.weight for t in REWARD}
+
+
+def reward_table() -> str:
+    """The docs' table of the terms (Markdown)."""
+    rows = ["| term | value | default weight | why |", "|---|---|---|---|"]
+    rows += [f"| `{t.name}` | {t.value} | `w_{t.name} = {t.weight:g}` | {t.why} |" for t in REWARD]
+    return "\n".join(rows)
 
 
 def reward_weights(**weights: float) -> np.ndarray:
@@ -56,7 +76,7 @@ def reward_weights(**weights: float) -> np.ndarray:
 
 @njit(cache=True, inline="always")
 def reward_1(b, n, inputs, acts, cfg, ev, weights, terms, reward):
-    """Reward and terms of environment ``b`` (the module docstring's table): ``inputs`` (B, R, 2) the commands
+    """Reward and terms of environment ``b`` (:data:`REWARD`): ``inputs`` (B, R, 2) the commands
     applied, ``acts`` (B, 2N) the actions (clipped to [-1, 1]), ``ev`` (:data:`~nullspace_formation.sim.core.EvaluationArrays`) the evaluation at the new state,
     ``weights`` of :func:`reward_weights`; writes ``terms[b]`` and ``reward[b]``."""
     m = 2 * n - 3
@@ -75,12 +95,15 @@ def reward_1(b, n, inputs, acts, cfg, ev, weights, terms, reward):
     for k in range(2 * n):
         ac += acts[b, k] * acts[b, k]
     ac /= n
-    terms[b, R_SHAPE] = -weights[R_SHAPE] * sh
-    terms[b, R_POSTURE] = -weights[R_POSTURE] * po
-    terms[b, R_EFFORT] = -weights[R_EFFORT] * ef
-    terms[b, R_COLLISION] = -weights[R_COLLISION] * co
-    terms[b, R_PROXIMITY] = -weights[R_PROXIMITY] * px
-    terms[b, R_RESIDUAL] = -weights[R_RESIDUAL] * ac
+    # each term's value where REWARD puts its column
+    terms[b, R_SHAPE] = sh
+    terms[b, R_POSTURE] = po
+    terms[b, R_EFFORT] = ef
+    terms[b, R_COLLISION] = co
+    terms[b, R_PROXIMITY] = px
+    terms[b, R_RESIDUAL] = ac
+    for j in range(N_TERMS):
+        terms[b, j] = -weights[j] * terms[b, j]
     r = terms[b, 0]  # (not 0.0 + ...: a sum of -0.0 terms stays -0.0)
     for j in range(1, N_TERMS):
         r += terms[b, j]

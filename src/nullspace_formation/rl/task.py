@@ -28,7 +28,7 @@ from ..sim.core import Evaluation, check_indices
 from . import choice
 from .frames import to_reference_frame
 from .observation import OBS_CLIP, nearest_source_distance, obs_size
-from .reward import REWARD_TERMS, reward_weights
+from .reward import DEFAULT_WEIGHTS, REWARD_TERMS, reward_weights
 from .snapshot import SNAPSHOT_VERSION, TaskSnapshot, check_snapshot, scenario_key
 from .streams import Streams
 from .transition import Restarts, bind_step, clip_actions, gather_info, restart, step_bound, transition
@@ -90,8 +90,8 @@ class FormationTask:
         observation_frame: ``"world"`` (default) or ``"reference"``: the observation's planar vectors turned
             into the frame of the reference velocity (:mod:`.frames`).
         n_robots: N for a family (3-6); for a fixed scenario it must match.
-        w_shape, w_posture, w_effort, w_collision, w_proximity, w_residual: reward weights, finite and >= 0 (see
-            :mod:`.reward`).
+        w_<term>: the weight of each reward term of :data:`.reward.REWARD` (``w_shape``, ``w_collision``, ...),
+            finite and >= 0; the others keep their defaults.
         terminate_on_collision: end the episode (terminated) at the first collision.
         n_nearest_obstacles: K obstacle slots in the observation.
         controller: ``[controller]`` fields that override the scenario's or family's (e.g.
@@ -116,26 +116,23 @@ class FormationTask:
         decision_lookahead: float = choice.DEFAULT_LOOKAHEAD_S,
         observation_frame: str = "world",
         n_robots: int | None = None,
-        w_shape: float = 1.0,
-        w_posture: float = 1.0,
-        w_effort: float = 0.01,
-        w_collision: float = 10.0,
-        w_proximity: float = 0.0,
-        w_residual: float = 0.0,
         terminate_on_collision: bool = True,
         n_nearest_obstacles: int = 4,
         controller: dict[str, Any] | None = None,
         fresh_outputs: bool = False,
+        **weights: float,
     ) -> None:
+        unknown = [k for k in weights if k not in DEFAULT_WEIGHTS]
+        if unknown:
+            raise TypeError(f"FormationTask got an unexpected keyword argument {unknown[0]!r} (the reward weights "
+                            f"are {', '.join(DEFAULT_WEIGHTS)})")  # fmt: skip
         # every argument checked before any work (rl/validation.py): no coercion, documented ranges
         kw = check_task_kwargs({"num_envs": num_envs, "scenario": scenario, "action_mode": action_mode,
                                 "residual_scale": residual_scale,
                                 "residual_gate": residual_gate, "n_candidates": n_candidates,
                                 "decision_gate": decision_gate, "decision_lookahead": decision_lookahead,
                                 "observation_frame": observation_frame,
-                                "n_robots": n_robots, "w_shape": w_shape, "w_posture": w_posture,
-                                "w_effort": w_effort, "w_collision": w_collision, "w_proximity": w_proximity,
-                                "w_residual": w_residual,
+                                "n_robots": n_robots, **{**DEFAULT_WEIGHTS, **weights},
                                 "terminate_on_collision": terminate_on_collision,
                                 "n_nearest_obstacles": n_nearest_obstacles, "fresh_outputs": fresh_outputs})  # fmt: skip
         num_envs, residual_scale, n_robots = kw["num_envs"], kw["residual_scale"], kw["n_robots"]

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from ..rl.layout import Layout
+from ..rl.observation import AGENT_OBSERVATION, FORMATION_OBSERVATION, PADDED_AGENT_OBSERVATION
 from ..rl.task import FormationTask
 from ..scenarios.scenario import Controller, controller_with
 from .choice_policy import ChoicePolicy, NearGate
@@ -54,6 +56,9 @@ ACTING_KWARGS = ("action_mode", "residual_scale", "residual_gate", "n_candidates
 #: The sidecar key naming the SB3 algorithm that saved a model: ``PPO`` (also when absent) or ``MaskablePPO``
 #: (sb3-contrib: a choice policy trained with action masks).
 ALGORITHM_KEY = "algorithm"
+#: The sidecar key of the observation a policy was trained on: ``[[field, values], ...]``
+#: (:meth:`.layout.Layout.fields`), checked against the package's layout when the policy is loaded.
+OBSERVATION_FIELDS_KEY = "observation_fields"
 
 
 def acting_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -203,9 +208,63 @@ def save_policy(model, vecnorm, path: str | Path, env_kwargs: dict[str, Any], ex
 
 
 def write_sidecar(meta_path: Path, env_kwargs: dict[str, Any], sizes: tuple[int, int], extra: dict[str, Any]) -> None:
-    """The sidecar json: env kwargs, observation and action sizes, and ``extra``; atomically."""
-    meta = {"env_kwargs": env_kwargs, "observation_size": sizes[0], "action_size": sizes[1], **extra}
+    """The sidecar json of :func:`sidecar_meta`, atomically."""
+    meta = sidecar_meta(env_kwargs, sizes, extra)
     write_atomic(meta_path, lambda t: t.write_text(json.dumps(meta, indent=1, default=str)))
+
+
+def sidecar_meta(env_kwargs: dict[str, Any], sizes: tuple[int, int], extra: dict[str, Any]) -> dict[str, Any]:
+    """A sidecar's content: env kwargs, observation and action sizes, the observation's fields
+    (:data:`OBSERVATION_FIELDS_KEY`) and ``extra``."""
+    meta = {"env_kwargs": env_kwargs, "observation_size": sizes[0], "action_size": sizes[1], **extra}
+    layout, n, k = observation_layout(env_kwargs, meta)
+    recorded = layout.fields(n, k)
+    if sum(size for _, size in recorded) == sizes[0]:  # a model of another observation records none
+        meta[OBSERVATION_FIELDS_KEY] = recorded
+    return meta
+
+
+def observation_layout(env_kwargs: dict[str, Any], meta: dict[str, Any]) -> tuple[Layout, int, int]:
+    """The layout a policy of sidecar ``meta`` observes on the env of ``env_kwargs``, with its N and K: the
+    formation's observation, an agent's, or an agent's padded to :data:`AGENT_PAD_KEY` robots."""
+    from ..scenarios.family import Family, load_any
+
+    k = int(env_kwargs.get("n_nearest_obstacles", 4))
+    n = env_kwargs.get("n_robots")
+    if n is None:
+        src = load_any(env_kwargs.get("scenario") or "random")
+        n = src.n_robots if isinstance(src, Family) else src.n
+    if meta.get(POLICY_KIND_KEY) != SHARED_AGENTS:
+        return FORMATION_OBSERVATION, int(n), k
+    pad = meta.get(AGENT_PAD_KEY)
+    return (AGENT_OBSERVATION, int(n), k) if pad is None else (PADDED_AGENT_OBSERVATION, int(pad), k)
+
+
+def layout_note(meta: dict[str, Any], n: int, k: int) -> str:
+    """Why a policy of sidecar ``meta`` does not fit a task of ``n`` robots and ``k`` slots: the fields that
+    differ, where the sidecar records them."""
+    recorded = meta.get(OBSERVATION_FIELDS_KEY)
+    if recorded is None:
+        return "another N or n_nearest_obstacles?"
+    layout, *_ = observation_layout(meta["env_kwargs"], meta)
+    return f"N = {n}, K = {k} differs in " + "; ".join(layout.differences(recorded, n, k))
+
+
+def check_layout(meta: dict[str, Any], meta_path: Path, n: int | None = None, k: int | None = None) -> None:
+    """The observation fields ``meta`` records (where it has them) are those the package's layout gives for the
+    sidecar's env (or for ``n`` robots and ``k`` slots): else a ValueError naming every field that differs."""
+    recorded = meta.get(OBSERVATION_FIELDS_KEY)
+    if recorded is None:  # written before the key: its sizes are checked
+        return
+    layout, n0, k0 = observation_layout(meta["env_kwargs"], meta)
+    n, k = n0 if n is None else n, k0 if k is None else k
+    try:
+        diff = layout.differences(recorded, n, k)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{meta_path}: {OBSERVATION_FIELDS_KEY}: expected [[name, values], ...], got {recorded!r}") from exc
+    if diff:
+        raise ValueError(f"{meta_path}: the policy was trained on another observation than the {layout.name} "
+                         f"of this version for N = {n}, K = {k}: {'; '.join(diff)}")  # fmt: skip
 
 
 def check_sizes(meta: dict[str, Any], meta_path: Path, model_path: Path, got: tuple[int, int]) -> None:
@@ -346,6 +405,7 @@ def load_sb3_policy(path: str | Path, search: SearchSettings | None = None):
     p = Path(path)
     meta_path, norm_path = sidecars(p)
     meta = read_meta(meta_path, p)
+    check_layout(meta, meta_path)
     env_kwargs = dict(meta["env_kwargs"])
     model = load_model(p, meta_path, meta)
     norm = None
@@ -368,12 +428,12 @@ def load_sb3_policy(path: str | Path, search: SearchSettings | None = None):
                          f"{env_kwargs.get('action_mode', 'residual')!r} mode")  # fmt: skip
     actor = float64_actor(model, p)
     if meta.get(POLICY_KIND_KEY) == SHARED_AGENTS:
-        return _shared_agent_spec(p, actor, normalise, env_kwargs, want, meta.get(AGENT_PAD_KEY))
+        return _shared_agent_spec(p, actor, normalise, meta, want)
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
         if obs.shape[1] != want:
             raise ValueError(f"{p}: the policy observes {want} values, the task gives {obs.shape[1]} "
-                             f"(another N or n_nearest_obstacles?)")  # fmt: skip
+                             f"({layout_note(meta, task.n, task.k_obs)})")  # fmt: skip
         return actor(normalise(obs))
 
     return PolicySpec(p.stem, act, acting_kwargs(env_kwargs))
@@ -420,17 +480,20 @@ def _choice_spec(p: Path, logits, normalise, env_kwargs: dict[str, Any], want: i
     return PolicySpec(name, act, acting_kwargs(env_kwargs))
 
 
-def _shared_agent_spec(p: Path, actor, normalise, env_kwargs: dict[str, Any], want: int, pad_to: int | None):
+def _shared_agent_spec(p: Path, actor, normalise, meta: dict[str, Any], want: int):
     """A shared-parameter policy over agents (``examples/shared_policy_ppo.py``): one model acts for every robot;
     with ``pad_to`` (the sidecar's :data:`AGENT_PAD_KEY`) on the padded observation, for any N up to it."""
     from ..frontends.sb3_agents import slot_observations
+
+    env_kwargs, pad_to = meta["env_kwargs"], meta.get(AGENT_PAD_KEY)
 
     def act(obs: np.ndarray, task: FormationTask) -> np.ndarray:
         if pad_to is not None and task.n > pad_to:
             raise ValueError(f"{p}: the policy acts in formations of up to {pad_to} robots, the task has {task.n}")
         x = slot_observations(task, pad_to)
         if x.shape[1] != want:
-            raise ValueError(f"{p}: the policy observes {want} values per agent, the task gives {x.shape[1]}")
+            raise ValueError(f"{p}: the policy observes {want} values per agent, the task gives {x.shape[1]} "
+                             f"({layout_note(meta, task.n if pad_to is None else pad_to, task.k_obs)})")  # fmt: skip
         return actor(normalise(x)).reshape(task.num_envs, 2 * task.n)
 
     return PolicySpec(p.stem, act, acting_kwargs(env_kwargs))
@@ -462,6 +525,7 @@ def read_choice_policy(path: str | Path) -> tuple[ChoicePolicy, dict[str, Any]]:
     p = Path(path)
     meta_path = p.with_suffix(".json")
     meta = read_meta(meta_path, p, writer="research/choice_student.py")
+    check_layout(meta, meta_path)
     if meta.get(POLICY_KIND_KEY) != CANDIDATE_CHOICE:
         raise ValueError(f"{meta_path}: {POLICY_KIND_KEY} is {meta.get(POLICY_KIND_KEY)!r}, expected "
                          f"{CANDIDATE_CHOICE!r} (a .npz policy is a choice policy)")  # fmt: skip

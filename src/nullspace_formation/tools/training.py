@@ -26,10 +26,11 @@ import tempfile
 import time
 from collections.abc import Collection, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, make_dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from ..rl.reward import DEFAULT_WEIGHTS
 from .policy import (
     AGENT_PAD_KEY,
     ALGORITHM_KEY,
@@ -38,9 +39,11 @@ from .policy import (
     SHARED_ROBOTS_KEY,
     PolicySpec,
     acting_kwargs,
+    check_layout,
     make_policy,
     model_sizes,
     read_meta,
+    sidecar_meta,
     write_atomic,
 )
 from .scoring import (
@@ -52,9 +55,11 @@ from .scoring import (
 )
 
 TRAINING_SEED_LIMIT = VALIDATION_SEED_START
+#: The recipe's reward weights, one per term of ``rl/reward.py``'s ``REWARD``: the task's defaults, but a
+#: collision costs twice as much and the proximity term is on.
+TRAIN_WEIGHTS = {**DEFAULT_WEIGHTS, "w_collision": 20.0, "w_proximity": 5.0}
 #: The TrainConfig fields that are env settings: on resume they come from the checkpoint's sidecar.
-ENV_FIELDS = ("scenario", "n_robots", "action_mode", "residual_scale", "w_shape", "w_posture", "w_collision",
-              "w_proximity", "w_residual", "residual_gate", "n_candidates", "decision_gate", "decision_lookahead",
+ENV_FIELDS = ("scenario", "n_robots", "action_mode", "residual_scale", *TRAIN_WEIGHTS, "residual_gate", "n_candidates", "decision_gate", "decision_lookahead",
               "observation_frame",
               "inter_robot_avoidance", "obstacle_track", "terminate_on_collision")  # fmt: skip
 #: The TrainConfig fields that exist only in ``action_mode="choice"`` (its env kwargs and its teacher start).
@@ -73,8 +78,12 @@ EXIT_INTERRUPTED = 130
 SETTINGS_HISTORY = "settings_history"
 
 
+#: The TrainConfig fields of the reward weights (``--w-collision``, ...), made from :data:`TRAIN_WEIGHTS`.
+RewardWeights = make_dataclass("RewardWeights", [(w, "float", field(default=v)) for w, v in TRAIN_WEIGHTS.items()])
+
+
 @dataclass
-class TrainConfig:
+class TrainConfig(RewardWeights):
     """Every knob of a training run (TOML keys of ``--config`` and flags of the same names). The defaults are
     the recipe of the shipped choice policy (``baselines/choice_ppo_realistic``, docs/training.md): a student
     of the observed planner (behaviour cloning and three DAgger rounds), then MaskablePPO on the semi-MDP of
@@ -114,11 +123,6 @@ class TrainConfig:
     teacher_temperature: float = 0.05
     #: choice: the validations also score the policy searching its M best-ranked picks (0: not)
     eval_search: int = 4
-    w_shape: float = 1.0
-    w_posture: float = 1.0
-    w_collision: float = 20.0
-    w_proximity: float = 5.0
-    w_residual: float = 0.0
     #: residual over ``baseline_plus``: the paper's controller with inter-robot avoidance (docs/design.md item 9)
     inter_robot_avoidance: bool = True
     #: the controller's and the observation's obstacles from the least-squares line through this many sensed
@@ -160,9 +164,8 @@ class TrainConfig:
 
     def env_kwargs(self) -> dict[str, Any]:
         kw: dict[str, Any] = {"scenario": self.scenario, "action_mode": self.action_mode,
-                              "residual_scale": self.residual_scale, "w_shape": self.w_shape,
-                              "w_posture": self.w_posture, "w_collision": self.w_collision,
-                              "w_proximity": self.w_proximity, "w_residual": self.w_residual,
+                              "residual_scale": self.residual_scale,
+                              **{w: getattr(self, w) for w in TRAIN_WEIGHTS},
                               "terminate_on_collision": self.terminate_on_collision}  # fmt: skip
         if self.residual_gate:
             kw["residual_gate"] = self.residual_gate
@@ -788,6 +791,7 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
         model_path = Path(cfg.resume)
         meta_path, norm_path = sidecars(model_path)  # also finds CheckpointCallback's file names
         meta = parent = read_meta(meta_path, model_path)
+        check_layout(meta, meta_path)
         model = load_model(model_path, meta_path, meta)
         check_no_later_checkpoints(out / "checkpoints", int(model.num_timesteps), model_path)
         want_obs, want_act = model_sizes(base)
@@ -817,8 +821,8 @@ def train(cfg: TrainConfig, progress: bool = True, given: Collection[str] | None
                                                   int(model.num_timesteps))}  # fmt: skip
     obs_size, act_size = model_sizes(model)
     algo = {ALGORITHM_KEY: type(model).__name__} if type(model).__name__ != "PPO" else {}
-    run_meta = {"env_kwargs": env_kwargs, "observation_size": obs_size, "action_size": act_size, "vecnormalize": True,
-                **algo, **policy_kind(cfg), "command": command, **history}  # fmt: skip
+    run_meta = sidecar_meta(env_kwargs, (obs_size, act_size),
+                            {"vecnormalize": True, **algo, **policy_kind(cfg), "command": command, **history})
     record_run_meta(ckpt_dir, run_meta, resumed=parent is not None)
     evalcb = BaselineEvalCallback(cfg, out, env_kwargs, console=console if progress else None, extra_meta=history,
                                   command=command)  # fmt: skip
