@@ -18,11 +18,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[train,dev]'
 	touch $(STAMP)
 
-# The main job on defaults: the paper's experiments (figures and summary.json), then train.py's recipe on a
-# budget (recipes/demo.toml: a student of the observed planner, 192 teacher episodes and one DAgger round, then
-# 200,000 steps of MaskablePPO on its decisions; about 3 minutes on 2 cores), and its scores on realistic's
+# The main job on defaults: the paper's experiments (figures and summary.json), then train.py's choice recipe on
+# a budget (recipes/demo.toml: a student of the observed planner, 192 teacher episodes, one DAgger round of 96,
+# 200,000 PPO steps of MaskablePPO on its decisions; about 3 minutes on 2 cores), and its scores on realistic's
 # first 128 scoring episodes: alone against the paper's controller and against baseline_plus, and searching
-# its 4 best-ranked picks against baseline_plus.
+# its 4 best-ranked picks against baseline_plus. The demo's policy is a budget one: the best shipped policy is
+# choice_search_realistic (README.md, "The shipped policies"; baselines/).
 DEMO_TRAIN ?= runs/demo_train
 demo: $(STAMP)
 	$(BIN)/nsf reproduce all --out $(OUT)

@@ -1,16 +1,20 @@
 #!/usr/bin/env python
-"""Train a residual PPO policy on NullSpaceFormation (also ``nsf train``).
+"""Train a policy on NullSpaceFormation (also ``nsf train``).
 
-    python train.py                                  # realistic family, 200k steps, 16 envs, seed 0
-    python train.py --timesteps 50000 --n-envs 8 --out runs/quick
+    python train.py                                  # the choice recipe of baselines/choice_ppo_realistic/
+    python train.py --config recipes/demo.toml       # the same on make demo's budget (about 3 minutes)
+    python train.py --config recipes/residual_v0.toml --out runs/ppo   # a residual PPO
     python train.py --config my_run.toml             # TrainConfig fields as TOML keys; flags override them
     python train.py --resume runs/train/checkpoints/ppo_100000_steps.zip --timesteps 100000 --out runs/more
+
+By default: behaviour cloning and DAgger of the observed planner on SB3's policy, then sb3-contrib's
+MaskablePPO on the semi-MDP of its decisions near obstacles, on the realistic family over baseline_plus.
 
 Writes OUT/best_model.zip (+ .json env kwargs, + .vecnormalize.pkl), OUT/final_model.zip, checkpoints,
 tensorboard logs (OUT/tb), OUT/eval_log.json and OUT/summary.json; score a model with
 ``nsf score --policy OUT/best_model.zip --suite realistic``. A resumed run keeps the checkpoint's env
-settings (flags that contradict them are an error). Ctrl-C saves a checkpoint and the summary, exit code 130. The commands that trained the committed policy
-(``baselines/ppo_realistic/``) are in ``baselines/INTRO.md``; docs/training.md describes every option.
+settings (flags that contradict them are an error). Ctrl-C saves a checkpoint and the summary, exit code 130. The commands that trained the
+committed policies are in ``baselines/INTRO.md``; docs/training.md describes every option.
 """
 
 from __future__ import annotations

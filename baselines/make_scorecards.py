@@ -85,7 +85,7 @@ def planner_compute(spec: str, suite: str, res: dict) -> dict:
             "wall_ms_per_control_step_per_episode": round(1000 * wall / steps / res["seeds"][1], 2)}  # fmt: skip
 
 
-def write_index() -> None:
+def index_text() -> str:
     """baselines/README.md: the intro (baselines/INTRO.md) then every scorecard table, suite by suite."""
     parts = [(HERE / "INTRO.md").read_text().rstrip() + "\n"] if (HERE / "INTRO.md").exists() else ["# Scorecards\n"]
     for suite in SUITES:
@@ -93,7 +93,11 @@ def write_index() -> None:
         if cards:
             parts.append(f"\n## Suite `{suite}`\n")
             parts += ["\n" + c.read_text() for c in cards]
-    (HERE / "README.md").write_text("".join(parts))
+    return "".join(parts)
+
+
+def write_index() -> None:
+    (HERE / "README.md").write_text(index_text())
 
 
 if __name__ == "__main__":

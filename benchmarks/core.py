@@ -1,4 +1,5 @@
-"""Throughput of the core (controller + integration) in env-steps per second; results go to docs/benchmarks.md.
+"""Throughput of the core (controller + integration) in env-steps per second; results go to docs/benchmarks.md
+and benchmarks/results/core.json (formatted by benchmarks/tables.py).
 
     .venv/bin/python benchmarks/core.py --out docs/benchmarks.md          # what `make bench` runs
     .venv/bin/python benchmarks/core.py --batch-sizes 1,4096 --seconds 4   # a quick look, no file written
@@ -37,14 +38,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numba
 import numpy as np
 from machine import cpu_model, load_average  # noqa: E402
+from tables import MARKERS, block, core_others_line, core_rows, core_target_line, save, stats  # noqa: E402
 
 import nullspace_formation as nsf
 from nullspace_formation.scenarios import batching
 from nullspace_formation.sim import core
 
 ROOT = Path(__file__).resolve().parents[1]
-BEGIN = "<!-- benchmarks/core.py: begin (generated; edit the prose outside these markers) -->"
-END = "<!-- benchmarks/core.py: end -->"
+BEGIN, END = MARKERS["core"]
 SEGMENT = 100  # steps per timed segment before the batch is reset to its start spread
 
 
@@ -212,61 +213,11 @@ def check_fused(batch: core.Batch, start: core.State) -> bool:
 # --------------------------------------------------------------------------------------------------------
 # report
 # --------------------------------------------------------------------------------------------------------
-def fmt_rate(x: float) -> str:
-    return f"{x:,.0f}"
-
-
-def fmt_us(rate: float, bsz: int) -> str:
-    us = bsz / rate * 1e6
-    return f"{us:,.1f}" if us < 1000 else f"{us:,.0f}"
-
-
-TARGET = 2_000_000  # env-steps/s at B = 4096 (issue 2)
 VARIANTS = (  # key, label, fused, numba threads (None: the default)
     ("split", "advance + evaluate", False, None),
     ("fused", "core.step", True, None),
     ("fused_1t", "core.step, 1 thread", True, 1),
 )
-
-
-def cell(rates: list[float]) -> str:
-    return f"{fmt_rate(float(np.median(rates)))} ({fmt_rate(max(rates))})"
-
-
-def rows_of(results: list[dict], with_numpy: bool) -> tuple[list[str], list[list[str]]]:
-    keys = [v for v in VARIANTS if v[0] in results[0]]
-    head = ["B"]
-    for _, label, _, _ in keys:
-        head += [f"{label}: env-steps/s", "µs / batch step"]
-    if with_numpy:
-        head += ["numpy prototype: env-steps/s", "µs / batch step", "core.step 1 thread / numpy"]
-    rows = []
-    for r in results:
-        b = r["B"]
-        row = [str(b)]
-        for key, _, _, _ in keys:
-            row += [cell(r[key]), fmt_us(float(np.median(r[key])), b)]
-        if with_numpy:
-            p = float(np.median(r["numpy"]))
-            one = r.get("fused_1t", r["fused"])  # both single-threaded: like for like
-            row += [cell(r["numpy"]), fmt_us(p, b), f"{float(np.median(one)) / p:,.1f}x"]
-        rows.append(row)
-    return head, rows
-
-
-def target_line(results: list[dict]) -> str:
-    r = next((r for r in results if r["B"] == 4096), None)
-    if r is None:
-        return "Target (>= 2,000,000 env-steps/s at B = 4096): not measured (no B = 4096 point)."
-    parts = []
-    for key, label, _, _ in VARIANTS:
-        if key in r:
-            med, best = float(np.median(r[key])), max(r[key])
-            verdict = (
-                "met" if med >= TARGET else ("met by the best repeat only" if best >= TARGET else "not met")
-            )
-            parts.append(f"{label} {fmt_rate(med)} median, {fmt_rate(best)} best: **{verdict}**")
-    return "Target (>= 2,000,000 env-steps/s at B = 4096): " + "; ".join(parts) + "."
 
 
 def print_table(head: list[str], rows: list[list[str]], title: str) -> None:
@@ -288,60 +239,14 @@ def print_table(head: list[str], rows: list[list[str]], title: str) -> None:
     Console(width=max(120, sum(len(h) for h in head) + 3 * len(head))).print(table)
 
 
-def others_line(others: float | None, ncpu: int) -> str:
-    if others is None:
-        return "Other processes' CPU use during the run: unknown (no /proc)."
-    text = f"Other processes kept {others:.2f} of the {ncpu} CPUs busy on average during the run"
-    if others > 0.1:
-        return (
-            text
-            + ": **these numbers understate the machine**; re-run on a quiet machine before quoting them."
-        )
-    return text + " (a quiet machine)."
-
-
-def markdown(args, mach: dict, results: list[dict], extra: dict) -> str:
-    head, rows = rows_of(results, args.numpy)
+def results_data(args, mach: dict, results: list[dict], extra: dict) -> dict:
+    """What the block of docs/benchmarks.md shows (``benchmarks/tables.py`` formats it): each point's rates as
+    their median and best."""
+    rows = [{"B": r["B"], **{k: stats(v) for k, v in r.items() if k != "B"}} for r in results]
     cmd = " ".join(["python", "benchmarks/core.py", *map(shlex.quote, sys.argv[1:])])
-    lines = [
-        BEGIN,
-        f"Command: `.venv/bin/{cmd}` (run {extra['date']}).",
-        "",
-        f"Machine: {mach['cpu']}, {mach['logical_cpus']} logical CPUs ({mach['usable_cpus']} usable), "
-        f"{mach['os']}; Python {mach['python']}, numpy {mach['numpy']}, numba {mach['numba']} "
-        f"({mach['numba_threads']} threads, threading layer `{extra['layer']}`, `OMP_WAIT_POLICY="
-        f"{mach['omp_wait_policy']}`). Load average (1, 5, 15 min) "
-        f"before: {extra['load_before']}, after: {extra['load_after']}.",
-        "",
-        others_line(extra["others"], mach["logical_cpus"]),
-        "",
-        f"Scenario: `{args.scenario}` replicated B times, start states spread over the baseline's episode; "
-        f"per variant and point {args.seconds:g} s in {args.repeats} repeats; env-steps/s of the median repeat "
-        "(of the best in parentheses), µs per batch step of the median.",
-        "",
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join("---:" for _ in head) + "|",
-        *("| " + " | ".join(r) + " |" for r in rows),
-        "",
-        target_line(results),
-        "",
-        f"`core.step` equals `advance` + `evaluate` bit for bit: {'yes' if extra['fused_same'] else 'NO'}.",
-    ]
-    if args.numpy:
-        lines.append(f"The numpy prototype agrees with the core to {extra['proto_diff']:.1e} (largest absolute "
-                     "difference of commands, errors, potentials, clearance on the B = "
-                     f"{results[-1]['B']} start states).")  # fmt: skip
-    lines += [
-        "",
-        f"Peak RSS of the benchmark process: {extra['rss_base']:.0f} MiB after imports and the warm-up "
-        f"({extra['warmup_s']:.1f} s: JIT compilation, or loading numba's cache when it exists), "
-        f"{extra['rss_core']:.0f} MiB after the core points (B up to {results[-1]['B']})"
-        + (f", {extra['rss_numpy']:.0f} MiB after the numpy prototype" if args.numpy else "")
-        + f". The arrays of a B = {results[-1]['B']} stepping loop (batch constants, two states, two "
-        f"evaluations) take {extra['batch_mib']:.1f} MiB; the rest is Python, numpy, numba and LLVM.",
-        END,
-    ]
-    return "\n".join(lines)
+    return {"command": f".venv/bin/{cmd}", "date": extra["date"], "machine": mach, "scenario": args.scenario,
+            "seconds": args.seconds, "repeats": args.repeats, "numpy": args.numpy, "rows": rows,
+            "extra": {k: v for k, v in extra.items() if k != "date"}}  # fmt: skip
 
 
 HEADING = "## Core (controller + integration)"
@@ -457,16 +362,17 @@ def main(argv: list[str] | None = None) -> int:
     extra["load_after"] = load_average()
     extra["others"] = others_cpus(ticks_start, cpu_ticks())
 
-    head, rows = rows_of(results, args.numpy)
+    data = results_data(args, mach, results, extra)
+    head, rows = core_rows(data)
     print_table(head, rows, "core: env-steps per second, median repeat (best)")
-    print(target_line(results).replace("**", ""))
-    print(others_line(extra["others"], mach["logical_cpus"]).replace("**", ""))
+    print(core_target_line(data).replace("**", ""))
+    print(core_others_line(extra["others"], mach["logical_cpus"]).replace("**", ""))
     print(f"fused step bit-identical to advance+evaluate: {fused_same}; peak RSS {peak_rss_mib():.0f} MiB; "
           f"load average after {extra['load_after']}")  # fmt: skip
     if args.out is not None:
         out = args.out if args.out.is_absolute() else ROOT / args.out
-        write_section(out, markdown(args, mach, results, extra))
-        print(f"wrote {out}")
+        write_section(out, block("core", data))
+        print(f"wrote {out} and {save('core', data, out)}")
     return 0
 
 

@@ -5,13 +5,13 @@ agent-slot SB3 VecEnv (B environments x N agents in one core call). Residual mod
 
     python benchmarks/multiagent.py [--seconds 1.5] [--repeats 3] [--out docs/benchmarks.md]
 
-Reports env-steps/s and agent-steps/s (= env-steps/s x N), best of the repeats.
+Reports env-steps/s and agent-steps/s (= env-steps/s x N), best of the repeats; ``--out`` writes the block of
+the page and its results file (benchmarks/results/multiagent.json, benchmarks/tables.py).
 """
 
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import time
 from pathlib import Path
@@ -21,8 +21,10 @@ import numpy as np
 import nullspace_formation
 from nullspace_formation.frontends.sb3_agents import make_agent_vec_env
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from tables import block, save, write_block  # noqa: E402
+
 SCENARIO = "bench_3obs"
-BEGIN, END = "<!-- multiagent:begin -->", "<!-- multiagent:end -->"
 
 
 def rate(step, n_items: int, seconds: float, repeats: int) -> float:
@@ -70,21 +72,13 @@ def main() -> None:
             vs()
         r = rate(vs, b, args.seconds, args.repeats)
         rows.append(("agent-slot SB3 VecEnv", b, r, 3 * r))
-    lines = [f"Command: `python benchmarks/multiagent.py --seconds {args.seconds} --repeats {args.repeats}` "
-             f"(best of {args.repeats}; N = 3, 3 obstacles)", "",
-             "| front end | B (environments) | env-steps/s | agent-steps/s |", "|---|---:|---:|---:|"]
-    lines += [f"| {n} | {b} | {r:,.0f} | {ra:,.0f} |" for n, b, r, ra in rows]
-    text = "\n".join(lines)
+    data = {"seconds": args.seconds, "repeats": args.repeats, "date": time.strftime("%Y-%m-%d %H:%M"),
+            "rows": [{"front_end": n, "B": b, "env_steps_per_s": r, "agent_steps_per_s": ra} for n, b, r, ra in rows]}
+    text = block("multiagent", data)
     print(text)
     if args.out:
-        p = Path(args.out)
-        doc = p.read_text() if p.exists() else "# Benchmarks\n"
-        section = f"{BEGIN}\n## Multi-agent front ends\n\n{text}\n{END}"
-        if BEGIN in doc:
-            doc = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), section.replace("\\", "\\\\"), doc, flags=re.S)
-        else:
-            doc = doc.rstrip() + "\n\n" + section + "\n"
-        p.write_text(doc)
+        write_block("multiagent", text, args.out)
+        print(f"wrote {args.out} and {save('multiagent', data, args.out)}")
 
 
 if __name__ == "__main__":

@@ -11,14 +11,14 @@ of 8 validation episodes at the end and no checkpoint in between: the first two 
 recipe without its teacher phase (MaskablePPO on the semi-MDP of the decisions, and with plain GAE over every
 step), the others residual PPO (``recipes/residual_v0.toml``). The teacher row runs the recipe's teacher phase
 alone on 128 episodes (behaviour cloning, no DAgger round) and reports its wall time. Prints a table; ``--out``
-writes it into the file's ``training`` section.
+writes it into the file's ``training`` section and its results file (benchmarks/results/training.json,
+benchmarks/tables.py).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import re
 import sys
 import tempfile
 import time
@@ -32,7 +32,9 @@ from rich.table import Table  # noqa: E402
 
 from nullspace_formation.tools.training import TrainConfig, train  # noqa: E402
 
-BEGIN, END = "<!-- training:begin -->", "<!-- training:end -->"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from tables import TRAINING_COLUMNS, block, save, training_cells, training_teacher_line, write_block  # noqa: E402
+
 RESIDUAL = TrainConfig.from_toml(Path(__file__).resolve().parents[1] / "recipes" / "residual_v0.toml")
 #: (label, base config, n_envs, n_steps, batch_size, n_epochs, net_arch, other fields)
 ROWS = (
@@ -73,34 +75,22 @@ def main() -> int:
                       n_steps=8, batch_size=64, eval_every=10**12, eval_episodes=8, eval_search=0,
                       checkpoint_every=10**12, out=f"{tmp}/teacher")  # fmt: skip
         teacher_s = train(cfg, progress=False)["timing"]["teacher_s"]
-    lines = [f"Command: `python benchmarks/training.py --timesteps {args.timesteps}` ({time.strftime('%Y-%m-%d %H:%M')}; "
-             f"`realistic`, {os.cpu_count()} CPUs; env-steps/s of `model.learn`)", "",
-             "| run | n_envs x n_steps | batch | epochs | net | env-steps/s | rollouts (s) | updates (s) |",
-             "|---|---|---:|---:|---|---:|---:|---:|"]  # fmt: skip
+    data = {"timesteps": args.timesteps, "date": time.strftime("%Y-%m-%d %H:%M"), "cpus": os.cpu_count(),
+            "rows": [{"run": label, "n_envs": cfg.n_envs, "n_steps": cfg.n_steps, "batch_size": cfg.batch_size,
+                      "n_epochs": cfg.n_epochs, "net_arch": list(cfg.net_arch), "env_steps_per_s": s["env_steps_per_s"],
+                      "rollout_s": s["timing"]["rollout_s"], "update_s": s["timing"]["update_s"]}
+                     for label, cfg, s, _ in results],
+            "teacher_episodes": TEACHER_EPISODES, "teacher_s": teacher_s}  # fmt: skip
     t = Table(title="train.py throughput")
-    for c in ("run", "n_envs x n_steps", "batch", "epochs", "net", "env-steps/s", "rollouts (s)", "updates (s)"):
+    for c in TRAINING_COLUMNS:
         t.add_column(c, justify="right")
-    for label, cfg, s, _ in results:
-        cells = (label, f"{cfg.n_envs} x {cfg.n_steps}", f"{cfg.batch_size}", f"{cfg.n_epochs}",
-                 " x ".join(map(str, cfg.net_arch)), f"{s['env_steps_per_s']:,.0f}",
-                 f"{s['timing']['rollout_s']:.1f}", f"{s['timing']['update_s']:.1f}")  # fmt: skip
-        t.add_row(*cells)
-        lines.append("| " + " | ".join(cells) + " |")
+    for r in data["rows"]:
+        t.add_row(*training_cells(r))
     console.print(t)
-    teacher_line = (f"Teacher phase (`python train.py`'s behaviour cloning on {TEACHER_EPISODES} episodes, one validation "
-                    f"of 8 episodes): {teacher_s:.0f} s, {teacher_s / TEACHER_EPISODES:.2f} s per labelled episode.")  # fmt: skip
-    console.print(teacher_line)
-    lines += ["", teacher_line]
+    console.print(training_teacher_line(data))
     if args.out:
-        p = Path(args.out)
-        doc = p.read_text()
-        block = BEGIN + "\n" + "\n".join(lines) + "\n" + END
-        if BEGIN in doc:
-            doc = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), block.replace("\\", "\\\\"), doc, flags=re.S)
-        else:
-            doc = doc.rstrip() + "\n\n" + block + "\n"
-        p.write_text(doc)
-        console.print(f"wrote {p}")
+        write_block("training", block("training", data), args.out)
+        console.print(f"wrote {args.out} and {save('training', data, args.out)}")
     return 0
 
 

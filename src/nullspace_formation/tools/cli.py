@@ -329,8 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
     cap.set_defaults(func=_cmd_cache)
     from .training import add_arguments
 
-    tp = sub.add_parser("train", help="train a residual PPO policy (same as train.py)",
-                        description="Residual PPO on the SB3 adapter (see train.py --help).")  # fmt: skip
+    tp = sub.add_parser("train", help="train a policy, the choice recipe by default (same as train.py)",
+                        description="train.py's recipes on the SB3 adapter: by default a choice policy from the "
+                                    "observed planner, then MaskablePPO (see train.py --help).")  # fmt: skip
     add_arguments(tp)
     tp.set_defaults(func=_cmd_train)
     from .distill import add_arguments as add_distill_arguments
