@@ -43,7 +43,7 @@ def test_a_count_and_a_layout_do_their_arithmetic():
     assert toy.size(3, 2) == 2 + 3 + 6 and toy.start("c") == Count(1, 0, 2) and toy.block("b").at("q") == 2
     assert toy.size_text() == "(N - 1) + 3 + 3K"
     assert toy.vector_columns(3, 2) == [(2, 3), (6, 7), (9, 10)]
-    assert toy.fields(3, 2) == [["a.x", 2], ["b.p", 2], ["b.q", 1], ["c.present", 2], ["c.v", 4]]
+    assert list(toy.fields(3, 2).items()) == [("a.x", 2), ("b.p", 2), ("b.q", 1), ("c.present", 2), ("c.v", 4)]
     obs = np.arange(toy.size(3, 2), dtype=float)
     assert toy.unpack(obs, 3, 2)["c.v"].tolist() == [[6, 7], [9, 10]]
     with pytest.raises(ValueError, match="expected 11 values for N = 3, K = 2"):
@@ -56,10 +56,10 @@ def test_differences_name_the_fields():
     recorded = FORMATION_OBSERVATION.fields(3, 4)
     assert FORMATION_OBSERVATION.differences(recorded, 3, 4) == []
     assert FORMATION_OBSERVATION.differences(recorded, 4, 4)[0] == "rho.error: 2 values, here 3"
-    renamed = [["robot.speed" if f == "robot.velocity" else f, s] for f, s in recorded]
+    renamed = {"robot.speed" if f == "robot.velocity" else f: s for f, s in recorded.items()}
     assert FORMATION_OBSERVATION.differences(renamed, 3, 4) == ["robot.speed: not in this layout",
                                                                 "robot.velocity: new in this layout"]  # fmt: skip
-    assert "order differs" in FORMATION_OBSERVATION.differences(recorded[::-1], 3, 4)[0]
+    assert "order differs" in FORMATION_OBSERVATION.differences(dict(reversed(recorded.items())), 3, 4)[0]
 
 
 def test_the_observation_holds_what_its_fields_are_named():
@@ -134,7 +134,7 @@ def test_the_reward_terms_are_declared_once():
 
 def test_no_observation_size_is_written_by_hand():
     # the sizes a test asks for come from the declarations
-    assert obs_size(3, 4) == FORMATION_OBSERVATION.size(3, 4) == sum(s for _, s in FORMATION_OBSERVATION.fields(3, 4))
+    assert obs_size(3, 4) == FORMATION_OBSERVATION.size(3, 4) == sum(FORMATION_OBSERVATION.fields(3, 4).values())
 
 
 def _policy_with_fields(tmp_path, edit=None) -> Path:
@@ -160,7 +160,7 @@ def test_a_policy_of_another_layout_fails_naming_the_fields(tmp_path):
     from nullspace_formation.tools.scoring import SuiteEntry, run_episodes
 
     ok = make_policy(str(_policy_with_fields(tmp_path)))  # its own layout loads
-    renamed = _policy_with_fields(tmp_path, lambda f: [["slot.speed" if n == "slot.velocity" else n, s] for n, s in f])
+    renamed = _policy_with_fields(tmp_path, lambda f: {"slot.speed" if n == "slot.velocity" else n: s for n, s in f.items()})
     with pytest.raises(ValueError, match=r"p.json: the policy was trained on another observation .*"
                                          r"slot.speed: not in this layout; slot.velocity: new in this layout"):
         make_policy(str(renamed))
@@ -168,3 +168,17 @@ def test_a_policy_of_another_layout_fails_naming_the_fields(tmp_path):
     with pytest.raises(ValueError, match=rf"observes {obs_size(3, 4)} values, the task gives {obs_size(5, 4)} "
                                          r"\(N = 5, K = 4 differs in rho.error: 2 values, here 4"):
         run_episodes(SuiteEntry("realistic", n_robots=5), [0], ok)
+
+
+def test_every_shipped_policy_records_the_fields_it_observes():
+    import json
+
+    from nullspace_formation.tools.policy import OBSERVATION_FIELDS_KEY, check_layout
+
+    sidecars = [p for p in (ROOT / "baselines").rglob("*.json")
+                if '"observation_size"' in p.read_text() and '"env_kwargs"' in p.read_text()]  # fmt: skip
+    assert len(sidecars) >= 7
+    for p in sidecars:
+        meta = json.loads(p.read_text())
+        assert OBSERVATION_FIELDS_KEY in meta, p
+        check_layout(meta, p)  # the package's layout is the one each was trained on

@@ -114,10 +114,10 @@ class Layout(NamedTuple):
         terms = [(b.count * b.width).text() for b in self.blocks]
         return " + ".join(f"({t})" if " " in t else t for t in terms)
 
-    def fields(self, n: int, k: int) -> list[list]:
-        """``[[block.part, values], ...]`` for ``n`` robots and ``k`` slots, in order: what a saved policy
+    def fields(self, n: int, k: int) -> dict[str, int]:
+        """``{"block.part": values, ...}`` for ``n`` robots and ``k`` slots, in order: what a saved policy
         records of the observation it was trained on."""
-        return [[f"{b.name}.{p.name}", b.count(n, k) * p.width] for b in self.blocks for p in b.parts]
+        return {f"{b.name}.{p.name}": b.count(n, k) * p.width for b in self.blocks for p in b.parts}
 
     def vector_columns(self, n: int, k: int) -> list[tuple[int, int]]:
         """The columns ``(x, y)`` of every planar vector part, in order."""
@@ -153,11 +153,12 @@ class Layout(NamedTuple):
         notes = [f"`{b.name}` (x {b.count.text()}): {b.meaning.replace('``', '`')}" for b in self.blocks if b.meaning]
         return "\n".join(lines) + ("\n\nBlocks: " + "; ".join(notes) + "." if notes else "")
 
-    def differences(self, recorded: list, n: int, k: int) -> list[str]:
+    def differences(self, recorded: dict[str, int], n: int, k: int) -> list[str]:
         """The fields of ``recorded`` (:meth:`fields` of a saved policy) that differ from this layout's for
-        ``n`` and ``k``: ``"name: 3 values, here 4"``, ``"name: not here"``, ``"name: new here"``."""
-        mine = {name: size for name, size in self.fields(n, k)}
-        theirs = {str(name): int(size) for name, size in recorded}
+        ``n`` and ``k``: ``"name: 3 values, here 4"``, ``"name: not in this layout"``, ``"name: new in this
+        layout"``, or that the order differs."""
+        mine = self.fields(n, k)
+        theirs = {str(name): int(size) for name, size in recorded.items()}
         out = [f"{f}: {theirs[f]} values, here {mine[f]}" for f in theirs if f in mine and theirs[f] != mine[f]]
         out += [f"{f}: not in this layout" for f in theirs if f not in mine]
         out += [f"{f}: new in this layout" for f in mine if f not in theirs]

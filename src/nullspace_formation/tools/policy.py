@@ -56,7 +56,7 @@ ACTING_KWARGS = ("action_mode", "residual_scale", "residual_gate", "n_candidates
 #: The sidecar key naming the SB3 algorithm that saved a model: ``PPO`` (also when absent) or ``MaskablePPO``
 #: (sb3-contrib: a choice policy trained with action masks).
 ALGORITHM_KEY = "algorithm"
-#: The sidecar key of the observation a policy was trained on: ``[[field, values], ...]``
+#: The sidecar key of the observation a policy was trained on: ``{"block.part": values, ...}`` in order
 #: (:meth:`.layout.Layout.fields`), checked against the package's layout when the policy is loaded.
 OBSERVATION_FIELDS_KEY = "observation_fields"
 
@@ -219,7 +219,7 @@ def sidecar_meta(env_kwargs: dict[str, Any], sizes: tuple[int, int], extra: dict
     meta = {"env_kwargs": env_kwargs, "observation_size": sizes[0], "action_size": sizes[1], **extra}
     layout, n, k = observation_layout(env_kwargs, meta)
     recorded = layout.fields(n, k)
-    if sum(size for _, size in recorded) == sizes[0]:  # a model of another observation records none
+    if sum(recorded.values()) == sizes[0]:  # a model of another observation records none
         meta[OBSERVATION_FIELDS_KEY] = recorded
     return meta
 
@@ -260,8 +260,8 @@ def check_layout(meta: dict[str, Any], meta_path: Path, n: int | None = None, k:
     n, k = n0 if n is None else n, k0 if k is None else k
     try:
         diff = layout.differences(recorded, n, k)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{meta_path}: {OBSERVATION_FIELDS_KEY}: expected [[name, values], ...], got {recorded!r}") from exc
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise ValueError(f"{meta_path}: {OBSERVATION_FIELDS_KEY}: expected {{name: values, ...}}, got {recorded!r}") from exc
     if diff:
         raise ValueError(f"{meta_path}: the policy was trained on another observation than the {layout.name} "
                          f"of this version for N = {n}, K = {k}: {'; '.join(diff)}")  # fmt: skip
