@@ -435,6 +435,63 @@ def test_numba_internals_the_checked_cache_relies_on():
     assert runtime.portable_key(key) == (sig, (magic[0], runtime.PORTABLE_CPU, ""), key[2])
 
 
+_FORMS_RUN = """
+    import json, sys
+    from pathlib import Path
+    import numba
+    import nullspace_formation
+    from nullspace_formation.rl import transition  # noqa: F401  (its loop's forms: not called here)
+    from nullspace_formation.rl.observation import agent_observe, observe
+    from nullspace_formation.scenarios import batching
+    from nullspace_formation.scenarios.scenario import load
+    from nullspace_formation.sim import core, runtime
+    core.PARALLEL_MIN_BATCH = 16
+    for bsz in (1, 16):  # each loop's serial form, then its parallel one
+        b, s = batching.batch_from_scenarios([load("paper_exp1")] * bsz)
+        ev = core.evaluate(s, b)
+        nxt = core.advance(s, ev.u_base, b)
+        core.step(s, ev.u_base, b)
+        observe(nxt, ev, b, 2)
+        agent_observe(nxt, ev, b, 2)
+    forms = {}
+    for mod, m in list(sys.modules.items()):
+        for d in vars(m).values() if mod.startswith("nullspace_formation.") else ():
+            name = getattr(getattr(d, "py_func", None), "__name__", "")
+            if isinstance(d, numba.core.registry.CPUDispatcher) and name.endswith(("_serial", "_parallel")):
+                cf = d._cache._cache_file
+                code = [runtime._unseal((Path(cf._cache_path) / f).read_bytes()) for f in cf._load_index().values()]
+                forms[name] = {
+                    "index": cf._index_path, "parallel": d.targetoptions.get("parallel", False),
+                    "hits": sum(d.stats.cache_hits.values()), "misses": sum(d.stats.cache_misses.values()),
+                    "regions": [b"__numba_parfor_gufunc" in c for c in code]}
+    print(json.dumps(forms))
+    """
+
+
+def test_the_serial_and_parallel_forms_of_a_loop_cache_apart():
+    """``core.serial_and_parallel`` compiles one function twice, and numba's cache key of a function
+    (signature, CPU, bytecode) does not say ``parallel``: under one name the two forms would share an entry and
+    load whichever was compiled last for both (a parallel region on the calling thread, or none on numba's
+    threads): the same numbers, so no other test would notice. Each form caches in files of its own, the
+    parallel form's code has a parallel region and the serial one's none, and a second process loads both
+    compiling nothing (the user's cache, which the first process fills if the suite has not)."""
+    first = _run(_FORMS_RUN)
+    assert first.returncode == 0, first.stderr[-3000:]
+    second = _run(_FORMS_RUN)
+    assert second.returncode == 0, second.stderr[-3000:]
+    forms = json.loads(second.stdout.splitlines()[-1])
+    loops = {name.rsplit("_", 1)[0] for name in forms}
+    assert {"_eval_chunks", "_advance_chunks", "_step_chunks", "_transition_chunks", "_observe_chunks",
+            "_agent_observe_chunks"} <= loops  # fmt: skip
+    for loop in loops:
+        ser, par = forms[f"{loop}_serial"], forms[f"{loop}_parallel"]
+        assert not ser["parallel"] and par["parallel"] and ser["index"] != par["index"], loop
+    for loop in loops - {"_transition_chunks"}:  # its serial form is inlined into the bound step (not cached)
+        ser, par = forms[f"{loop}_serial"], forms[f"{loop}_parallel"]
+        assert ser["hits"] > 0 and par["hits"] > 0 and ser["misses"] == par["misses"] == 0, (loop, ser, par)
+        assert ser["regions"] == [False] and par["regions"] == [True], (loop, ser, par)
+
+
 _PREBUILT_RUN = """
     import json, sys
     from pathlib import Path

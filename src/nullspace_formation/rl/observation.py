@@ -42,7 +42,7 @@ from ..physics.geometry import centroid_1
 from ..physics.kinematics import jr_apply_cs
 from ..physics.trajectory import OBS_OFF
 from ..sim import core
-from ..sim.core import BatchArrays, EvaluationArrays, n_chunks, private_floats, private_ints, run_parallel
+from ..sim.core import BatchArrays, EvaluationArrays, chunk, private_floats, private_ints, serial_and_parallel
 
 OBS_CLIP = 100.0
 POS_SCALE = 2.0
@@ -338,23 +338,18 @@ def _agent_observe_rows(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
                            px, py, dist, order, False)  # fmt: skip
 
 
-@njit(cache=True)
-def _agent_observe_ser(idx, kslots, vel, bt_t, ev_t, out):
+def _agent_observe_chunks(idx, kslots, vel, bt_t, ev_t, out, nchunk):
+    """:func:`_agent_observe_rows` of environments ``idx``, in ``nchunk`` chunks
+    (:func:`~nullspace_formation.sim.core.serial_and_parallel`)."""
     bt = BatchArrays(*bt_t)
     ev = EvaluationArrays(*ev_t)
     nf, ni = agent_observe_scratch_sizes(vel.shape[1], bt.obs_kind.shape[1], bt.n)
-    _agent_observe_rows(np.int64(0), idx.shape[0], idx, kslots, vel, bt, ev, out, np.empty(nf), np.empty(ni, dtype=np.int64))
-
-
-@njit(cache=True, parallel=True)
-def _agent_observe_par(idx, kslots, vel, bt_t, ev_t, out, nchunk):
-    bt = BatchArrays(*bt_t)
-    ev = EvaluationArrays(*ev_t)
-    nf, ni = agent_observe_scratch_sizes(vel.shape[1], bt.obs_kind.shape[1], bt.n)
-    rows = idx.shape[0]
     for c in prange(nchunk):
-        _agent_observe_rows(c * rows // nchunk, (c + 1) * rows // nchunk, idx, kslots, vel, bt, ev, out,
-                            private_floats(nf), private_ints(ni))  # fmt: skip
+        lo, hi = chunk(c, nchunk, idx.shape[0])
+        _agent_observe_rows(lo, hi, idx, kslots, vel, bt, ev, out, private_floats(nf), private_ints(ni))
+
+
+_agent_observe_ser, _agent_observe_par = serial_and_parallel(_agent_observe_chunks)
 
 
 def agent_observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
@@ -367,32 +362,23 @@ def agent_observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
     if out is None:
         out = np.empty((batch.size, batch.n, agent_obs_size(batch.n, kslots)), dtype=np.float32)
     rows = np.arange(batch.size) if idx is None else core.check_indices(idx, batch.size)
-    args = (rows, int(kslots), state.vel, batch.arrays(), ev.arrays(), out)
-    if rows.size >= core.PARALLEL_MIN_BATCH:
-        run_parallel(_agent_observe_par, *args, n_chunks(rows.size))
-    else:
-        _agent_observe_ser(*args)
+    core.dispatch(_agent_observe_ser, _agent_observe_par, rows.size, rows, int(kslots), state.vel, batch.arrays(),
+                  ev.arrays(), out)  # fmt: skip
     return out
 
 
-@njit(cache=True, parallel=True)
-def _observe_par(kslots, vel, bt_t, ev_t, out, nchunk):
+def _observe_chunks(idx, kslots, vel, bt_t, ev_t, out, nchunk):
+    """:func:`_observe_range` of environments ``idx``, in ``nchunk`` chunks
+    (:func:`~nullspace_formation.sim.core.serial_and_parallel`)."""
     bt = BatchArrays(*bt_t)
     ev = EvaluationArrays(*ev_t)
-    bsz = vel.shape[0]
     nf, ni = observe_scratch_sizes(vel.shape[1], bt.obs_kind.shape[1], bt.n)
-    idx = np.arange(bsz)
     for c in prange(nchunk):
-        _observe_range(c * bsz // nchunk, (c + 1) * bsz // nchunk, idx, kslots, vel, bt, ev, out,
-                       private_floats(nf), private_ints(ni))  # fmt: skip
+        lo, hi = chunk(c, nchunk, idx.shape[0])
+        _observe_range(lo, hi, idx, kslots, vel, bt, ev, out, private_floats(nf), private_ints(ni))
 
 
-@njit(cache=True)
-def _observe_ser(idx, kslots, vel, bt_t, ev_t, out):
-    bt = BatchArrays(*bt_t)
-    ev = EvaluationArrays(*ev_t)
-    nf, ni = observe_scratch_sizes(vel.shape[1], bt.obs_kind.shape[1], bt.n)
-    _observe_range(np.int64(0), idx.shape[0], idx, kslots, vel, bt, ev, out, np.empty(nf), np.empty(ni, dtype=np.int64))
+_observe_ser, _observe_par = serial_and_parallel(_observe_chunks)
 
 
 def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
@@ -405,9 +391,6 @@ def observe(state, ev, batch, kslots: int, out: np.ndarray | None = None,
     if out is None:
         out = np.empty((bsz, obs_size(batch.n, kslots)), dtype=np.float32)
     # the policy observes what the controller senses (delayed, noisy when the sensing options are on)
-    args = (int(kslots), state.vel, batch.arrays(), ev.arrays(), out)
-    if bsz >= (core.PARALLEL_MIN_BATCH if parallel_min is None else parallel_min):
-        run_parallel(_observe_par, *args, n_chunks(bsz))
-    else:
-        _observe_ser(np.arange(bsz), *args)
+    core.dispatch(_observe_ser, _observe_par, bsz, np.arange(bsz), int(kslots), state.vel, batch.arrays(), ev.arrays(),
+                  out, parallel_min=parallel_min)  # fmt: skip
     return out

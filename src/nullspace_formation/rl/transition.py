@@ -31,12 +31,13 @@ from ..sim.core import (
     StateArrays,
     _eval_range,
     _step_range,
+    chunk,
     n_chunks,
-    new_scratch,
     private_floats,
     private_ints,
     private_scratch,
     run_parallel,
+    serial_and_parallel,
 )
 from .observation import observe_1, observe_scratch_sizes
 from .reward import reward_1
@@ -108,27 +109,24 @@ class StepScratch(NamedTuple):
 
 @njit(cache=True, inline="always")
 def _private_step_scratch(rows, r_all, n_obs, n):
+    """The :class:`StepScratch` of ``rows`` environments for one chunk of a loop, with guards
+    (:func:`~nullspace_formation.sim.core.private_floats`)."""
     of, oi = observe_scratch_sizes(r_all, n_obs, n)
     return StepScratch(private_scratch(rows, r_all, n_obs, n), private_floats(of), private_ints(oi))
-
-
-@njit(cache=True, inline="always")
-def _new_step_scratch(rows, r_all, n_obs, n):
-    of, oi = observe_scratch_sizes(r_all, n_obs, n)
-    return StepScratch(new_scratch(rows, r_all, n_obs, n), np.empty(of), np.empty(oi, dtype=np.int64))
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
 def _transition_range(lo, hi, idx, st, ev_in, acts, bt, task, nxt, ev, out, ws):
     """One RL step of environments ``idx[lo:hi]`` under the actions ``acts`` (B, 2N): from the state ``st``
-    and its evaluation ``ev_in`` to the next state ``nxt``, its evaluation ``ev`` and the outputs ``out``
-    (:class:`StepOutputs`)."""
+    and its evaluation ``ev_in`` to the next state ``nxt`` (its noise seeds included), its evaluation ``ev``
+    and the outputs ``out`` (:class:`StepOutputs`)."""
     n = bt.n
     u_prev, scale, u_cmd = ev_in.u_base, task.scale, out.inputs
     r_all = st.pos.shape[1]
     # the commands: the baseline at the current state (u_prev, eq. 21) plus the residual, or the action alone
     for q in range(lo, hi):
         b = idx[q]
+        nxt.noise_seed[b] = st.noise_seed[b]
         for i in range(r_all):
             for j in range(2):
                 if i < n:
@@ -150,8 +148,13 @@ def _transition_range(lo, hi, idx, st, ev_in, acts, bt, task, nxt, ev, out, ws):
         out.truncated[b] = e >= task.horizon[b]  # as gymnasium's TimeLimit: a collision on the last step is both
 
 
-@njit(cache=True, parallel=True)
-def _transition_par(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, draws_t, start_t, nchunk):
+def _transition_chunks(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, draws_t, start_t, info_of, nchunk):
+    """The RL step of every environment, in ``nchunk`` chunks (:func:`~nullspace_formation.sim.core.
+    serial_and_parallel`): :func:`_transition_range` of those that step, :func:`_restart_rows` of those that
+    start a new episode instead (``draws.mask``: the NEXT_STEP autoreset), each chunk a share of both. Returns
+    :func:`_gather_1` of environment ``info_of`` after the step (a single env's info, from the named tuples of
+    this call: naming them again would take a reference to each of their arrays again), or an empty array when
+    ``info_of`` is negative."""
     st = StateArrays(*st_t)
     ev_in = EvaluationArrays(*ev_in_t)
     bt = BatchArrays(*bt_t)
@@ -167,15 +170,20 @@ def _transition_par(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, draws
     ns = step_idx.shape[0]
     nr = rs_idx.shape[0]
     for c in prange(nchunk):
-        lo = c * ns // nchunk
-        hi = (c + 1) * ns // nchunk
+        lo, hi = chunk(c, nchunk, ns)
         _transition_range(lo, hi, step_idx, st, ev_in, acts, bt, task, nxt, ev, out,
                           _private_step_scratch(hi - lo, r_all, n_obs, bt.n))  # fmt: skip
-        rlo = c * nr // nchunk
-        rhi = (c + 1) * nr // nchunk
-        if rhi > rlo:  # the environments that start a new episode instead (NEXT_STEP autoreset)
+        rlo, rhi = chunk(c, nchunk, nr)
+        if rhi > rlo:
             _restart_rows(rs_idx[rlo:rhi].copy(), draws.u[rlo:rhi], draws.seeds[rlo:rhi], start, nxt, bt, ev,
                           task.kslots, out, _private_step_scratch(rhi - rlo, r_all, n_obs, bt.n))  # fmt: skip
+    if info_of < 0:
+        return np.empty((0, 2))
+    return _gather_1(info_of, bt.n, bt.cfg[info_of, C.DT], nxt.k, nxt.pos, nxt.psi, ev.obs_pos, ev.obs_vel,
+                     ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision, bt.obs_kind, out.terms)  # fmt: skip
+
+
+_transition_ser, _transition_par = serial_and_parallel(_transition_chunks)
 
 
 @njit(cache=True)
@@ -245,35 +253,11 @@ def _bind(state, ev_in, acts, batch, task, next_state, ev, out, draws, start):
 
 
 @njit(cache=True)
-def _transition_ser(call, info_of):
-    """The serial step bound in ``call``; returns :func:`_gather_1` of environment ``info_of`` after it (the
-    info of a single env's step, in the same call), or empty arrays when ``info_of`` is negative."""
-    st = StateArrays(*call.state)
-    ev_in = EvaluationArrays(*call.ev_in)
-    acts = call.acts
-    bt = BatchArrays(*call.batch)
-    task = TaskConstants(*call.task)
-    nxt = StateArrays(*call.next_state)
-    ev = EvaluationArrays(*call.ev)
-    out = StepOutputs(*call.out)
-    draws = RestartDraws(*call.draws)
-    start = EpisodeStart(*call.start)
-    for b in range(st.noise_seed.shape[0]):
-        nxt.noise_seed[b] = st.noise_seed[b]
-    r_all = st.pos.shape[1]
-    n_obs = bt.obs_kind.shape[1]
-    step_idx, rs_idx = _split(draws.mask)
-    ns = step_idx.shape[0]
-    ws = _new_step_scratch(ns, r_all, n_obs, bt.n)
-    _transition_range(np.int64(0), ns, step_idx, st, ev_in, acts, bt, task, nxt, ev, out, ws)
-    if rs_idx.shape[0]:
-        ws_r = StepScratch(Scratch(ws.core.floats, ws.core.bools, np.empty((rs_idx.shape[0], r_all, 2))),
-                           ws.obs_floats, ws.obs_ints)  # fmt: skip
-        _restart_rows(rs_idx, draws.u, draws.seeds, start, nxt, bt, ev, task.kslots, out, ws_r)
-    if info_of < 0:
-        return np.empty((0, 2))
-    return _gather_1(info_of, bt.n, bt.cfg[info_of, C.DT], nxt.k, nxt.pos, nxt.psi, ev.obs_pos, ev.obs_vel,
-                     ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision, bt.obs_kind, out.terms)  # fmt: skip
+def _transition_bound(call, info_of):
+    """:func:`_transition_chunks` (its serial form, inlined) of the arguments bound in ``call``, and the info of
+    environment ``info_of`` (an empty array when negative)."""
+    return _transition_ser(call.state, call.ev_in, call.acts, call.batch, call.task, call.next_state, call.ev,
+                           call.out, call.draws, call.start, info_of, np.int64(1))  # fmt: skip
 
 
 class Restarts(NamedTuple):
@@ -360,10 +344,9 @@ def transition(
     args = (state.arrays(), ev.arrays(), actions, batch.arrays(), task, out_state.arrays(), out_ev.arrays(), out,
             draws, start)  # fmt: skip
     if batch.size >= core.PARALLEL_MIN_BATCH:
-        out_state.noise_seed[:] = state.noise_seed
-        run_parallel(_transition_par, *args, n_chunks(batch.size))
-    else:
-        _transition_ser(_bind(*args), -1)
+        run_parallel(_transition_par, *args, -1, n_chunks(batch.size))
+    else:  # the serial form as the bound step runs it: one compiled kernel for both
+        _transition_bound(_bind(*args), -1)
 
 
 def bind_step(
@@ -404,7 +387,7 @@ def bind_step(
 def step_bound(call: StepCall, info_of: int = -1) -> np.ndarray | None:
     """Run the step bound by :func:`bind_step`; with ``info_of`` >= 0 return :func:`gather_info` of that
     environment after the step (from the same compiled call)."""
-    got = _transition_ser(call, info_of)
+    got = _transition_bound(call, info_of)
     return got if info_of >= 0 else None
 
 
@@ -518,7 +501,7 @@ def _restart(idx, u, seeds, start_t, st_t, bt_t, ev_t, kslots, out_t):
     bt = BatchArrays(*bt_t)
     ev = EvaluationArrays(*ev_t)
     out = StepOutputs(*out_t)
-    ws = _new_step_scratch(idx.shape[0], st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
+    ws = _private_step_scratch(idx.shape[0], st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
     _restart_rows(idx, u, seeds, start, st, bt, ev, kslots, out, ws)
 
 

@@ -18,6 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from functools import cache
 from operator import attrgetter
+from types import FunctionType
 from typing import NamedTuple
 
 import numpy as np
@@ -252,9 +253,9 @@ class Evaluation:
 # A kernel takes the state, the evaluation and the batch as named tuples of their arrays (``st.pos``,
 # ``ev.u_base``, ``bt.cfg``) with the fields of the dataclasses above. Python hands them over as plain tuples
 # (``arrays()``) and the outermost kernel names them (``st = StateArrays(*st_t)``): numba's dispatcher types
-# a plain tuple of arrays in C but a named tuple in Python, which made a call with the 70 arrays of an RL step
-# about 2.5 times slower than with the same arrays in plain tuples. One statement per name, under a name of its
-# own: numba's parallel lowering looks up where a named tuple that a ``prange`` body uses was made.
+# a plain tuple of arrays in C but a named tuple in Python, so a call with the 70 arrays of an RL step in named
+# tuples takes about 2.5 times as long. One statement per name, under a name of its own: numba's parallel
+# lowering looks up where a named tuple that a ``prange`` body uses was made.
 def _arrays_type(cls, name: str) -> type:
     return namedtuple(name, [f.name for f in fields(cls)], module=__name__)
 
@@ -266,8 +267,8 @@ BatchArrays = _arrays_type(Batch, "BatchArrays")
 
 
 class Scratch(NamedTuple):
-    """Scratch of one ``_eval_range`` call: ``floats`` and ``bools`` of the sizes of :func:`_scratch_sizes`;
-    ``cs`` (rows, R, 2) the cosines and sines of the headings of its rows."""
+    """Scratch of one ``_eval_range`` call (:func:`private_scratch`): ``floats`` and ``bools``, carved by
+    :func:`_eval_views`; ``cs`` (rows, R, 2) the cosines and sines of the headings of its rows."""
 
     floats: np.ndarray
     bools: np.ndarray
@@ -277,42 +278,111 @@ class Scratch(NamedTuple):
 # --------------------------------------------------------------------------------------------------------
 # compiled kernels
 # --------------------------------------------------------------------------------------------------------
-# The per-environment kernels ``_eval_range``, ``_sense_1``, ``_advance_range`` and the controller are
-# compiled without numba's reference counting (``_nrt=False``): they allocate nothing and only take views of
-# arrays that their caller owns for the whole call, so no count could drop to zero. With reference counting
-# on, every view such as ``pos[b]`` costs an atomic increment and decrement, a large share of a step that
-# does little arithmetic per view; it changes no number. Their callers (``_*_ser``, ``_*_par``) allocate the
-# scratch. Inside a ``prange`` body every output is written by such a helper, never by the body itself.
-# Callers hand these kernels ``np.int64(0)`` and ``np.bool_(...)``, never a literal ``0`` or ``True``: numba
-# compiles a function once per literal value of an argument, and ``_eval_range``, the largest kernel, would
-# be compiled three times over (about half of a first use's compile time; ``tests/test_core.py`` counts the
-# signatures).
-# What numba inlines is chosen for the first use's compile time, which every new cache pays:
-# - ``inline="always"`` splices a function's code into each caller before numba types the caller, and
-#   typing time grows faster than the code. The controller, ``physics.controller.control_1``, the largest
-#   function, is compiled once on its own instead, with the same ``_nrt=False, error_model="numpy"`` as the
-#   kernels that call it, so it computes the same bits. Inlined, it made the first ``env.step`` 12-19 %
-#   slower to compile and the compile's peak memory twice as large; called, it costs about 5 % of the
-#   serial step (a call passes every array as its pointer, shape and strides). The observation and the
-#   reward stay inlined: called, they cost about 4 % more for a few seconds of compile time.
+# Three kinds of compiled function:
+# - Loops over the environments (``_eval_chunks``, ``_advance_chunks``, ``_step_chunks`` here; the RL step's
+#   and the observations' in rl/): each a ``prange`` over chunks of environments, written once and compiled in
+#   a serial and a parallel form (:func:`serial_and_parallel`); :func:`dispatch` picks one by batch size. Each
+#   chunk allocates its own scratch (the ``private_*`` allocators below) and hands it, with its range of
+#   environments, to a range kernel. Inside a ``prange`` body every output is written by a range kernel, never
+#   by the body itself.
+# - Range kernels (``_eval_range``, ``_advance_range``, ``_sense_1``, the controller ``control_1``): the work
+#   per environment, compiled without numba's reference counting (``_nrt=False``). They allocate nothing and
+#   only take views of arrays that their caller owns for the whole call, so no count could drop to zero; with
+#   counting on, every view such as ``pos[b]`` costs an atomic increment and decrement, a large share of a step
+#   that does little arithmetic per view. It changes no number.
+# - Small helpers, inlined (``inline="always"``).
+# Callers hand range kernels ``np.int64(0)`` and ``np.bool_(...)``, never a literal ``0`` or ``True``: numba
+# compiles a function once per literal value of an argument, so ``_eval_range``, the largest kernel, would be
+# compiled three times over (``tests/test_core.py`` checks the calls and the signatures).
+# What is inlined and what is called is chosen for the compile time of a first use, which every new cache
+# pays where no prebuilt kernel applies (docs/benchmarks.md, "First use: compilation"):
+# - ``inline="always"`` splices a function's code into each caller before numba types the caller, and typing
+#   time grows faster than the code. The controller, the largest function, is therefore compiled on its own,
+#   with the same ``_nrt=False, error_model="numpy"`` as the kernels that call it, so that it computes the
+#   same bits. Inlined, it makes the first ``env.step`` 12-19 % slower to compile and doubles the compile's
+#   peak memory; called, it costs about 5 % of the serial step (a call passes every array as its pointer,
+#   shape and strides). The observation and the reward are inlined: called, they would cost about 4 % of the
+#   step for a few seconds of compile time.
 # - numba optimises each compiled function's module again after linking its callees in, so every level of
-#   calls re-optimises all the code below it. The thin wrapper ``_step_range`` is therefore inlined: a level
-#   fewer above the controller. (``transition._restart_rows``, inlined the same way, started the episodes of
-#   a fixed scenario wrongly inside the step: ``tests/test_transition.py`` caught it.)
+#   calls re-optimises all the code below it. Thin wrappers are therefore inlined, a level fewer above the
+#   controller: ``_step_range``, and the serial RL step inside the bound one (``transition._transition_bound``).
+# - ``transition._restart_rows`` is compiled on its own although thin: inlined into the RL step, numba
+#   compiles the fixed start of a scenario's episodes wrongly (``tests/test_transition.py`` checks them).
+def serial_and_parallel(loop: Callable) -> tuple[Callable, Callable]:
+    """``loop`` compiled twice: ``(serial, parallel)``, the same code on the calling thread and on numba's.
+
+    ``loop`` is a plain function whose last argument is the number of chunks ``nchunk`` and whose loop over
+    them is a ``prange``. Without ``parallel=True`` numba runs a ``prange`` as a ``range``, so the serial form
+    (called with ``nchunk = 1``) is that loop's code on one chunk, with no parallel region to enter; it is
+    also inlined where a kernel calls it (a level of calls fewer, see above). Each form is compiled from a copy
+    of ``loop`` named ``LOOP_serial`` or ``LOOP_parallel``: numba names a function's cache files after its
+    qualified name and first line, and its index key (signature, CPU, bytecode) does not include
+    ``parallel``, so two dispatchers of one function would share one cache entry and load the form compiled
+    last for both (``tests/test_runtime.py`` checks that each form caches in files of its own)."""
+    forms = []
+    for suffix, options in (("serial", {"inline": "always"}), ("parallel", {"parallel": True})):
+        name = f"{loop.__name__}_{suffix}"
+        f = FunctionType(loop.__code__, loop.__globals__, name, loop.__defaults__, loop.__closure__)
+        f.__qualname__ = name
+        forms.append(njit(cache=True, **options)(f))
+    return forms[0], forms[1]
+
+
 @njit(cache=True, inline="always")
-def _scratch_sizes(r_all, n_obs, n):
-    """Sizes of the float and the bool scratch of one ``_eval_range`` call."""
+def _block(buf, o, rows, cols):
+    """The ``(rows, cols)`` block of the flat scratch ``buf`` from offset ``o``, and the offset after it. With
+    ``buf`` None, only the offset: numba drops the other branch by type, so counting costs no call."""
+    end = o + rows * cols
+    if buf is None:
+        return None, end
+    return buf[o:end].reshape((rows, cols)), end
+
+
+@njit(cache=True, inline="always")
+def _run(buf, o, size):
+    """The ``size`` elements of ``buf`` from offset ``o``, and the offset after them (see :func:`_block`)."""
+    if buf is None:
+        return None, o + size
+    return buf[o : o + size], o + size
+
+
+@njit(cache=True, inline="always")
+def _eval_views(floats, bools, r_all, n_obs, n):
+    """``_eval_range``'s scratch carved out of ``floats`` and ``bools``: the controller's
+    (:data:`~nullspace_formation.physics.controller.ControllerScratch`), the obstacles' source rows ``obs_p4``
+    (O, 4) and slots in use ``obs_on`` (O,), the posture reference ``ref`` (2, 3) (``qpd``, ``dqpd``); then the
+    floats and the bools it takes. Given None for both it only counts (:func:`_eval_sizes`)."""
     m = 2 * n - 3
     nx = 2 * n
     ns = n_obs + r_all
-    return 8 * ns + m * nx + 3 * nx + m * m + 9 + 6 * nx + 4 * n_obs + 6, ns + n_obs
+    src_pos, o = _block(floats, 0, ns, 2)
+    src_vel, o = _block(floats, o, ns, 2)
+    src_par, o = _block(floats, o, ns, 4)
+    jf, o = _block(floats, o, m, nx)
+    jp, o = _block(floats, o, 3, nx)
+    wa, o = _block(floats, o, m, m)
+    wap, o = _block(floats, o, 3, 3)
+    wv, o = _block(floats, o, 6, nx)
+    obs_p4, o = _block(floats, o, n_obs, 4)
+    ref, o = _block(floats, o, 2, 3)
+    src_on, ob = _run(bools, 0, ns)
+    obs_on, ob = _run(bools, ob, n_obs)
+    ctrl = ControllerScratch(src_pos, src_vel, src_par, src_on, jf, jp, wa, wap, wv)
+    return ctrl, obs_p4, obs_on, ref, o, ob
+
+
+@njit(cache=True, inline="always")
+def _eval_sizes(r_all, n_obs, n):
+    """The floats and the bools of :func:`_eval_views`, from its own carving."""
+    got = _eval_views(None, None, r_all, n_obs, n)
+    return got[4], got[5]
 
 
 @njit(cache=True, inline="always")
 def private_floats(n):
-    """``n`` floats of scratch for one chunk of a parallel loop, with a cache line of guard on each side: the
-    scratch of chunks on other threads never shares a cache line with it (two threads writing to one line
-    take it from each other's cache at every write: false sharing)."""
+    """``n`` floats of scratch for one chunk of a loop, with a cache line of guard on each side: the scratch of
+    chunks on other threads never shares a cache line with it (two threads writing to one line take it from
+    each other's cache at every write: false sharing)."""
     return np.empty(n + 16)[8 : 8 + n]
 
 
@@ -336,16 +406,9 @@ def private_trig(m, r_all):
 
 @njit(cache=True, inline="always")
 def private_scratch(rows, r_all, n_obs, n):
-    """The :class:`Scratch` of ``rows`` environments for one chunk of a parallel loop, with guards."""
-    nf, nb = _scratch_sizes(r_all, n_obs, n)
+    """The :class:`Scratch` of ``rows`` environments for one chunk of a loop, with guards."""
+    nf, nb = _eval_sizes(r_all, n_obs, n)
     return Scratch(private_floats(nf), private_bools(nb), private_trig(rows, r_all))
-
-
-@njit(cache=True, inline="always")
-def new_scratch(rows, r_all, n_obs, n):
-    """The :class:`Scratch` of ``rows`` environments for a serial call."""
-    nf, nb = _scratch_sizes(r_all, n_obs, n)
-    return Scratch(np.empty(nf), np.empty(nb, dtype=np.bool_), np.empty((rows, r_all, 2)))
 
 
 @njit(cache=True, inline="always")
@@ -371,36 +434,14 @@ def _eval_range(lo, hi, idx, st, bt, ev, ws, have_cs):
     n, cfg, qfd, theta_d = bt.n, bt.cfg, bt.qfd, bt.theta_d
     traj_kind, traj_par, wps, nwp = bt.traj_kind, bt.traj_par, bt.wps, bt.nwp
     obs_kind, obs_par, free_vnom, free_psinom = bt.obs_kind, bt.obs_par, bt.free_vnom, bt.free_psinom
-    wsf, wsb, cs = ws.floats, ws.bools, ws.cs
+    cs = ws.cs
     r_all = pos.shape[1]
     n_obs = obs_kind.shape[1]
     m = 2 * n - 3
-    nx = 2 * n
-    ns = n_obs + r_all
-    # the scratch, carved out of wsf (floats) and wsb (bools) of _scratch_sizes
-    o0 = 0
-    src_pos = wsf[o0 : o0 + 2 * ns].reshape((ns, 2))
-    o0 += 2 * ns
-    src_vel = wsf[o0 : o0 + 2 * ns].reshape((ns, 2))
-    o0 += 2 * ns
-    src_par = wsf[o0 : o0 + 4 * ns].reshape((ns, 4))
-    o0 += 4 * ns
-    jf = wsf[o0 : o0 + m * nx].reshape((m, nx))
-    o0 += m * nx
-    jp = wsf[o0 : o0 + 3 * nx].reshape((3, nx))
-    o0 += 3 * nx
-    wa = wsf[o0 : o0 + m * m].reshape((m, m))
-    o0 += m * m
-    wap = wsf[o0 : o0 + 9].reshape((3, 3))
-    o0 += 9
-    wv = wsf[o0 : o0 + 6 * nx].reshape((6, nx))
-    o0 += 6 * nx
-    obs_p4 = wsf[o0 : o0 + 4 * n_obs].reshape((n_obs, 4))
-    o0 += 4 * n_obs
-    qpd = wsf[o0 : o0 + 3]
-    dqpd = wsf[o0 + 3 : o0 + 6]
-    src_on = wsb[:ns]
-    obs_on = wsb[ns : ns + n_obs]
+    ctrl, obs_p4, obs_on, ref, _, _ = _eval_views(ws.floats, ws.bools, r_all, n_obs, n)
+    qpd = ref[0]
+    dqpd = ref[1]
+    wv = ctrl.vec
     for q in range(lo, hi):
         b = idx[q]
         dt = cfg[b, C.DT]
@@ -457,7 +498,7 @@ def _eval_range(lo, hi, idx, st, bt, ev, ws, have_cs):
         control_1(
             ev.s_pos[b], csb, vel[b], n, cfg[b], Reference(qfd[b], qpd, dqpd),
             ObstacleView(ev.s_obs_pos[b], ev.s_obs_vel[b], obs_p4, obs_on), FreeRobots(free_vnom[b], free_psinom[b]),
-            ControllerScratch(src_pos, src_vel, src_par, src_on, jf, jp, wa, wap, wv),
+            ctrl,
             ControllerOutputs(ev.u_base[b], ev.s_qf_err[b], ev.s_qp_err[b], ev.phi[b], ev.dphidt[b]),
         )  # fmt: skip
         if cfg[b, C.SENSING_ON] > 0.5:
@@ -633,62 +674,38 @@ def _step_range(lo, hi, idx, st, u_cmd, cs_in, have_cs_in, bt, nxt, ev, ws):
     _eval_range(lo, hi, idx, nxt, bt, ev, ws, np.bool_(True))
 
 
-@njit(cache=True)
-def _eval_ser(idx, st_t, bt_t, ev_t):
-    st = StateArrays(*st_t)
-    bt = BatchArrays(*bt_t)
-    ev = EvaluationArrays(*ev_t)
-    ws = new_scratch(idx.shape[0], st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
-    _eval_range(np.int64(0), idx.shape[0], idx, st, bt, ev, ws, np.bool_(False))
+@njit(cache=True, inline="always")
+def chunk(c, nchunk, size):
+    """``(lo, hi)``: chunk ``c`` of ``nchunk`` near-equal chunks of ``range(size)``."""
+    return c * size // nchunk, (c + 1) * size // nchunk
 
 
-@njit(cache=True, parallel=True)
-def _eval_par(st_t, bt_t, ev_t, nchunk):
+def _eval_chunks(st_t, bt_t, ev_t, nchunk):
+    """:func:`_eval_range` of every environment, in ``nchunk`` chunks (:func:`serial_and_parallel`)."""
     st = StateArrays(*st_t)
     bt = BatchArrays(*bt_t)
     ev = EvaluationArrays(*ev_t)
     bsz = st.pos.shape[0]
     idx = np.arange(bsz)
     for c in prange(nchunk):
-        lo = c * bsz // nchunk
-        hi = (c + 1) * bsz // nchunk
+        lo, hi = chunk(c, nchunk, bsz)
         ws = private_scratch(hi - lo, st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
         _eval_range(lo, hi, idx, st, bt, ev, ws, np.bool_(False))
 
 
-@njit(cache=True, parallel=True)
-def _advance_par(st_t, u_cmd, cfg, nxt_t, nchunk):
+def _advance_chunks(st_t, u_cmd, cfg, nxt_t, nchunk):
+    """:func:`_advance_range` of every environment, in ``nchunk`` chunks (:func:`serial_and_parallel`)."""
     st = StateArrays(*st_t)
     nxt = StateArrays(*nxt_t)
     bsz = st.pos.shape[0]
     idx = np.arange(bsz)
     for c in prange(nchunk):
-        lo = c * bsz // nchunk
-        hi = (c + 1) * bsz // nchunk
+        lo, hi = chunk(c, nchunk, bsz)
         _advance_range(lo, hi, idx, st, u_cmd, cfg, st.vel, np.bool_(False), nxt, private_trig(hi - lo, st.pos.shape[1]))
 
 
-@njit(cache=True)
-def _advance_ser(st_t, u_cmd, cfg, nxt_t):
-    st = StateArrays(*st_t)
-    nxt = StateArrays(*nxt_t)
-    bsz = st.pos.shape[0]
-    _advance_range(np.int64(0), bsz, np.arange(bsz), st, u_cmd, cfg, st.vel, np.bool_(False), nxt, np.empty(st.vel.shape))
-
-
-@njit(cache=True)
-def _step_ser(st_t, u_cmd, bt_t, nxt_t, ev_t):
-    st = StateArrays(*st_t)
-    bt = BatchArrays(*bt_t)
-    nxt = StateArrays(*nxt_t)
-    ev = EvaluationArrays(*ev_t)
-    bsz = st.pos.shape[0]
-    ws = new_scratch(bsz, st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
-    _step_range(np.int64(0), bsz, np.arange(bsz), st, u_cmd, st.vel, np.bool_(False), bt, nxt, ev, ws)
-
-
-@njit(cache=True, parallel=True)
-def _step_par(st_t, u_cmd, bt_t, nxt_t, ev_t, nchunk):
+def _step_chunks(st_t, u_cmd, bt_t, nxt_t, ev_t, nchunk):
+    """:func:`_step_range` of every environment, in ``nchunk`` chunks (:func:`serial_and_parallel`)."""
     st = StateArrays(*st_t)
     bt = BatchArrays(*bt_t)
     nxt = StateArrays(*nxt_t)
@@ -696,10 +713,14 @@ def _step_par(st_t, u_cmd, bt_t, nxt_t, ev_t, nchunk):
     bsz = st.pos.shape[0]
     idx = np.arange(bsz)
     for c in prange(nchunk):
-        lo = c * bsz // nchunk
-        hi = (c + 1) * bsz // nchunk
+        lo, hi = chunk(c, nchunk, bsz)
         ws = private_scratch(hi - lo, st.pos.shape[1], bt.obs_kind.shape[1], bt.n)
         _step_range(lo, hi, idx, st, u_cmd, st.vel, np.bool_(False), bt, nxt, ev, ws)
+
+
+_eval_ser, _eval_par = serial_and_parallel(_eval_chunks)
+_advance_ser, _advance_par = serial_and_parallel(_advance_chunks)
+_step_ser, _step_par = serial_and_parallel(_step_chunks)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -736,6 +757,17 @@ def run_parallel(kernel: Callable, *args) -> None:
         set_parallel_chunksize(prev)
 
 
+def dispatch(serial: Callable, parallel: Callable, size: int, *args, parallel_min: int | None = None) -> None:
+    """Run a loop over ``size`` environments in the form :func:`serial_and_parallel` compiled it in: from
+    :data:`PARALLEL_MIN_BATCH` environments on (``parallel_min`` when given), ``parallel(*args, nchunk)`` on
+    numba's threads in :func:`n_chunks` chunks (:func:`run_parallel`); below it, ``serial(*args, 1)`` on the
+    calling thread, in one chunk."""
+    if size >= (PARALLEL_MIN_BATCH if parallel_min is None else parallel_min):
+        run_parallel(parallel, *args, n_chunks(size))
+    else:
+        serial(*args, 1)
+
+
 def check_indices(idx, size: int, what: str = "idx", error: type[Exception] = ValueError) -> np.ndarray:
     """``idx`` as a 1-D int64 array of indices in ``[0, size)``; ``error`` naming the problem otherwise (a
     boolean mask or floats are not indices). Empty input gives an empty array."""
@@ -751,10 +783,7 @@ def evaluate(state: State, batch: Batch, out: Evaluation | None = None) -> Evalu
     """Run the analytical controller and the sensors at ``state``: references, obstacles, potentials,
     errors, baseline commands, clearance. Pure: ``state`` and ``batch`` are not modified."""
     ev = Evaluation.empty(batch) if out is None else out
-    if batch.size >= PARALLEL_MIN_BATCH:
-        run_parallel(_eval_par, state.arrays(), batch.arrays(), ev.arrays(), n_chunks(batch.size))
-    else:
-        _eval_ser(np.arange(batch.size), state.arrays(), batch.arrays(), ev.arrays())
+    dispatch(_eval_ser, _eval_par, batch.size, state.arrays(), batch.arrays(), ev.arrays())
     return ev
 
 
@@ -770,10 +799,7 @@ def advance(state: State, inputs: np.ndarray, batch: Batch, out: State | None = 
         raise ValueError(f"inputs must have shape {state.vel.shape} (B, R, 2), got {inputs.shape}")
     nxt = state.empty_like() if out is None else out
     nxt.noise_seed[:] = state.noise_seed
-    if batch.size >= PARALLEL_MIN_BATCH:
-        run_parallel(_advance_par, state.arrays(), inputs, batch.cfg, nxt.arrays(), n_chunks(batch.size))
-    else:
-        _advance_ser(state.arrays(), inputs, batch.cfg, nxt.arrays())
+    dispatch(_advance_ser, _advance_par, batch.size, state.arrays(), inputs, batch.cfg, nxt.arrays())
     return nxt
 
 
@@ -796,11 +822,7 @@ def step(
     nxt = state.empty_like() if out_state is None else out_state
     nxt.noise_seed[:] = state.noise_seed
     ev = Evaluation.empty(batch) if out_eval is None else out_eval
-    args = (state.arrays(), inputs, batch.arrays(), nxt.arrays(), ev.arrays())
-    if batch.size >= PARALLEL_MIN_BATCH:
-        run_parallel(_step_par, *args, n_chunks(batch.size))
-    else:
-        _step_ser(*args)
+    dispatch(_step_ser, _step_par, batch.size, state.arrays(), inputs, batch.arrays(), nxt.arrays(), ev.arrays())
     return nxt, ev
 
 
