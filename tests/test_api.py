@@ -104,14 +104,23 @@ def _resolve(ref: str):
         return getattr(importlib.import_module(mod), name)
     parts = ref.split(".")
     for i in range(len(parts), 0, -1):  # the longest prefix that is a module, then attributes
+        path = ".".join(parts[:i])
         try:
-            obj = importlib.import_module(".".join(parts[:i]))
-        except ModuleNotFoundError:
+            obj = importlib.import_module(path)
+        except ModuleNotFoundError as exc:
+            if exc.name is None or not (path == exc.name or path.startswith(exc.name + ".")):
+                raise  # the module exists, and a library it imports is missing
             continue
         for attr in parts[i:]:
             obj = getattr(obj, attr)
         return obj
     raise ModuleNotFoundError(ref)
+
+
+#: The optional libraries whose front ends import them (``frontends.torchrl_env``, ``frontends.benchmarl_task``):
+#: a reference to such a module resolves where they are installed (the CI job ``benchmarl`` runs this test
+#: there) and is left out where they are not.
+OPTIONAL_LIBRARIES = {"torchrl", "tensordict", "benchmarl"}
 
 
 def test_every_import_in_the_docs_resolves_without_an_old_path():
@@ -126,6 +135,9 @@ def test_every_import_in_the_docs_resolves_without_an_old_path():
                 continue
             try:
                 _resolve(ref)
+            except ModuleNotFoundError as exc:
+                if (exc.name or "").split(".")[0] not in OPTIONAL_LIBRARIES:
+                    bad.append(f"{where}: {ref} ({type(exc).__name__}: {exc})")
             except (ImportError, AttributeError, DeprecationWarning) as exc:
                 bad.append(f"{where}: {ref} ({type(exc).__name__}: {exc})")
     assert not bad, "\n".join(bad)
