@@ -121,6 +121,20 @@ def test_a_reset_mask_restarts_only_the_masked_formations():
     assert np.array_equal(out["state"].numpy(), obs)
 
 
+def test_a_mask_of_every_formation_restarts_them_without_a_stagger_cut():
+    """As the native env's: staggering cuts the episodes of a reset of all (or a seeded one), not those a mask
+    restarts, even when the mask selects every formation."""
+    env = _env(seed=4, stagger_episodes=True)
+    venv = NullSpaceFormationVectorEnv(B, max_episode_steps=HORIZON, autoreset_mode="Disabled",
+                                       stagger_episodes=True, **KW)  # fmt: skip
+    env.reset()
+    venv.reset(seed=4)
+    assert np.array_equal(env.task.elapsed, venv.task.elapsed) and env.task.elapsed.any()  # the cut
+    out = env.reset(TensorDict({"_reset": torch.ones(B, 1, dtype=torch.bool)}, batch_size=[B]))
+    obs, _ = venv.reset(options={"reset_mask": np.ones(B, dtype=bool)})
+    assert np.array_equal(out["state"].numpy(), obs) and not env.task.elapsed.any() and not venv.task.elapsed.any()
+
+
 def _zero_policy(td):
     return td.set(("agents", "action"), torch.zeros(B, N, 2))
 

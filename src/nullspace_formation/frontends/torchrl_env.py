@@ -76,7 +76,7 @@ class NullSpaceFormationTorchRLEnv(EnvBase):
         self._streams = Streams(seeded_generators(None, b))
         self._stagger = EpisodeStagger(b) if self._stagger_on else None
         self._aobs = agent_observe(self.task.state, self.task.ev, self.task.batch, self.task.k_obs)  # (B, N, D)
-        self._on_cpu = self.device == torch.device("cpu")
+        self._on_cpu = self.device is None or self.device == torch.device("cpu")
         self._make_specs()
         if seed is not None:
             self.set_seed(seed)
@@ -118,16 +118,16 @@ class NullSpaceFormationTorchRLEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
         t = self.task
-        idx = np.arange(t.num_envs) if tensordict is None else self._reset_indices(tensordict)
-        t.reset_envs(idx, self._streams)
-        if self._stagger is not None and idx.size == t.num_envs:
-            self._stagger.cut(t, idx)
+        idx = None if tensordict is None else self._reset_indices(tensordict)
+        t.reset_envs(np.arange(t.num_envs) if idx is None else idx, self._streams)
+        if self._stagger is not None and idx is None:  # as the native env: a reset of all, not a masked one
+            self._stagger.cut(t, np.arange(t.num_envs))
         aobs = self._aobs.copy()  # the last array stays as it was handed out
-        self._aobs = agent_observe(t.state, t.ev, t.batch, t.k_obs, out=aobs, idx=idx)
+        self._aobs = agent_observe(t.state, t.ev, t.batch, t.k_obs, out=aobs, idx=idx)  # idx None: all rows
         return self._out(t.obs.copy())
 
-    def _reset_indices(self, tensordict: TensorDictBase) -> np.ndarray:
-        """(k,) the environments that ``tensordict``'s ``"_reset"`` masks select (all without a mask)."""
+    def _reset_indices(self, tensordict: TensorDictBase) -> np.ndarray | None:
+        """(k,) the environments that ``tensordict``'s ``"_reset"`` masks select; None without a mask (all)."""
         mask = None
         for key, shape in (("_reset", (self.task.num_envs, 1)), ((GROUP, "_reset"), self._aobs.shape[:2] + (1,))):
             m = tensordict.get(key, None)
@@ -137,7 +137,7 @@ class NullSpaceFormationTorchRLEnv(EnvBase):
                 raise ValueError(f"reset: {key!r} must be a bool mask of shape {shape}, got {m.dtype} {tuple(m.shape)}")
             m = m.reshape(shape[0], -1).any(-1).cpu().numpy()
             mask = m if mask is None else mask | m
-        return np.arange(self.task.num_envs) if mask is None else np.flatnonzero(mask)
+        return None if mask is None else np.flatnonzero(mask)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         t = self.task
