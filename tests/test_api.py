@@ -117,10 +117,10 @@ def _resolve(ref: str):
     raise ModuleNotFoundError(ref)
 
 
-#: The optional libraries whose front ends import them (``frontends.torchrl_env``, ``frontends.benchmarl_task``):
-#: a reference to such a module resolves where they are installed (the CI job ``benchmarl`` runs this test
-#: there) and is left out where they are not.
-OPTIONAL_LIBRARIES = {"torchrl", "tensordict", "benchmarl"}
+#: The optional libraries whose front ends import them (``frontends.torchrl_env``, ``frontends.benchmarl_task``,
+#: ``frontends.rllib_formations``): a reference to such a module resolves where they are installed (the CI
+#: job ``benchmarl`` runs this test there for the first two) and is left out where they are not.
+OPTIONAL_LIBRARIES = {"torchrl", "tensordict", "benchmarl", "ray"}
 
 
 def test_every_import_in_the_docs_resolves_without_an_old_path():

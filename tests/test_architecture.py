@@ -20,7 +20,7 @@ TOP_LEVEL = ("nullspace_formation", "nullspace_formation.registration", "nullspa
 PUBLISHED = """
     aliases registration
     frontends frontends.env frontends.pettingzoo_env frontends.render frontends.sb3 frontends.sb3_agents
-    frontends.benchmarl_task frontends.tianshou frontends.torchrl_env frontends.vector
+    frontends.benchmarl_task frontends.rllib_formations frontends.tianshou frontends.torchrl_env frontends.vector
     physics physics.config physics.controller physics.elementary physics.geometry physics.kinematics
     physics.potential physics.sensing physics.trajectory
     rl rl.choice rl.frames rl.layout rl.observation rl.reward rl.snapshot rl.streams rl.task rl.transition rl.validation rl.warmup

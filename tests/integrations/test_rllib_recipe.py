@@ -52,3 +52,13 @@ def test_rllib_shared_policy_over_the_robots_in_a_remote_env_runner(tmp_path):
     res = _run("rllib_multiagent.py", tmp_path, "--env-runners", "1", "--rollout", "64")
     steps = [row["env_steps"] for row in res["iterations"]]
     assert all(s >= 64 for s in steps)
+    assert all(row["formation_steps"] == row["env_steps"] for row in res["iterations"])  # one formation an env
+
+
+def test_rllib_shared_policy_over_the_robots_of_a_batch_of_formations(tmp_path):
+    """``--formations 8``: one env of 8 formations per runner (FormationsMultiAgentEnv); an env step steps all."""
+    res = _run("rllib_multiagent.py", tmp_path, "--env-runners", "1", "--formations", "8", "--rollout", "16",
+               "--max-episode-steps", "24")  # fmt: skip
+    for row in res["iterations"]:
+        assert row["env_steps"] >= 16 and row["formation_steps"] == 8 * row["env_steps"]
+    assert res["iterations"][-1]["episode_return_mean"] is not None  # a lockstep episode of 24 steps ended
