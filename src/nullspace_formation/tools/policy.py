@@ -525,7 +525,6 @@ def read_choice_policy(path: str | Path) -> tuple[ChoicePolicy, dict[str, Any]]:
     p = Path(path)
     meta_path = p.with_suffix(".json")
     meta = read_meta(meta_path, p, writer="research/choice_student.py")
-    check_layout(meta, meta_path)
     if meta.get(POLICY_KIND_KEY) != CANDIDATE_CHOICE:
         raise ValueError(f"{meta_path}: {POLICY_KIND_KEY} is {meta.get(POLICY_KIND_KEY)!r}, expected "
                          f"{CANDIDATE_CHOICE!r} (a .npz policy is a choice policy)")  # fmt: skip
@@ -549,6 +548,7 @@ def read_choice_policy(path: str | Path) -> tuple[ChoicePolicy, dict[str, Any]]:
         policy = ChoicePolicy.from_arrays(arrays, near)
     except ValueError as exc:
         raise ValueError(f"{p}: {exc}") from exc
+    check_layout(meta, meta_path)
     check_sizes(meta, meta_path, p, (policy.observation_size, policy.action_size))
     return policy, meta
 
