@@ -474,7 +474,7 @@ class FormationTask:
     def _info_layout(self) -> InfoLayout:
         """Where :func:`~.transition.gather_info` puts each info value (:class:`InfoLayout`)."""
         n, o, t = self.n, self.batch.n_obstacles, self.terms.shape[1]
-        # the blocks of the array read flat, in the order _gather_1 writes them
+        # the blocks of the array read flat, in the order gather_info writes them
         widths = {"pairs": 2 * (n + 2 * o), "baseline_action": 2 * n, "headings": n, "shape_error": 2 * n - 3,
                   "posture_error": 3, "phi": n, "clearance": 1, "reward_terms": t, "time": 1, "bits": o + 1}  # fmt: skip
         start = dict(zip(widths, accumulate(widths.values(), initial=0), strict=False))  # (the total left over)

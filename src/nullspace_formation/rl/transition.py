@@ -152,9 +152,10 @@ def _transition_chunks(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, dr
     """The RL step of every environment, in ``nchunk`` chunks (:func:`~nullspace_formation.sim.core.
     serial_and_parallel`): :func:`_transition_range` of those that step, :func:`_restart_rows` of those that
     start a new episode instead (``draws.mask``: the NEXT_STEP autoreset), each chunk a share of both. Returns
-    :func:`_gather_1` of environment ``info_of`` after the step (a single env's info, from the named tuples of
-    this call: naming them again would take a reference to each of their arrays again), or an empty array when
-    ``info_of`` is negative."""
+    :func:`gather_info` of environment ``info_of`` after the step (a single env's info, from the named tuples of
+    this call: naming them again in the caller would take a reference to each of their arrays again, and a call
+    passes every array as its pointer, shape and strides: each about 4 % of the single env's kernel), or an
+    empty array when ``info_of`` is negative."""
     st = StateArrays(*st_t)
     ev_in = EvaluationArrays(*ev_in_t)
     bt = BatchArrays(*bt_t)
@@ -179,8 +180,8 @@ def _transition_chunks(st_t, ev_in_t, acts, bt_t, task_t, nxt_t, ev_t, out_t, dr
                           task.kslots, out, _private_step_scratch(rhi - rlo, r_all, n_obs, bt.n))  # fmt: skip
     if info_of < 0:
         return np.empty((0, 2))
-    return _gather_1(info_of, bt.n, bt.cfg[info_of, C.DT], nxt.k, nxt.pos, nxt.psi, ev.obs_pos, ev.obs_vel,
-                     ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision, bt.obs_kind, out.terms)  # fmt: skip
+    return gather_info(info_of, bt.n, bt.cfg[info_of, C.DT], nxt.k, nxt.pos, nxt.psi, ev.obs_pos, ev.obs_vel,
+                       ev.u_base, ev.qf_err, ev.qp_err, ev.phi, ev.clearance, ev.collision, bt.obs_kind, out.terms)  # fmt: skip
 
 
 _transition_ser, _transition_par = serial_and_parallel(_transition_chunks)
@@ -395,12 +396,13 @@ def step_bound(call: StepCall, info_of: int = -1) -> np.ndarray | None:
 # the info of one environment
 # --------------------------------------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision, obs_kind,
-              terms):  # fmt: skip
-    """The numbers of environment ``b``'s info in one new array ``g`` (rows, 2): its first N + 2 O rows the
-    positions, the obstacle positions and velocities; then, read flat, the baseline command, headings, shape
-    and posture errors, phi, clearance, reward terms, time, obstacle_active and collision as 0.0 / 1.0 and
-    zero padding to a whole row (``FormationTask._info_layout``). One array: numba boxes each array it
+def gather_info(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
+                obs_kind, terms):  # fmt: skip
+    """The numbers of environment ``b``'s info in one new array ``g`` (rows, 2), from the state's ``k``, ``pos``,
+    ``psi``, the evaluation's arrays, the batch's ``obs_kind`` and the reward ``terms``: its first N + 2 O rows
+    the positions, the obstacle positions and velocities; then, read flat, the baseline command, headings,
+    shape and posture errors, phi, clearance, reward terms, time, obstacle_active and collision as 0.0 / 1.0
+    and zero padding to a whole row (``FormationTask._info_layout``). One array: numba boxes each array it
     returns through a Python call."""
     o = obs_pos.shape[1]
     size = 2 * (n + 2 * o) + 4 * n + qf_err.shape[1] + 3 + 1 + terms.shape[1] + 1 + o + 1
@@ -450,15 +452,6 @@ def _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, p
     if j < f.size:
         f[j] = 0.0
     return g
-
-
-@njit(cache=True)
-def gather_info(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
-                obs_kind, terms):  # fmt: skip
-    """:func:`_gather_1`: environment ``b``'s info numbers in a new array, from the state's ``k``, ``pos``,
-    ``psi``, the evaluation's arrays, the batch's ``obs_kind`` and the reward ``terms``."""
-    return _gather_1(b, n, dt, k, pos, psi, obs_pos, obs_vel, u_base, qf_err, qp_err, phi, clearance, collision,
-                     obs_kind, terms)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -371,9 +371,11 @@ def _eval_views(floats, bools, r_all, n_obs, n):
     return ctrl, obs_p4, obs_on, ref, o, ob
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _eval_sizes(r_all, n_obs, n):
-    """The floats and the bools of :func:`_eval_views`, from its own carving."""
+    """The floats and the bools of :func:`_eval_views`, from its own carving. Compiled on its own: inlined, its
+    dozen inlined blocks would be typed again in every kernel that allocates the scratch (about half a second
+    of compile time each)."""
     got = _eval_views(None, None, r_all, n_obs, n)
     return got[4], got[5]
 
