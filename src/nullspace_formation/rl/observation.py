@@ -27,7 +27,16 @@ from ..physics.geometry import centroid_1
 from ..physics.kinematics import jr_apply_cs
 from ..physics.trajectory import OBS_OFF
 from ..sim import core
-from ..sim.core import BatchArrays, EvaluationArrays, chunk, private_floats, private_ints, serial_and_parallel
+from ..sim.core import (
+    BatchArrays,
+    EvaluationArrays,
+    carve_block,
+    carve_run,
+    chunk,
+    private_floats,
+    private_ints,
+    serial_and_parallel,
+)
 from .layout import ONE, Block, Count, Layout, Part
 
 OBS_CLIP = 100.0
@@ -235,10 +244,23 @@ def _write_nearest(o, base, width, kslots, cnt, sx, sy, svx, svy, cx, cy, dist, 
 
 
 @njit(cache=True, inline="always")
+def _source_views(floats, ns):
+    """The scratch of :func:`_gather_sources` and :func:`_write_nearest` for ``ns`` sources, carved out of
+    ``floats``: their positions ``sx``, ``sy``, velocities ``svx``, ``svy`` and squared distances ``dist``; then
+    the floats it takes. Given None it only counts (:func:`~nullspace_formation.sim.core.carve_block`)."""
+    sx, o = carve_run(floats, 0, ns)
+    sy, o = carve_run(floats, o, ns)
+    svx, o = carve_run(floats, o, ns)
+    svy, o = carve_run(floats, o, ns)
+    dist, o = carve_run(floats, o, ns)
+    return sx, sy, svx, svy, dist, o
+
+
+@njit(cache=True, inline="always")
 def observe_scratch_sizes(r_all, n_obs, n):
     """Float and int scratch of one :func:`observe_1` call (plus ``2 R`` floats for the cosines)."""
     ns = n_obs + r_all - n
-    return 5 * ns + 2 * r_all, ns
+    return _source_views(None, ns)[5] + 2 * r_all, ns
 
 
 @njit(cache=True, inline="always")
@@ -251,12 +273,7 @@ def observe_1(o, b, kslots, bt, ev, vel, cs, wsf, wsi):
     n, cfg, obs_kind = bt.n, bt.cfg[b], bt.obs_kind[b]
     pos, u_base, qf_err, qp_err = ev.s_pos[b], ev.u_base[b], ev.s_qf_err[b], ev.s_qp_err[b]
     phi, ref, obs_pos, obs_vel = ev.phi[b], ev.ref[b], ev.s_obs_pos[b], ev.s_obs_vel[b]
-    ns = wsi.shape[0]
-    sx = wsf[0:ns]
-    sy = wsf[ns : 2 * ns]
-    svx = wsf[2 * ns : 3 * ns]
-    svy = wsf[3 * ns : 4 * ns]
-    dist = wsf[4 * ns : 5 * ns]
+    sx, sy, svx, svy, dist, _ = _source_views(wsf, wsi.shape[0])
     _write_shared(o, n, qf_err, qp_err, ref)
     cx, cy = centroid_1(pos, n)
     robots = _at(_ROBOTS_AT, n, kslots)
@@ -311,10 +328,24 @@ def pad_agent_obs(aobs: np.ndarray, k: int, n_max: int) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
+def _agent_views(floats, r_all, n_obs, n):
+    """The scratch of :func:`_agent_observe_rows`, carved out of ``floats``: the sources'
+    (:func:`_source_views`), the N - 1 teammates' positions ``tx``, ``ty`` and velocities ``tvx``, ``tvy``
+    (N each), the headings' ``cs`` (R, 2); then the floats it takes. Given None it only counts."""
+    ns = max(n_obs + r_all - n, n)
+    sx, sy, svx, svy, dist, o = _source_views(floats, ns)
+    tx, o = carve_run(floats, o, n)
+    ty, o = carve_run(floats, o, n)
+    tvx, o = carve_run(floats, o, n)
+    tvy, o = carve_run(floats, o, n)
+    cs, o = carve_block(floats, o, r_all, 2)
+    return (sx, sy, svx, svy, dist), (tx, ty, tvx, tvy), cs, o
+
+
+@njit(cache=True, inline="always")
 def agent_observe_scratch_sizes(r_all, n_obs, n):
     """Float and int scratch of one :func:`_agent_observe_rows` call."""
-    ns = max(n_obs + r_all - n, n)
-    return 5 * ns + 4 * n + 2 * r_all, ns
+    return _agent_views(None, r_all, n_obs, n)[3], max(n_obs + r_all - n, n)
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
@@ -328,19 +359,8 @@ def _agent_observe_rows(lo, hi, idx, kslots, vel, bt, ev, out, wsf, wsi):
     pos, psi, u_base, qf_err, qp_err = ev.s_pos, ev.s_psi, ev.u_base, ev.s_qf_err, ev.s_qp_err
     phi, ref, obs_pos, obs_vel = ev.phi, ev.ref, ev.s_obs_pos, ev.s_obs_vel
     r_all = pos.shape[1]
-    ns = wsi.shape[0]
     order = wsi
-    dist = wsf[0:ns]
-    sx = wsf[ns : 2 * ns]
-    sy = wsf[2 * ns : 3 * ns]
-    svx = wsf[3 * ns : 4 * ns]
-    svy = wsf[4 * ns : 5 * ns]
-    o0 = 5 * ns
-    tx = wsf[o0 : o0 + n]
-    ty = wsf[o0 + n : o0 + 2 * n]
-    tvx = wsf[o0 + 2 * n : o0 + 3 * n]
-    tvy = wsf[o0 + 3 * n : o0 + 4 * n]
-    cs = wsf[o0 + 4 * n : o0 + 4 * n + 2 * r_all].reshape((r_all, 2))
+    (sx, sy, svx, svy, dist), (tx, ty, tvx, tvy), cs, _ = _agent_views(wsf, r_all, obs_kind.shape[1], n)
     for q in range(lo, hi):
         b = idx[q]
         for i in range(r_all):

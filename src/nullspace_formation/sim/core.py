@@ -329,7 +329,7 @@ def serial_and_parallel(loop: Callable) -> tuple[Callable, Callable]:
 
 
 @njit(cache=True, inline="always")
-def _block(buf, o, rows, cols):
+def carve_block(buf, o, rows, cols):
     """The ``(rows, cols)`` block of the flat scratch ``buf`` from offset ``o``, and the offset after it. With
     ``buf`` None, only the offset: numba drops the other branch by type, so counting costs no call."""
     end = o + rows * cols
@@ -339,8 +339,8 @@ def _block(buf, o, rows, cols):
 
 
 @njit(cache=True, inline="always")
-def _run(buf, o, size):
-    """The ``size`` elements of ``buf`` from offset ``o``, and the offset after them (see :func:`_block`)."""
+def carve_run(buf, o, size):
+    """The ``size`` elements of ``buf`` from offset ``o``, and the offset after them (see :func:`carve_block`)."""
     if buf is None:
         return None, o + size
     return buf[o : o + size], o + size
@@ -355,18 +355,18 @@ def _eval_views(floats, bools, r_all, n_obs, n):
     m = 2 * n - 3
     nx = 2 * n
     ns = n_obs + r_all
-    src_pos, o = _block(floats, 0, ns, 2)
-    src_vel, o = _block(floats, o, ns, 2)
-    src_par, o = _block(floats, o, ns, 4)
-    jf, o = _block(floats, o, m, nx)
-    jp, o = _block(floats, o, 3, nx)
-    wa, o = _block(floats, o, m, m)
-    wap, o = _block(floats, o, 3, 3)
-    wv, o = _block(floats, o, 6, nx)
-    obs_p4, o = _block(floats, o, n_obs, 4)
-    ref, o = _block(floats, o, 2, 3)
-    src_on, ob = _run(bools, 0, ns)
-    obs_on, ob = _run(bools, ob, n_obs)
+    src_pos, o = carve_block(floats, 0, ns, 2)
+    src_vel, o = carve_block(floats, o, ns, 2)
+    src_par, o = carve_block(floats, o, ns, 4)
+    jf, o = carve_block(floats, o, m, nx)
+    jp, o = carve_block(floats, o, 3, nx)
+    wa, o = carve_block(floats, o, m, m)
+    wap, o = carve_block(floats, o, 3, 3)
+    wv, o = carve_block(floats, o, 6, nx)
+    obs_p4, o = carve_block(floats, o, n_obs, 4)
+    ref, o = carve_block(floats, o, 2, 3)
+    src_on, ob = carve_run(bools, 0, ns)
+    obs_on, ob = carve_run(bools, ob, n_obs)
     ctrl = ControllerScratch(src_pos, src_vel, src_par, src_on, jf, jp, wa, wap, wv)
     return ctrl, obs_p4, obs_on, ref, o, ob
 
